@@ -1,0 +1,401 @@
+"""Friction models: where an object comes to rest after a post-impact twist.
+
+Every model maps a body-frame twist (vx, vy, omega) to the rest pose
+(dx, dy, dtheta) relative to the start, in the start's body frame.
+
+- `"energy"`: the paper's decoupled closed forms, eq. (3) and (6); sliding
+  travels v |v| / (2 g mu_d) along v, spinning turns I w |w| / (2 C_f).
+- `"coupled"`: Coulomb friction at every support point, sliding and spinning
+  coupled (Farkas et al. 2003), integrated until rest.
+- `"fast"`: the coupled model through its scaling law, rest pose =
+  rho^2 G(direction), with G tabulated once per shape (`SlideTable`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Union
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxpoke.objects import GRAVITY, PlanarObject
+
+# Coupled integrator, run in logarithmic time: each step advances a fixed
+# fraction of the estimated time left, so slow and fast pokes cost the same
+# and the s^2 scaling law holds exactly. Defaults from the convergence study
+# in tests/test_friction.py (rest pose within 1e-4 of a 10x finer run).
+LOG_TIME_STEP = 0.2
+LOG_TIME_SPAN = 12.0
+# [rad] Largest turn of the body in one step; slides that turn more than
+# (steps x this) in all end on the decoupled tail estimate.
+MAX_TURN_PER_STEP = 0.4
+# Smoothing of |v_i| at a support point, relative to the object's speed
+# scale: keeps the force direction defined where a point sticks.
+STICK_SMOOTHING = 1e-3
+
+
+def _safe_norm(x: jax.Array, axis: int = -1) -> jax.Array:
+  """|x| with a zero (not NaN) gradient at x = 0."""
+  sq = jnp.sum(x * x, axis=axis)
+  positive = sq > 0
+  return jnp.where(positive, jnp.sqrt(jnp.where(positive, sq, 1.0)), 0.0)
+
+
+def _rectangle_distance_integral(x0, x1, y0, y1):
+  """Integral of |r| over the rectangle [x0, x1] x [y0, y1] (origin anywhere)."""
+
+  def corner(x, y):
+    # Integral of |r| over [0, |x|] x [0, |y|], signed like the quadrant.
+    a = jnp.maximum(jnp.abs(x), 1e-12)
+    b = jnp.maximum(jnp.abs(y), 1e-12)
+    d = jnp.sqrt(a * a + b * b)
+    q = (2 * a * b * d + a**3 * jnp.log((b + d) / a) + b**3 * jnp.log((a + d) / b)) / 6
+    return jnp.sign(x) * jnp.sign(y) * q
+
+  return corner(x1, y1) - corner(x0, y1) - corner(x1, y0) + corner(x0, y0)
+
+
+def friction_arm(obj: PlanarObject) -> jax.Array:
+  """Load-weighted mean distance of the support from the CoM [m].
+
+  The spinning friction torque of eq. (5) is C_f = mu_d m g * friction_arm.
+  Closed forms for a uniform rectangle (any CoM offset) and a uniform disk
+  (centred CoM); a weighted sum over the support points otherwise.
+  """
+  points_arm = jnp.sum(obj.support_weights * _safe_norm(obj.support_points))
+  if obj.support == "uniform" and obj.shape == "box":
+    half = obj.size[:2] / 2
+    centre = obj.geometric_centre
+    lo, hi = centre - half, centre + half
+    area = obj.size[0] * obj.size[1]
+    return _rectangle_distance_integral(lo[0], hi[0], lo[1], hi[1]) / area
+  if obj.support == "uniform" and obj.shape == "cylinder":
+    centred = jnp.all(obj.com_offset == 0)
+    return jnp.where(centred, 2 * obj.radius / 3, points_arm)
+  return points_arm
+
+
+def spin_torque(obj: PlanarObject) -> jax.Array:
+  """C_f of eq. (5) [N m]: the friction torque resisting a pure spin."""
+  return obj.mu_d * obj.mass * GRAVITY * friction_arm(obj)
+
+
+def gyration_radius(obj: PlanarObject) -> jax.Array:
+  """sqrt(I / m) [m]: turns omega into a speed with the same kinetic energy."""
+  return jnp.sqrt(obj.inertia / obj.mass)
+
+
+# --------------------------------------------------------------------------
+# Energy model (the paper's).
+
+
+def slide_energy(obj: PlanarObject, twist: jax.Array) -> jax.Array:
+  """Decoupled rest pose, eq. (3) and (6), with the energy argument's v |v|.
+
+  Args:
+    obj: the object.
+    twist: (..., 3) [m/s, m/s, rad/s] post-impact body-frame twist.
+
+  Returns:
+    (..., 3) [m, m, rad] rest pose relative to the start, body frame.
+  """
+  v, omega = twist[..., :2], twist[..., 2]
+  travel = v * _safe_norm(v)[..., None] / (2 * GRAVITY * obj.mu_d)
+  turn = obj.inertia * omega * jnp.abs(omega) / (2 * spin_torque(obj))
+  return jnp.concatenate([travel, turn[..., None]], -1)
+
+
+# --------------------------------------------------------------------------
+# Coupled model: Coulomb friction at the support points.
+
+
+def _support_forces(obj: PlanarObject, state: jax.Array):
+  """Rates and the remaining-time estimate of a batch of sliding states.
+
+  state: (6, B) = (x, y, theta, vx, vy, omega): the pose in the start body
+  frame and the velocity in the current body frame, where the support points
+  are constant. The batch is the last axis so that the P support points
+  vectorise across twists. Returns (rates (6, B), time_left (B,)).
+  """
+  theta, vx, vy, omega = state[2], state[3], state[4], state[5]
+  rx, ry = obj.support_points[:, 0:1], obj.support_points[:, 1:2]  # (P, 1)
+  ux = vx - omega * ry  # (P, B) support point velocities
+  uy = vy + omega * rx
+  k2 = obj.inertia / obj.mass
+  scale2 = vx * vx + vy * vy + k2 * omega * omega
+  # Relative smoothing: homogeneous in the twist, so the s^2 law stays exact.
+  eps2 = (STICK_SMOOTHING**2) * scale2 + 1e-30
+  speed2 = ux * ux + uy * uy + eps2
+  load = obj.support_weights[:, None] * jax.lax.rsqrt(speed2)
+  mu_g = obj.mu_d * GRAVITY
+  ax = -mu_g * jnp.sum(load * ux, 0)
+  ay = -mu_g * jnp.sum(load * uy, 0)
+  alpha = -mu_g * jnp.sum(load * (rx * uy - ry * ux), 0) / k2
+  # Kinetic energy over dissipated power: exact time left for a constant
+  # deceleration, and a scale for the logarithmic time otherwise.
+  power = mu_g * jnp.sum(load * speed2, 0)
+  time_left = scale2 / power
+  c, s = jnp.cos(theta), jnp.sin(theta)
+  # The body frame turns at omega: d v_body / dt = a - omega x v_body.
+  rates = jnp.stack([c * vx - s * vy, s * vx + c * vy, omega,
+                     ax + omega * vy, ay - omega * vx, alpha])
+  return rates, time_left
+
+
+def _log_time_rates(obj: PlanarObject, state: jax.Array, step: float) -> jax.Array:
+  rates, time_left = _support_forces(obj, state)
+  # A step may not turn the body by more than MAX_TURN_PER_STEP: the body
+  # frame's rotation (the Coriolis term) makes long spinning slides stiff.
+  turn = step * time_left * jnp.abs(state[5]) / MAX_TURN_PER_STEP
+  return time_left * jax.lax.rsqrt(1.0 + turn * turn) * rates
+
+
+def _slide_coupled_batch(obj, twist, step, span):
+  """twist: (B, 3) -> rest poses (B, 3)."""
+  state = jnp.concatenate([jnp.zeros_like(twist), twist], -1).T  # (6, B)
+  f = functools.partial(_log_time_rates, obj, step=step)
+
+  def rk4(y, _):
+    k1 = f(y)
+    k2 = f(y + 0.5 * step * k1)
+    k3 = f(y + 0.5 * step * k2)
+    k4 = f(y + step * k3)
+    return y + step / 6 * (k1 + 2 * k2 + 2 * k3 + k4), None
+
+  steps = int(round(span / step))
+  state, _ = jax.lax.scan(rk4, state, None, length=steps)
+  state = state.T
+  # What is left after `span` (speed down by e^-span) slides as if decoupled.
+  theta = state[:, 2]
+  c, s = jnp.cos(theta), jnp.sin(theta)
+  tail = slide_energy(obj, state[:, 3:])  # tiny; decoupled is close enough
+  return state[:, :3] + jnp.stack(
+      [c * tail[:, 0] - s * tail[:, 1], s * tail[:, 0] + c * tail[:, 1], tail[:, 2]], -1)
+
+
+def slide_coupled(obj: PlanarObject, twist: jax.Array, step: float = LOG_TIME_STEP,
+                  span: float = LOG_TIME_SPAN) -> jax.Array:
+  """Rest pose under Coulomb friction at every support point (coupled).
+
+  Each support point i at r_i (load share w_i) moves at v + omega x r_i and
+  feels -mu_d m g w_i times its unit velocity. The motion is integrated with
+  RK4 in logarithmic time (`step` per step, until the speed has dropped by
+  e^-span). Differentiable with respect to the twist and every object leaf.
+
+  Args:
+    obj: the object.
+    twist: (..., 3) [m/s, m/s, rad/s] post-impact body-frame twist.
+    step, span: logarithmic-time step and span (static).
+
+  Returns:
+    (..., 3) [m, m, rad] rest pose relative to the start, body frame.
+  """
+  batch = functools.partial(_slide_coupled_batch, obj, step=step, span=span)
+  return _map_twists(batch, twist)
+
+
+def _chunk_size() -> int | None:
+  # On a CPU a chunk's working set must stay in cache (measured: 1.4e5
+  # slides/s at 2048 twists, 1.9e4 at 1e5); a GPU wants the whole batch.
+  return 2048 if jax.default_backend() == "cpu" else None
+
+
+def _in_chunks(batch, flat):
+  """batch over (B, 3) rows, in cache-sized chunks one after another."""
+  chunk = _chunk_size()
+  n = flat.shape[0]
+  if chunk is None or n <= chunk:
+    return batch(flat)
+  padded = jnp.concatenate([flat, jnp.broadcast_to(flat[:1], ((-n) % chunk, 3))])
+  out = jax.lax.map(batch, padded.reshape(-1, chunk, 3))
+  return out.reshape(-1, 3)[:n]
+
+
+def _map_twists(batch, twist):
+  """Applies a batched (B, 3) model over leading dims, zero twists resting in place."""
+  twist = jnp.asarray(twist)
+  moving = jnp.any(twist != 0, axis=-1, keepdims=True)
+  # Double `where`: the model never sees a zero twist, so its gradient there
+  # is the exact zero of a quadratic and never 0 * inf.
+  safe = jnp.where(moving, twist, jnp.array([1.0, 0.0, 0.0], twist.dtype))
+  rest = _in_chunks(batch, safe.reshape(-1, 3)).reshape(twist.shape)
+  return jnp.where(moving, rest, 0.0)
+
+
+# --------------------------------------------------------------------------
+# Fast coupled model: the scaling law with a tabulated direction function.
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class SlideTable:
+  """Coupled rest poses tabulated over twist direction and slide length.
+
+  Write rho = sqrt(|v|^2 + k^2 omega^2) (k the gyration radius), the
+  direction d = (vx, vy, k omega) / rho = (cos b cos p, cos b sin p, sin b)
+  and the dimensionless slide length sigma = rho^2 / (mu_d g k). Coulomb
+  friction alone would make the rest pose rho^2 G(d) (the scaling law of the
+  physics notes), but the body frame turns while it slides, which adds
+  sigma: the rest pose is rho^2 / (mu_d g) (Gx, Gy, Gtheta / k)(d, sigma).
+  G is sampled on a regular (b, p, log sigma) grid and read back with
+  Catmull-Rom interpolation in (b, p), periodic in p and reflected over the
+  poles, and linear in log sigma (clamped at the ends: below the smallest
+  sigma G is the scaling law's).
+
+  Attributes:
+    values: (n_lat, n_lon, n_sigma, 3) dimensionless G.
+    gyration: () [m] the k the table was built with.
+    log_sigma: (2,) first and last log sigma of the grid.
+  """
+
+  values: jax.Array
+  gyration: jax.Array
+  log_sigma: jax.Array
+
+
+def build_slide_table(obj: PlanarObject, n_lat: int = 33, n_lon: int = 64,
+                      n_sigma: int = 20, sigma_range: tuple[float, float] = (0.05, 500.0),
+                      step: float = LOG_TIME_STEP, span: float = LOG_TIME_SPAN) -> SlideTable:
+  """Tabulates the coupled model for `obj`'s shape and support.
+
+  The table depends on the support points and weights and on I / m; mu_d
+  enters only through sigma, so one table serves every mu_d and speed.
+  Cost: n_lat * n_lon * n_sigma coupled slides (42k by default).
+  """
+  if n_lon % 2:
+    raise ValueError("n_lon must be even (pole reflection pairs opposite meridians)")
+  dtype = obj.mass.dtype
+  k = gyration_radius(obj)
+  lat = jnp.linspace(-jnp.pi / 2, jnp.pi / 2, n_lat, dtype=dtype)
+  lon = -jnp.pi + 2 * jnp.pi * jnp.arange(n_lon, dtype=dtype) / n_lon
+  b, p = jnp.meshgrid(lat, lon, indexing="ij")
+  unit_twists = jnp.stack([jnp.cos(b) * jnp.cos(p), jnp.cos(b) * jnp.sin(p), jnp.sin(b) / k],
+                          -1).reshape(-1, 3)
+  log_sigma = jnp.linspace(np.log(sigma_range[0]), np.log(sigma_range[1]), n_sigma, dtype=dtype)
+
+  @jax.jit
+  def level(o, ls):
+    mu = 1.0 / (jnp.exp(ls) * GRAVITY * k)
+    rest = slide_coupled(o.replace(mu_d=mu), unit_twists, step, span)
+    return rest * (mu * GRAVITY) * jnp.array([1.0, 1.0, 1.0], dtype) * jnp.stack(
+        [jnp.ones_like(k), jnp.ones_like(k), k])
+
+  values = jnp.stack([level(obj, ls) for ls in log_sigma], 1)  # (n_lat n_lon, n_sigma, 3)
+  return SlideTable(values=values.reshape(n_lat, n_lon, n_sigma, 3), gyration=k,
+                    log_sigma=jnp.stack([log_sigma[0], log_sigma[-1]]))
+
+
+def _catmull_rom(t):
+  t2, t3 = t * t, t * t * t
+  return jnp.stack([
+      -0.5 * t3 + t2 - 0.5 * t,
+      1.5 * t3 - 2.5 * t2 + 1.0,
+      -1.5 * t3 + 2.0 * t2 + 0.5 * t,
+      0.5 * t3 - 0.5 * t2,
+  ], -1)
+
+
+def slide_fast(obj: PlanarObject, twist: jax.Array, table: SlideTable) -> jax.Array:
+  """Coupled rest pose read from a `SlideTable`.
+
+  Args:
+    obj: the object; only mu_d is read (the table holds the shape).
+    twist: (..., 3) [m/s, m/s, rad/s] body-frame twist.
+    table: from `build_slide_table(obj)`.
+
+  Returns:
+    (..., 3) [m, m, rad] rest pose relative to the start, body frame.
+  """
+  twist = jnp.asarray(twist)
+  values = table.values
+  n_lat, n_lon, n_sigma, _ = values.shape
+  k = table.gyration
+  scaled = jnp.concatenate([twist[..., :2], k * twist[..., 2:3]], -1)
+  rho2 = jnp.sum(scaled * scaled, -1)
+  moving = rho2 > 0
+  safe = jnp.where(moving[..., None], scaled, jnp.array([1.0, 0.0, 0.0], scaled.dtype))
+  rho2_safe = jnp.where(moving, rho2, 1.0)
+  horizontal = _safe_norm(safe[..., :2])
+  lat = jnp.arctan2(safe[..., 2], horizontal)
+  # Longitude of a pure spin is arbitrary; pick 0 where the plane part vanishes.
+  lon = jnp.arctan2(safe[..., 1], jnp.where(horizontal > 0, safe[..., 0], 1.0))
+  fi = (lat + jnp.pi / 2) / (jnp.pi / (n_lat - 1))
+  fj = (lon + jnp.pi) / (2 * jnp.pi / n_lon)
+  i0 = jnp.clip(jnp.floor(fi), 0, n_lat - 2).astype(jnp.int32)
+  j0 = jnp.floor(fj).astype(jnp.int32)
+  wi = _catmull_rom(fi - i0)
+  wj = _catmull_rom(fj - j0)
+  offsets = jnp.arange(-1, 3)
+  rows = i0[..., None] + offsets  # (..., 4)
+  cols = j0[..., None] + offsets
+  # Past a pole, latitude index -i lies on the opposite meridian.
+  over = (rows < 0) | (rows > n_lat - 1)
+  rows = jnp.where(rows < 0, -rows, jnp.where(rows > n_lat - 1, 2 * (n_lat - 1) - rows, rows))
+  cols = jnp.mod(cols[..., None, :] + jnp.where(over, n_lon // 2, 0)[..., :, None], n_lon)
+  # Slide length, linear in log sigma between two levels.
+  log_sigma = jnp.log(rho2_safe / (obj.mu_d * GRAVITY * k))
+  lo, hi = table.log_sigma[0], table.log_sigma[1]
+  fs = (jnp.clip(log_sigma, lo, hi) - lo) / (hi - lo) * (n_sigma - 1)
+  s0 = jnp.clip(jnp.floor(fs), 0, n_sigma - 2).astype(jnp.int32)
+  ws = fs - s0
+  levels = s0[..., None] + jnp.arange(2)
+  patch = values[rows[..., :, None, None], cols[..., :, :, None],
+                 levels[..., None, None, :]]  # (..., 4, 4, 2, 3)
+  g = jnp.einsum("...i,...j,...ijsc->...sc", wi, wj, patch)
+  g = g[..., 0, :] + ws[..., None] * (g[..., 1, :] - g[..., 0, :])
+  scale = rho2_safe / (obj.mu_d * GRAVITY)
+  rest = scale[..., None] * jnp.concatenate([g[..., :2], g[..., 2:] / k], -1)
+  return jnp.where(moving[..., None], rest, 0.0)
+
+
+# --------------------------------------------------------------------------
+# One entry point.
+
+Model = Union[str, SlideTable]
+MODELS = ("energy", "coupled", "fast")
+
+_TABLES: dict = {}
+
+
+def slide_table_for(obj: PlanarObject) -> SlideTable:
+  """A cached `SlideTable` for a concrete object (built on first use)."""
+  key = (obj.shape, obj.support) + tuple(
+      np.asarray(x).tobytes() for x in (obj.support_points, obj.support_weights,
+                                        obj.inertia, obj.mass))
+  if key not in _TABLES:
+    _TABLES[key] = build_slide_table(obj)
+  return _TABLES[key]
+
+
+def slide(obj: PlanarObject, twist: jax.Array, model: Model = "coupled") -> jax.Array:
+  """Rest pose after a post-impact twist.
+
+  Args:
+    obj: the object.
+    twist: (..., 3) [m/s, m/s, rad/s] post-impact body-frame twist.
+    model: "energy" (the paper's decoupled closed forms), "coupled" (Coulomb
+      friction at the support points, integrated), "fast" (the coupled model
+      tabulated; for a concrete object the table is built once and cached,
+      under a trace pass a `SlideTable` instead) or a `SlideTable`.
+
+  Returns:
+    (..., 3) [m, m, rad] rest pose (dx, dy, dtheta) relative to the start, in
+    the start's body frame.
+  """
+  twist = jnp.asarray(twist, obj.mass.dtype)
+  if twist.shape[-1:] != (3,):
+    raise ValueError(f"twist must have shape (..., 3) = (vx, vy, omega), got {twist.shape}")
+  if isinstance(model, SlideTable):
+    return slide_fast(obj, twist, model)
+  if model == "energy":
+    return slide_energy(obj, twist)
+  if model == "coupled":
+    return slide_coupled(obj, twist)
+  if model == "fast":
+    if isinstance(obj.mass, jax.core.Tracer):
+      return slide_fast(obj, twist, build_slide_table(obj))
+    return slide_fast(obj, twist, slide_table_for(obj))
+  raise ValueError(f"model must be one of {MODELS} or a SlideTable, got {model!r}")
