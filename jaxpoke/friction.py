@@ -146,16 +146,19 @@ def _support_forces(obj: PlanarObject, state: jax.Array):
 
 
 def _log_time_rates(obj: PlanarObject, state: jax.Array, step: float) -> jax.Array:
+  """d state / d tau for state (7, B) = (x, y, theta, vx, vy, omega, t)."""
   rates, time_left = _support_forces(obj, state)
   # A step may not turn the body by more than MAX_TURN_PER_STEP: the body
   # frame's rotation (the Coriolis term) makes long spinning slides stiff.
   turn = step * time_left * jnp.abs(state[5]) / MAX_TURN_PER_STEP
-  return time_left * jax.lax.rsqrt(1.0 + turn * turn) * rates
+  dt_dtau = time_left * jax.lax.rsqrt(1.0 + turn * turn)
+  return jnp.concatenate([dt_dtau * rates, dt_dtau[None]])
 
 
-def _slide_coupled_batch(obj, twist, step, span):
-  """twist: (B, 3) -> rest poses (B, 3)."""
-  state = jnp.concatenate([jnp.zeros_like(twist), twist], -1).T  # (6, B)
+def _integrate(obj, twist, step, span, keep_path):
+  """RK4 in logarithmic time from twist (B, 3); final state or the path."""
+  state = jnp.concatenate([jnp.zeros_like(twist), twist, jnp.zeros_like(twist[:, :1])],
+                          -1).T  # (7, B)
   f = functools.partial(_log_time_rates, obj, step=step)
 
   def rk4(y, _):
@@ -163,17 +166,43 @@ def _slide_coupled_batch(obj, twist, step, span):
     k2 = f(y + 0.5 * step * k1)
     k3 = f(y + 0.5 * step * k2)
     k4 = f(y + step * k3)
-    return y + step / 6 * (k1 + 2 * k2 + 2 * k3 + k4), None
+    y = y + step / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return y, (y if keep_path else None)
 
   steps = int(round(span / step))
-  state, _ = jax.lax.scan(rk4, state, None, length=steps)
+  final, path = jax.lax.scan(rk4, state, None, length=steps)
+  return final, path
+
+
+def _slide_coupled_batch(obj, twist, step, span):
+  """twist: (B, 3) -> rest poses (B, 3)."""
+  state, _ = _integrate(obj, twist, step, span, keep_path=False)
   state = state.T
   # What is left after `span` (speed down by e^-span) slides as if decoupled.
   theta = state[:, 2]
   c, s = jnp.cos(theta), jnp.sin(theta)
-  tail = slide_energy(obj, state[:, 3:])  # tiny; decoupled is close enough
+  tail = slide_energy(obj, state[:, 3:6])  # tiny; decoupled is close enough
   return state[:, :3] + jnp.stack(
       [c * tail[:, 0] - s * tail[:, 1], s * tail[:, 0] + c * tail[:, 1], tail[:, 2]], -1)
+
+
+def slide_trajectory(obj: PlanarObject, twist: jax.Array, step: float = LOG_TIME_STEP,
+                     span: float = LOG_TIME_SPAN):
+  """The coupled slide over time, for analysis and plots.
+
+  Args:
+    obj: the object.
+    twist: (3,) [m/s, m/s, rad/s] body-frame twist (not zero).
+
+  Returns:
+    time: (S + 1,) [s]; pose: (S + 1, 3) [m, m, rad] in the start body frame;
+    velocity: (S + 1, 3) the twist in the current body frame.
+  """
+  twist = jnp.asarray(twist, obj.mass.dtype).reshape(1, 3)
+  start = jnp.concatenate([jnp.zeros_like(twist), twist, jnp.zeros_like(twist[:, :1])], -1)
+  _, path = _integrate(obj, twist, step, span, keep_path=True)
+  path = jnp.concatenate([start[None], jnp.moveaxis(path, 1, 2)], 0)[:, 0]  # (S + 1, 7)
+  return path[:, 6], path[:, :3], path[:, 3:6]
 
 
 def slide_coupled(obj: PlanarObject, twist: jax.Array, step: float = LOG_TIME_STEP,
@@ -370,6 +399,11 @@ def slide_table_for(obj: PlanarObject) -> SlideTable:
   return _TABLES[key]
 
 
+_slide_energy_jit = jax.jit(slide_energy)
+_slide_coupled_jit = jax.jit(slide_coupled, static_argnames=("step", "span"))
+_slide_fast_jit = jax.jit(slide_fast)
+
+
 def slide(obj: PlanarObject, twist: jax.Array, model: Model = "coupled") -> jax.Array:
   """Rest pose after a post-impact twist.
 
@@ -388,14 +422,16 @@ def slide(obj: PlanarObject, twist: jax.Array, model: Model = "coupled") -> jax.
   twist = jnp.asarray(twist, obj.mass.dtype)
   if twist.shape[-1:] != (3,):
     raise ValueError(f"twist must have shape (..., 3) = (vx, vy, omega), got {twist.shape}")
+  # Jitted entry points: called eagerly (scripts, tests), each model compiles
+  # once per shape instead of re-tracing its scan on every call.
   if isinstance(model, SlideTable):
-    return slide_fast(obj, twist, model)
+    return _slide_fast_jit(obj, twist, model)
   if model == "energy":
-    return slide_energy(obj, twist)
+    return _slide_energy_jit(obj, twist)
   if model == "coupled":
-    return slide_coupled(obj, twist)
+    return _slide_coupled_jit(obj, twist)
   if model == "fast":
     if isinstance(obj.mass, jax.core.Tracer):
       return slide_fast(obj, twist, build_slide_table(obj))
-    return slide_fast(obj, twist, slide_table_for(obj))
+    return _slide_fast_jit(obj, twist, slide_table_for(obj))
   raise ValueError(f"model must be one of {MODELS} or a SlideTable, got {model!r}")

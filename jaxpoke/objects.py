@@ -390,7 +390,9 @@ def balanced_weights(points: np.ndarray, base: np.ndarray | None = None) -> np.n
 
   Moment balance about the CoM (the body origin) asks sum_i w_i r_i = 0. The
   shares closest to `base` (default equal) that satisfy it add a linear
-  field, the pressure of a rigid body on a uniform elastic bed.
+  field, the pressure of a rigid body on a uniform elastic bed; where that
+  field would pull (a far-off CoM), those points lift off and the rest is
+  solved again, as the bed would.
 
   Raises:
     ValueError: if the CoM lies outside the support polygon (the object tips).
@@ -398,16 +400,26 @@ def balanced_weights(points: np.ndarray, base: np.ndarray | None = None) -> np.n
   points = np.asarray(points, dtype=float)
   n = len(points)
   base = np.full(n, 1 / n) if base is None else np.asarray(base, dtype=float)
-  # Minimise |w - base|^2 s.t. sum w = 1, sum w r = 0 (a 3-row equality).
-  a = np.concatenate([np.ones((1, n)), points.T])
-  b = np.array([1.0, 0.0, 0.0])
-  correction = a.T @ np.linalg.lstsq(a @ a.T, b - a @ base, rcond=None)[0]
-  weights = base + correction
-  if np.any(weights < -1e-9):
-    raise ValueError(
-        "the centre of mass lies outside the support polygon: the object would "
-        "tip over (move com_offset inside the footprint)")
-  return np.clip(weights, 0.0, None) / np.clip(weights, 0.0, None).sum()
+  active = np.ones(n, dtype=bool)
+  target = np.array([1.0, 0.0, 0.0])
+  for _ in range(n):
+    a = np.concatenate([np.ones((1, active.sum())), points[active].T])
+    # Minimise |w - base|^2 s.t. sum w = 1, sum w r = 0 (a 3-row equality).
+    lagrange = np.linalg.lstsq(a @ a.T, target - a @ base[active], rcond=None)[0]
+    weights = np.zeros(n)
+    weights[active] = base[active] + a.T @ lagrange
+    balanced = np.allclose(a @ weights[active], target, atol=1e-9)
+    if balanced and np.all(weights >= -1e-12):
+      weights = np.clip(weights, 0.0, None)
+      return weights / weights.sum()
+    if not balanced:
+      break
+    active &= weights > 0  # lift off every point the field would pull
+    if active.sum() == 0:
+      break
+  raise ValueError(
+      "the centre of mass lies outside the support polygon: the object would "
+      "tip over (move com_offset inside the footprint)")
 
 
 def _build(shape, mass, size, mu_d, mu_s, support, offset, com_height, inertia, radius,
@@ -439,7 +451,7 @@ def _build(shape, mass, size, mu_d, mu_s, support, offset, com_height, inertia, 
           f"support load centre is {moment * 1e3:.2f} mm from the CoM: the object "
           "would not rest in balance (weights must satisfy sum w_i r_i = 0 in the "
           "body frame, whose origin is the CoM; pass points alone to balance them)")
-  if np.any(np.linalg.norm(offset) >= np.asarray(size[:2]) / 2):
+  if np.any(np.abs(offset) >= np.asarray(size[:2]) / 2):
     raise ValueError(f"com_offset {offset} lies outside the footprint {size[:2]}")
   f = _float()
   obj = PlanarObject(
