@@ -1,0 +1,118 @@
+"""The `jaxpoke` command. The only module that prints for people."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+
+def _floats(text: str, n: int, name: str) -> list[float]:
+  try:
+    values = [float(x) for x in text.split(",")]
+  except ValueError:
+    raise SystemExit(f"error: --{name} must be {n} comma-separated numbers, got {text!r}")
+  if len(values) != n:
+    raise SystemExit(f"error: --{name} must be {n} comma-separated numbers, got {len(values)}")
+  return values
+
+
+def _object(name: str):
+  from jaxpoke.objects import load_object
+
+  try:
+    return load_object(name)
+  except ValueError as e:
+    raise SystemExit(f"error: {e}")
+
+
+def cmd_slide(args) -> int:
+  import jax.numpy as jnp
+  import numpy as np
+
+  from jaxpoke.friction import slide
+
+  obj = _object(args.object)
+  twist = _floats(args.twist, 3, "twist")
+  if not all(np.isfinite(twist)):
+    raise SystemExit("error: --twist must be finite")
+  start = time.perf_counter()
+  rest = np.asarray(slide(obj, jnp.asarray(twist), args.model)).tolist()
+  elapsed = time.perf_counter() - start
+  result = dict(object=args.object, model=args.model, twist=twist,
+                rest_pose=dict(dx=rest[0], dy=rest[1], dtheta=rest[2]),
+                units=dict(twist="m/s, m/s, rad/s (body frame)",
+                           rest_pose="m, m, rad (start body frame)"),
+                seconds=elapsed)
+  if args.json:
+    print(json.dumps(result, indent=2))
+  else:
+    print(f"{args.object}, {args.model} model, twist (vx, vy, omega) = "
+          f"({twist[0]:g} m/s, {twist[1]:g} m/s, {twist[2]:g} rad/s)")
+    print(f"  rest pose: dx = {rest[0] * 1e3:8.2f} mm   dy = {rest[1] * 1e3:8.2f} mm   "
+          f"dtheta = {rest[2]:+.4f} rad   ({elapsed * 1e3:.0f} ms incl. compile)")
+  return 0
+
+
+def _pending(issue: str):
+  def run(args) -> int:
+    print(f"jaxpoke {args.command}: not available in this version yet ({issue}).",
+          file=sys.stderr)
+    return 2
+  return run
+
+
+def build_parser() -> argparse.ArgumentParser:
+  parser = argparse.ArgumentParser(
+      prog="jaxpoke",
+      description="Minimal-impact pokes to place objects on planar surfaces.")
+  sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+  p = sub.add_parser("slide", help="rest pose of an object after a post-impact twist")
+  p.add_argument("--object", default="box1",
+                 help="preset (box1..box4, cylinder, prism) or a JSON object file")
+  p.add_argument("--twist", required=True, help="vx,vy,omega [m/s, m/s, rad/s], body frame")
+  p.add_argument("--model", default="coupled", choices=("energy", "coupled", "fast"))
+  p.add_argument("--json", action="store_true", help="print JSON")
+  p.set_defaults(run=cmd_slide)
+
+  _add_later_commands(sub)
+  return parser
+
+
+def _add_later_commands(sub) -> None:
+  """Subcommands whose modules may be absent from a partial install."""
+  try:
+    from jaxpoke import cli_plan
+    cli_plan.add_parser(sub)
+  except ImportError:
+    sub.add_parser("plan", help="plan the fewest pokes to a goal pose").set_defaults(
+        run=_pending("planning"))
+  try:
+    from jaxpoke import cli_identify
+    cli_identify.add_parser(sub)
+  except ImportError:
+    sub.add_parser("identify", help="identify friction from a poke log").set_defaults(
+        run=_pending("identification"))
+  try:
+    from jaxpoke import cli_demo
+    cli_demo.add_parser(sub)
+  except ImportError:
+    sub.add_parser("demo", help="plan and execute pokes in MuJoCo").set_defaults(
+        run=_pending("closed-loop demo"))
+  sub.add_parser("sweep", help="sharded parameter sweeps").set_defaults(
+      run=_pending("sweeps"))
+
+
+def main(argv: list[str] | None = None) -> int:
+  parser = build_parser()
+  args = parser.parse_args(argv)
+  if not getattr(args, "run", None):
+    parser.print_help()
+    return 0
+  return args.run(args)
+
+
+if __name__ == "__main__":
+  sys.exit(main())
