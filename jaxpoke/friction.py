@@ -276,11 +276,15 @@ class SlideTable:
 
   Attributes:
     values: (n_lat, n_lon, n_sigma, 3) dimensionless G.
+    coefficients: (n_lat - 1, n_lon, n_sigma - 1, 96) the bicubic polynomial
+      of each (b, p) cell at two neighbouring sigma levels, so that a lookup
+      is one contiguous gather.
     gyration: () [m] the k the table was built with.
     log_sigma: (2,) first and last log sigma of the grid.
   """
 
   values: jax.Array
+  coefficients: jax.Array
   gyration: jax.Array
   log_sigma: jax.Array
 
@@ -313,18 +317,38 @@ def build_slide_table(obj: PlanarObject, n_lat: int = 33, n_lon: int = 64,
         [jnp.ones_like(k), jnp.ones_like(k), k])
 
   values = jnp.stack([level(obj, ls) for ls in log_sigma], 1)  # (n_lat n_lon, n_sigma, 3)
-  return SlideTable(values=values.reshape(n_lat, n_lon, n_sigma, 3), gyration=k,
+  values = values.reshape(n_lat, n_lon, n_sigma, 3)
+  return SlideTable(values=values, coefficients=_cell_polynomials(values), gyration=k,
                     log_sigma=jnp.stack([log_sigma[0], log_sigma[-1]]))
 
 
-def _catmull_rom(t):
-  t2, t3 = t * t, t * t * t
-  return jnp.stack([
-      -0.5 * t3 + t2 - 0.5 * t,
-      1.5 * t3 - 2.5 * t2 + 1.0,
-      -1.5 * t3 + 2.0 * t2 + 0.5 * t,
-      0.5 * t3 - 0.5 * t2,
-  ], -1)
+# Catmull-Rom weights as polynomials: w_i(t) = sum_a _CATMULL_ROM[i, a] t^a.
+_CATMULL_ROM = np.array([[0.0, -0.5, 1.0, -0.5], [1.0, 0.0, -2.5, 1.5],
+                         [0.0, 0.5, 2.0, -1.5], [0.0, 0.0, -0.5, 0.5]])
+
+
+def _cell_stencil(n_lat: int, n_lon: int):
+  """Row and column indices of each cell's 4 x 4 stencil, poles reflected.
+
+  Past a pole, latitude index -i lies on the opposite meridian.
+  Returns rows (n_lat - 1, 1, 4, 1) and cols (n_lat - 1, n_lon, 4, 4).
+  """
+  offsets = np.arange(-1, 3)
+  rows = np.arange(n_lat - 1)[:, None] + offsets
+  over = (rows < 0) | (rows > n_lat - 1)
+  rows = np.where(rows < 0, -rows, np.where(rows > n_lat - 1, 2 * (n_lat - 1) - rows, rows))
+  cols = (np.arange(n_lon)[None, :, None, None] + offsets[None, None, None, :] +
+          np.where(over, n_lon // 2, 0)[:, None, :, None]) % n_lon
+  return rows[:, None, :, None], cols
+
+
+def _cell_polynomials(values: jax.Array) -> jax.Array:
+  n_lat, n_lon, n_sigma, _ = values.shape
+  rows, cols = _cell_stencil(n_lat, n_lon)
+  patch = values[rows, cols]  # (n_lat - 1, n_lon, 4, 4, n_sigma, 3)
+  m = jnp.asarray(_CATMULL_ROM, values.dtype)
+  poly = jnp.einsum("ia,jb,xyijsc->xysabc", m, m, patch).reshape(n_lat - 1, n_lon, n_sigma, 48)
+  return jnp.concatenate([poly[:, :, :-1], poly[:, :, 1:]], -1)
 
 
 def slide_fast(obj: PlanarObject, twist: jax.Array, table: SlideTable) -> jax.Array:
@@ -339,44 +363,40 @@ def slide_fast(obj: PlanarObject, twist: jax.Array, table: SlideTable) -> jax.Ar
     (..., 3) [m, m, rad] rest pose relative to the start, body frame.
   """
   twist = jnp.asarray(twist)
-  values = table.values
-  n_lat, n_lon, n_sigma, _ = values.shape
+  n_lat, n_lon, n_sigma, _ = table.values.shape
   k = table.gyration
-  scaled = jnp.concatenate([twist[..., :2], k * twist[..., 2:3]], -1)
-  rho2 = jnp.sum(scaled * scaled, -1)
+  vx, vy, spin = twist[..., 0], twist[..., 1], k * twist[..., 2]
+  plane2 = vx * vx + vy * vy
+  rho2 = plane2 + spin * spin
   moving = rho2 > 0
-  safe = jnp.where(moving[..., None], scaled, jnp.array([1.0, 0.0, 0.0], scaled.dtype))
   rho2_safe = jnp.where(moving, rho2, 1.0)
-  horizontal = _safe_norm(safe[..., :2])
-  lat = jnp.arctan2(safe[..., 2], horizontal)
+  plane = jnp.sqrt(jnp.where(plane2 > 0, plane2, 1.0))
+  lat = jnp.arctan2(jnp.where(moving, spin, 0.0), jnp.where(plane2 > 0, plane, 1.0))
   # Longitude of a pure spin is arbitrary; pick 0 where the plane part vanishes.
-  lon = jnp.arctan2(safe[..., 1], jnp.where(horizontal > 0, safe[..., 0], 1.0))
-  fi = (lat + jnp.pi / 2) / (jnp.pi / (n_lat - 1))
-  fj = (lon + jnp.pi) / (2 * jnp.pi / n_lon)
-  i0 = jnp.clip(jnp.floor(fi), 0, n_lat - 2).astype(jnp.int32)
-  j0 = jnp.floor(fj).astype(jnp.int32)
-  wi = _catmull_rom(fi - i0)
-  wj = _catmull_rom(fj - j0)
-  offsets = jnp.arange(-1, 3)
-  rows = i0[..., None] + offsets  # (..., 4)
-  cols = j0[..., None] + offsets
-  # Past a pole, latitude index -i lies on the opposite meridian.
-  over = (rows < 0) | (rows > n_lat - 1)
-  rows = jnp.where(rows < 0, -rows, jnp.where(rows > n_lat - 1, 2 * (n_lat - 1) - rows, rows))
-  cols = jnp.mod(cols[..., None, :] + jnp.where(over, n_lon // 2, 0)[..., :, None], n_lon)
+  lon = jnp.arctan2(jnp.where(plane2 > 0, vy, 0.0), jnp.where(plane2 > 0, vx, 1.0))
+  fi = (lat + jnp.pi / 2) * ((n_lat - 1) / jnp.pi)
+  fj = (lon + jnp.pi) * (n_lon / (2 * jnp.pi))
+  i0 = jnp.clip(jnp.floor(fi), 0, n_lat - 2)
+  j0 = jnp.floor(fj)
+  ti, tj = fi - i0, fj - j0
   # Slide length, linear in log sigma between two levels.
   log_sigma = jnp.log(rho2_safe / (obj.mu_d * GRAVITY * k))
   lo, hi = table.log_sigma[0], table.log_sigma[1]
-  fs = (jnp.clip(log_sigma, lo, hi) - lo) / (hi - lo) * (n_sigma - 1)
-  s0 = jnp.clip(jnp.floor(fs), 0, n_sigma - 2).astype(jnp.int32)
-  ws = fs - s0
-  levels = s0[..., None] + jnp.arange(2)
-  patch = values[rows[..., :, None, None], cols[..., :, :, None],
-                 levels[..., None, None, :]]  # (..., 4, 4, 2, 3)
-  g = jnp.einsum("...i,...j,...ijsc->...sc", wi, wj, patch)
-  g = g[..., 0, :] + ws[..., None] * (g[..., 1, :] - g[..., 0, :])
+  fs = (jnp.clip(log_sigma, lo, hi) - lo) * ((n_sigma - 1) / (hi - lo))
+  s0 = jnp.clip(jnp.floor(fs), 0, n_sigma - 2)
+  ws = (fs - s0)[..., None, None]
+  cell = table.coefficients[i0.astype(jnp.int32), jnp.mod(j0.astype(jnp.int32), n_lon),
+                            s0.astype(jnp.int32)]  # (..., 96)
+  c = cell[..., :48] + ws[..., 0] * (cell[..., 48:] - cell[..., :48])
+  c = c.reshape(c.shape[:-1] + (4, 4, 3))
+  # c[..., a, b, :] multiplies ti^a tj^b: Horner in tj, then in ti.
+  tj = tj[..., None, None]
+  ti = ti[..., None]
+  per_lat = c[..., :, 0, :] + tj * (c[..., :, 1, :] + tj * (c[..., :, 2, :] + tj * c[..., :, 3, :]))
+  g = per_lat[..., 0, :] + ti * (per_lat[..., 1, :] + ti * (per_lat[..., 2, :] +
+                                                             ti * per_lat[..., 3, :]))
   scale = rho2_safe / (obj.mu_d * GRAVITY)
-  rest = scale[..., None] * jnp.concatenate([g[..., :2], g[..., 2:] / k], -1)
+  rest = jnp.stack([scale * g[..., 0], scale * g[..., 1], scale * g[..., 2] / k], -1)
   return jnp.where(moving[..., None], rest, 0.0)
 
 
