@@ -115,13 +115,21 @@ def slide_energy(obj: PlanarObject, twist: jax.Array) -> jax.Array:
 def _support_forces(obj: PlanarObject, state: jax.Array):
   """Rates and the remaining-time estimate of a batch of sliding states.
 
-  state: (6, B) = (x, y, theta, vx, vy, omega): the pose in the start body
-  frame and the velocity in the current body frame, where the support points
-  are constant. The batch is the last axis so that the P support points
-  vectorise across twists. Returns (rates (6, B), time_left (B,)).
+  state: (6 or more, B) = (x, y, theta, vx, vy, omega, ...): the pose in the
+  start body frame and the velocity in the current body frame, where the
+  support points are constant. The batch is the last axis so that the P
+  support points vectorise across twists. Returns (rates (6, B), time_left (B,)).
+
+  Load transfer: friction acts at the table, com_height below the CoM, so a
+  decelerating object presses its leading edge harder. Balancing that moment
+  with the least change of the loads, in proportion to each point's share,
+  gives w_i (1 + r_i . A) with (sum_i w_i r_i r_i^T) A = -h a / g, a the
+  friction deceleration: linear in A, so the sums below are taken once with
+  the moments r_x, r_y as extra weights.
   """
   theta, vx, vy, omega = state[2], state[3], state[4], state[5]
-  rx, ry = obj.support_points[:, 0:1], obj.support_points[:, 1:2]  # (P, 1)
+  points = obj.support_points
+  rx, ry = points[:, 0:1], points[:, 1:2]  # (P, 1)
   ux = vx - omega * ry  # (P, B) support point velocities
   uy = vy + omega * rx
   k2 = obj.inertia / obj.mass
@@ -131,13 +139,32 @@ def _support_forces(obj: PlanarObject, state: jax.Array):
   speed2 = ux * ux + uy * uy + eps2
   load = obj.support_weights[:, None] * jax.lax.rsqrt(speed2)
   mu_g = obj.mu_d * GRAVITY
-  ax = -mu_g * jnp.sum(load * ux, 0)
-  ay = -mu_g * jnp.sum(load * uy, 0)
-  alpha = -mu_g * jnp.sum(load * (rx * uy - ry * ux), 0) / k2
+  spin_arm = rx * uy - ry * ux
+
+  def sums(weight):
+    return (jnp.sum(weight * ux, 0), jnp.sum(weight * uy, 0), jnp.sum(weight * spin_arm, 0),
+            jnp.sum(weight * speed2, 0))
+
+  base = sums(load)
+  by_x, by_y = sums(load * rx), sums(load * ry)
+  # Deceleration without transfer, and the load tilt A that it causes.
+  w = obj.support_weights
+  sxx, syy = jnp.sum(w * points[:, 0]**2), jnp.sum(w * points[:, 1]**2)
+  sxy = jnp.sum(w * points[:, 0] * points[:, 1])
+  # a = -mu g (base x, base y), so A = mu h S^-1 (base x, base y); S is 2 x 2
+  # (a LAPACK solve in the loop costs 20x the whole step on a CPU).
+  gain = obj.load_transfer * obj.com_height * obj.mu_d / (sxx * syy - sxy * sxy + 1e-18)
+  tilt = (gain * (syy * base[0] - sxy * base[1]), gain * (sxx * base[1] - sxy * base[0]))
+  # Keep every load non-negative (a tilt that large would tip the object).
+  lift = jnp.max(-(rx * tilt[0] + ry * tilt[1]), axis=0)
+  tilt = (tilt[0] / jnp.maximum(1.0, lift), tilt[1] / jnp.maximum(1.0, lift))
+  fx, fy, torque, dissipation = (b + tilt[0] * x + tilt[1] * y
+                                 for b, x, y in zip(base, by_x, by_y))
+  ax, ay = -mu_g * fx, -mu_g * fy
+  alpha = -mu_g * torque / k2
   # Kinetic energy over dissipated power: exact time left for a constant
   # deceleration, and a scale for the logarithmic time otherwise.
-  power = mu_g * jnp.sum(load * speed2, 0)
-  time_left = scale2 / power
+  time_left = scale2 / (mu_g * dissipation)
   c, s = jnp.cos(theta), jnp.sin(theta)
   # The body frame turns at omega: d v_body / dt = a - omega x v_body.
   rates = jnp.stack([c * vx - s * vy, s * vx + c * vy, omega,
@@ -294,8 +321,11 @@ def build_slide_table(obj: PlanarObject, n_lat: int = 33, n_lon: int = 64,
                       step: float = LOG_TIME_STEP, span: float = LOG_TIME_SPAN) -> SlideTable:
   """Tabulates the coupled model for `obj`'s shape and support.
 
-  The table depends on the support points and weights and on I / m; mu_d
-  enters only through sigma, so one table serves every mu_d and speed.
+  The table depends on the support points and weights, on I / m and on the
+  load transfer (com_height, load_transfer). mu_d enters through sigma and,
+  weakly, through the load transfer's gain (load_transfer * h * mu_d): the
+  table is exact at obj.mu_d; read at another mu_d its load transfer is that
+  of obj.mu_d (with load_transfer = 0 one table is exact for every mu_d).
   Cost: n_lat * n_lon * n_sigma coupled slides (42k by default).
   """
   if n_lon % 2:
@@ -312,7 +342,11 @@ def build_slide_table(obj: PlanarObject, n_lat: int = 33, n_lon: int = 64,
   @jax.jit
   def level(o, ls):
     mu = 1.0 / (jnp.exp(ls) * GRAVITY * k)
-    rest = slide_coupled(o.replace(mu_d=mu), unit_twists, step, span)
+    # Each level runs at the mu_d its sigma needs, but the load transfer is
+    # kept at the object's own mu_d (its gain is load_transfer * h * mu_d):
+    # the table is exact at obj.mu_d and close to it nearby.
+    rest = slide_coupled(o.replace(mu_d=mu, load_transfer=o.load_transfer * o.mu_d / mu),
+                         unit_twists, step, span)
     return rest * (mu * GRAVITY) * jnp.array([1.0, 1.0, 1.0], dtype) * jnp.stack(
         [jnp.ones_like(k), jnp.ones_like(k), k])
 
@@ -413,7 +447,8 @@ def slide_table_for(obj: PlanarObject) -> SlideTable:
   """A cached `SlideTable` for a concrete object (built on first use)."""
   key = (obj.shape, obj.support) + tuple(
       np.asarray(x).tobytes() for x in (obj.support_points, obj.support_weights,
-                                        obj.inertia, obj.mass))
+                                        obj.inertia, obj.mass, obj.com_height,
+                                        obj.load_transfer, obj.mu_d))
   if key not in _TABLES:
     _TABLES[key] = build_slide_table(obj)
   return _TABLES[key]

@@ -63,6 +63,9 @@ class PlanarObject:
       counter-clockwise (for a cylinder a fine polygon used for drawing).
     support_points: (P, 2) [m] body-frame points carrying the normal load.
     support_weights: (P,) share of the normal load at each point, sum 1.
+    load_transfer: () share of the quasi-static normal-load shift that
+      friction, acting com_height below the CoM, makes towards the leading
+      edge (0 ignores it, 1 is a rigid object on a rigid table).
     shape: static, one of SHAPES.
     support: static, one of SUPPORTS; "uniform" selects closed forms.
   """
@@ -78,6 +81,7 @@ class PlanarObject:
   contour: jax.Array
   support_points: jax.Array
   support_weights: jax.Array
+  load_transfer: jax.Array
   shape: str = dataclasses.field(default="box", metadata=dict(static=True))
   support: str = dataclasses.field(default="corners", metadata=dict(static=True))
 
@@ -157,6 +161,7 @@ def box(
     com_offset: Sequence[float] = (0.0, 0.0),
     com_height: float | None = None,
     inertia: float | None = None,
+    load_transfer: float = 1.0,
 ) -> PlanarObject:
   """A rectangular box of footprint L x W and height H.
 
@@ -173,6 +178,9 @@ def box(
     com_height: [m]; default H / 2.
     inertia: [kg m^2] about the vertical CoM axis; default homogeneous
       m (L^2 + W^2) / 12.
+    load_transfer: share of the normal-load shift by friction below the CoM
+      in the coupled model; 1 for a rigid object on a rigid table, 0 to
+      ignore it.
   """
   size = _positive_vector("size", size, 3)
   length, width, height = size
@@ -191,7 +199,7 @@ def box(
   elif isinstance(support, str) and support == "corners":
     support = ("corners", contour, None)
   return _build("box", mass, size, mu_d, mu_s, support, offset, com_height, inertia,
-                0.0, contour)
+                0.0, contour, load_transfer)
 
 
 def cylinder(
@@ -204,6 +212,7 @@ def cylinder(
     com_offset: Sequence[float] = (0.0, 0.0),
     com_height: float | None = None,
     inertia: float | None = None,
+    load_transfer: float = 1.0,
 ) -> PlanarObject:
   """An upright cylinder (a disk footprint).
 
@@ -236,7 +245,7 @@ def cylinder(
     support = ("rim", radius * np.stack([np.cos(a), np.sin(a)], -1) - offset, None)
   size = (2 * radius, 2 * radius, height)
   return _build("cylinder", mass, size, mu_d, mu_s, support, offset, com_height, inertia,
-                radius, contour)
+                radius, contour, load_transfer)
 
 
 def prism(
@@ -249,6 +258,7 @@ def prism(
     com_offset: Sequence[float] = (0.0, 0.0),
     com_height: float | None = None,
     inertia: float | None = None,
+    load_transfer: float = 1.0,
 ) -> PlanarObject:
   """A right prism over any convex polygon (the paper's triangular prism).
 
@@ -290,7 +300,7 @@ def prism(
     support = ("corners", contour, None)
   size = tuple(verts.max(0) - verts.min(0)) + (height,)
   return _build("prism", mass, size, mu_d, mu_s, support, offset, com_height, inertia,
-                0.0, contour)
+                0.0, contour, load_transfer)
 
 
 # --------------------------------------------------------------------------
@@ -333,6 +343,13 @@ def _positive(name: str, value: Any) -> float:
     raise ValueError(f"{name} must be a positive number, got {value!r}") from None
   if not math.isfinite(v) or v <= 0:
     raise ValueError(f"{name} must be a finite positive number, got {v}")
+  return v
+
+
+def _non_negative(name: str, value: Any) -> float:
+  v = float(value)
+  if not math.isfinite(v) or v < 0:
+    raise ValueError(f"{name} must be a finite number >= 0, got {v}")
   return v
 
 
@@ -423,7 +440,7 @@ def balanced_weights(points: np.ndarray, base: np.ndarray | None = None) -> np.n
 
 
 def _build(shape, mass, size, mu_d, mu_s, support, offset, com_height, inertia, radius,
-           contour) -> PlanarObject:
+           contour, load_transfer) -> PlanarObject:
   mu_d = _positive("mu_d", mu_d)
   mu_s = _positive("mu_s", mu_s)
   inertia = _positive("inertia", inertia)
@@ -459,7 +476,9 @@ def _build(shape, mass, size, mu_d, mu_s, support, offset, com_height, inertia, 
       mu_s=jnp.asarray(mu_s, f), size=jnp.asarray(size, f), com_offset=jnp.asarray(offset, f),
       com_height=jnp.asarray(com_height, f), radius=jnp.asarray(radius, f),
       contour=jnp.asarray(contour, f), support_points=jnp.asarray(points, f),
-      support_weights=jnp.asarray(weights, f), shape=shape, support=kind)
+      support_weights=jnp.asarray(weights, f),
+      load_transfer=jnp.asarray(_non_negative("load_transfer", load_transfer), f),
+      shape=shape, support=kind)
   _validate(obj)
   return obj
 

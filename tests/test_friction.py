@@ -34,7 +34,9 @@ def fine_disk(rings=24, sectors=64):
     r = (2 / 3) * (edges[i + 1]**3 - edges[i]**3) / (edges[i + 1]**2 - edges[i]**2)
     a = 2 * np.pi * (np.arange(sectors) + 0.5 * (i % 2)) / sectors
     pts.append(r * np.stack([np.cos(a), np.sin(a)], -1))
-  return jp.cylinder(0.4, radius=radius, height=0.1, support=np.concatenate(pts))
+  # A flat disk: no load transfer, as in Farkas et al.
+  return jp.cylinder(0.4, radius=radius, height=0.1, support=np.concatenate(pts),
+                     load_transfer=0.0)
 
 
 # --- closed forms ----------------------------------------------------------
@@ -115,10 +117,16 @@ def test_farkas_closed_form_rates_at_start():
 
 
 def test_combined_case_of_the_physics_notes():
-  # v = (1, 0) m/s, w = 3 rad/s on Box 1: coupled corners 0.176 m, 0.366 rad.
-  rest = jp.slide(BOX, jnp.array([1.0, 0.0, 3.0]), "coupled")
+  # v = (1, 0) m/s, w = 3 rad/s on Box 1. Physics notes: MuJoCo 0.176 m and
+  # 0.381 rad; coupled corners without load transfer 0.176 m, 0.366 rad.
+  twist = jnp.array([1.0, 0.0, 3.0])
+  flat = jp.slide(BOX.replace(load_transfer=jnp.float32(0.0)), twist, "coupled")
+  np.testing.assert_allclose(np.linalg.norm(flat[:2]), 0.176, atol=1e-3)
+  np.testing.assert_allclose(flat[2], 0.366, atol=2e-3)
+  # Load transfer moves the turn towards MuJoCo's.
+  rest = jp.slide(BOX, twist, "coupled")
   np.testing.assert_allclose(np.linalg.norm(rest[:2]), 0.176, atol=1e-3)
-  np.testing.assert_allclose(rest[2], 0.366, atol=2e-3)
+  assert abs(float(rest[2]) - 0.381) < abs(float(flat[2]) - 0.381)
 
 
 def test_integrator_converged():
@@ -157,12 +165,16 @@ def test_fast_model_agrees_with_integrator(name):
 
 
 def test_fast_model_follows_mu_without_a_new_table():
-  table = jp.slide_table_for(BOX)
+  # Exact for every mu_d without load transfer; with it, the transfer's gain
+  # stays at the table's mu_d, a few percent of the turn at half or twice it.
+  flat = BOX.replace(load_transfer=jnp.float32(0.0))
+  flat_table = F.build_slide_table(flat)
   twist = jnp.array([0.7, 0.2, 2.0])
   for mu in (0.15, 0.6):
-    obj = BOX.replace(mu_d=jnp.float32(mu))
-    ref = jp.slide(obj, twist, "coupled")
-    np.testing.assert_allclose(jp.slide(obj, twist, table), ref, atol=2e-3)
+    for obj, table, atol in ((flat, flat_table, 2e-3), (BOX, jp.slide_table_for(BOX), 1e-2)):
+      obj = obj.replace(mu_d=jnp.float32(mu))
+      np.testing.assert_allclose(jp.slide(obj, twist, table), jp.slide(obj, twist, "coupled"),
+                                 atol=atol)
 
 
 # --- properties ------------------------------------------------------------
