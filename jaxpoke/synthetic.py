@@ -1,0 +1,193 @@
+"""Synthetic poke logs with known truth, for identification tests and benchmarks.
+
+`synthetic_log(obj, n_pokes, key, ...)` pokes `obj` (the truth) n_pokes times
+in sequence from a random start pose: each poke at a random contour point,
+its impulse inside the tool's friction cone, the rest poses from the coupled
+model (engine="model") or C MuJoCo (engine="mujoco",
+`jaxpoke.sim.free_object.simulate_pokes`). The log records them as a vision
+system and a robot would: every logged pose with Gaussian noise (each pose its
+own measurement), a fraction of the rows corrupted by tracker glitches, a
+fraction missed (the tool missed; the tracker reports the pose unchanged).
+`synthetic_logs` does the same for many objects at once (one vmapped rollout).
+
+The truth (mu_d, e_r, corrupted and missed rows, noise) goes in `log.meta`.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxpoke.contour import contour_point, friction_cone_angle, impulse_from_angle
+from jaxpoke.impact import pre_impact_speed
+from jaxpoke.logs import PokeLog
+from jaxpoke.objects import PlanarObject
+from jaxpoke.rollout import rollout
+
+MODES = ("impulse", "velocity")
+ENGINES = ("model", "mujoco")
+# Tracker glitch of a corrupted row: a jump of this many metres in a random
+# direction and this many radians either way (wrong blob, symmetric flip).
+GLITCH_TRANSLATION = (0.03, 0.10)
+GLITCH_ROTATION = (0.2, 0.8)
+# Fraction of the friction cone used for impulse directions: pokes near the
+# cone's edge slip on a real tool.
+CONE_USE = 0.8
+
+
+def _seed(key) -> np.random.Generator:
+  if isinstance(key, (int, np.integer)):
+    return np.random.default_rng(int(key))
+  return np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel().tolist())
+
+
+def _as_list(objs) -> list[PlanarObject]:
+  if isinstance(objs, PlanarObject):
+    if np.ndim(objs.mass) == 0:
+      return [objs]
+    return [jax.tree.map(lambda x: x[i], objs) for i in range(np.shape(objs.mass)[0])]
+  return list(objs)
+
+
+@functools.partial(jax.jit, static_argnames=("corner_margin",))
+def _pokes(objs, u, alpha_frac, speed, corner_margin):
+  """Poke points and impulses for stacked objects: u, alpha_frac, speed (B, K)."""
+
+  def one(obj, u, af, v):
+    point, normal = contour_point(obj, u, corner_margin)
+    alpha = af * CONE_USE * friction_cone_angle(obj)
+    return point, impulse_from_angle(normal, v * obj.mass, alpha)
+
+  return jax.vmap(one)(objs, u, alpha_frac, speed)
+
+
+@jax.jit
+def _rollout_model(objs, pose0, points, impulses):
+  return jax.vmap(lambda o, p, q, i: rollout(o, p, q, i, "coupled"))(objs, pose0, points, impulses)
+
+
+def synthetic_logs(objs: Sequence[PlanarObject] | PlanarObject, n_pokes: int, key, *,
+                   noise_xy: float = 0.002, noise_theta: float = 0.01,
+                   corrupt_frac: float = 0.1, missed_frac: float = 0.0,
+                   mode: str = "impulse", e_r: float | Sequence[float] = 0.5,
+                   directional_mass: float | tuple[float, float] = 3.5,
+                   impulse_frac: float = 0.0, speed_range: tuple[float, float] = (0.4, 1.2),
+                   engine: str = "model", mujoco_timestep: float = 1e-4,
+                   corner_margin: float = 0.01, object_ids: Sequence[str] | None = None,
+                   ) -> list[PokeLog]:
+  """One synthetic log per object (objects of one structure when engine="model").
+
+  Args:
+    objs: the true objects (a list, or one stacked PlanarObject).
+    n_pokes: pokes per object (K).
+    key: a jax PRNG key or an int seed.
+    noise_xy, noise_theta: [m], [rad] std of every logged pose.
+    corrupt_frac: fraction of rows (rounded) whose pose_after is a glitch.
+    missed_frac: fraction of rows (rounded, others than the corrupted) where
+      the tool missed: the object stays and pose_after = pose_before.
+    mode: "impulse" logs the measured impulse; "velocity" logs the tool
+      velocity V^- = pre_impact_speed(|iota|, m, lambda, e_r) along the impulse
+      and lambda (eq. 15) and no impulse, except in a fraction `impulse_frac`
+      of the rows, where a force sensor measured the impulse too.
+    e_r: true restitution, one value or one per object (velocity mode).
+    directional_mass: [kg] lambda, or a (low, high) range sampled per poke.
+    speed_range: [m/s] post-impact CoM speed, uniform.
+    engine: "model" (coupled friction) or "mujoco" (C MuJoCo, slow: about a
+      second per poke at the default 1e-4 s timestep).
+    corner_margin: [m] poke points keep this far from polygon corners.
+    object_ids: names of the objects (default "obj0", "obj1", ...).
+
+  Returns:
+    list of PokeLog, truth in each log's meta.
+  """
+  if mode not in MODES:
+    raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+  if engine not in ENGINES:
+    raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+  if n_pokes < 1:
+    raise ValueError(f"n_pokes must be >= 1, got {n_pokes}")
+  for name, frac in (("corrupt_frac", corrupt_frac), ("missed_frac", missed_frac),
+                     ("impulse_frac", impulse_frac)):
+    if not 0 <= frac <= 1:
+      raise ValueError(f"{name} must be in [0, 1], got {frac}")
+  singles = _as_list(objs)
+  b, k = len(singles), int(n_pokes)
+  n_corrupt = int(round(corrupt_frac * k))
+  n_missed = min(int(round(missed_frac * k)), k - n_corrupt)
+  rng = _seed(key)
+  stacked = objs if isinstance(objs, PlanarObject) and np.ndim(objs.mass) else jax.tree.map(
+      lambda *xs: jnp.asarray(np.stack([np.asarray(x) for x in xs])), *singles)
+  dtype = stacked.mass.dtype
+  u = rng.uniform(0, 1, (b, k))
+  points, impulses = _pokes(stacked, jnp.asarray(u, dtype),
+                            jnp.asarray(rng.uniform(-1, 1, (b, k)), dtype),
+                            jnp.asarray(rng.uniform(*speed_range, (b, k)), dtype),
+                            corner_margin=float(corner_margin))
+  points, impulses = np.asarray(points, float), np.asarray(impulses, float)
+  pose0 = np.concatenate([rng.uniform(-0.3, 0.3, (b, 2)), rng.uniform(-np.pi, np.pi, (b, 1))], 1)
+  # Which rows are glitched and which missed: exact counts, random places.
+  order = np.argsort(rng.uniform(size=(b, k)), axis=1)
+  corrupt = np.zeros((b, k), bool)
+  missed = np.zeros((b, k), bool)
+  np.put_along_axis(corrupt, order[:, :n_corrupt], True, axis=1)
+  np.put_along_axis(missed, order[:, n_corrupt:n_corrupt + n_missed], True, axis=1)
+  applied = np.where(missed[..., None], 0.0, impulses)  # a missed poke moves nothing
+  if engine == "model":
+    poses = np.asarray(_rollout_model(stacked, jnp.asarray(pose0, dtype),
+                                      jnp.asarray(points, dtype), jnp.asarray(applied, dtype)),
+                       float)
+  else:
+    try:
+      from jaxpoke.sim.free_object import simulate_pokes
+    except ImportError as e:  # pragma: no cover - depends on the sim package
+      raise NotImplementedError(
+          f"engine='mujoco' needs jaxpoke.sim.free_object.simulate_pokes ({e})") from None
+    poses = np.stack([simulate_pokes(o, pose0[i], points[i], applied[i],
+                                     timestep=mujoco_timestep) for i, o in enumerate(singles)])
+  noise = lambda shape: rng.normal(size=shape) * np.array([noise_xy, noise_xy, noise_theta])
+  before = poses[:, :-1] + noise((b, k, 3))
+  after = poses[:, 1:] + noise((b, k, 3))
+  direction = rng.uniform(0, 2 * np.pi, (b, k))
+  jump = rng.uniform(*GLITCH_TRANSLATION, (b, k))
+  glitch = np.stack([jump * np.cos(direction), jump * np.sin(direction),
+                     rng.choice([-1, 1], (b, k)) * rng.uniform(*GLITCH_ROTATION, (b, k))], -1)
+  after = np.where(corrupt[..., None], after + glitch, after)
+  after = np.where(missed[..., None], before, after)
+  wrap = lambda a: np.mod(a + np.pi, 2 * np.pi) - np.pi  # vision reports wrapped angles
+  before[..., 2], after[..., 2] = wrap(before[..., 2]), wrap(after[..., 2])
+  e_r = np.broadcast_to(np.asarray(e_r, float), (b,))
+  if isinstance(directional_mass, tuple):
+    lam = rng.uniform(*directional_mass, (b, k))
+  else:
+    lam = np.full((b, k), float(directional_mass))
+  logs = []
+  for i, obj in enumerate(singles):
+    m = float(obj.mass)
+    imp = impulses[i]
+    kwargs = {"impulse": imp}
+    if mode == "velocity":
+      mag = np.linalg.norm(imp, axis=1)
+      tool = imp / mag[:, None] * pre_impact_speed(mag, m, lam[i], e_r[i])[:, None]
+      sensed = np.zeros(k, bool)
+      sensed[rng.permutation(k)[:int(round(impulse_frac * k))]] = True
+      kwargs = {"impulse": np.where(sensed[:, None], imp, np.nan), "tool_velocity": tool,
+                "directional_mass": lam[i]}
+    name = f"obj{i}" if object_ids is None else object_ids[i]
+    meta = {"synthetic": {
+        "engine": engine, "mode": mode, "mu_d": float(obj.mu_d), "e_r": float(e_r[i]),
+        "noise_xy_m": noise_xy, "noise_theta_rad": noise_theta,
+        "corrupted_rows": np.flatnonzero(corrupt[i]).tolist(),
+        "missed_rows": np.flatnonzero(missed[i]).tolist()}}
+    logs.append(PokeLog.from_arrays(object_id=[name] * k, pose_before=before[i],
+                                    contact_point=points[i], pose_after=after[i],
+                                    timestamp=np.arange(k, dtype=float), meta=meta, **kwargs))
+  return logs
+
+
+def synthetic_log(obj: PlanarObject, n_pokes: int, key, **kwargs) -> PokeLog:
+  """One object's synthetic log; keyword arguments as `synthetic_logs`."""
+  return synthetic_logs([obj], n_pokes, key, **kwargs)[0]
