@@ -14,8 +14,12 @@ from jaxpoke.impact import (delivered_impulse, impulse_to_twist, pre_impact_spee
 from jaxpoke.objects import (GRAVITY, TABLE_I, PlanarObject, box, cylinder, from_dict,
                              load_object, prism)
 from jaxpoke.rollout import body_to_world, poke, rollout, wrap_angle, world_to_body
+from jaxpoke.logs import PokeLog, load_log, save_log
+from jaxpoke.identify import Identification, identify, identify_batch, online_identifier
 
 __all__ = [
+    "Identification", "PokeLog", "identify", "identify_batch", "load_log", "online_identifier",
+    "save_log",
     "GRAVITY", "MODELS", "TABLE_I", "PlanarObject", "SlideTable", "body_to_world", "box",
     "build_slide_table", "contour_point", "cylinder", "delivered_impulse",
     "distance_to_contour", "friction_arm", "friction_cone_angle", "from_dict",

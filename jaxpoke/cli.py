@@ -82,25 +82,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_later_commands(sub) -> None:
-  """Subcommands whose modules may be absent from a partial install."""
-  try:
-    from jaxpoke import cli_plan
-    cli_plan.add_parser(sub)
-  except ImportError:
-    sub.add_parser("plan", help="plan the fewest pokes to a goal pose").set_defaults(
-        run=_pending("planning"))
-  try:
-    from jaxpoke import cli_identify
-    cli_identify.add_parser(sub)
-  except ImportError:
-    sub.add_parser("identify", help="identify friction from a poke log").set_defaults(
-        run=_pending("identification"))
-  try:
-    from jaxpoke import cli_demo
-    cli_demo.add_parser(sub)
-  except ImportError:
-    sub.add_parser("demo", help="plan and execute pokes in MuJoCo").set_defaults(
-        run=_pending("closed-loop demo"))
+  from jaxpoke import cli_identify
+
+  sub.add_parser("plan", help="plan the fewest pokes to a goal pose").set_defaults(
+      run=_pending("planning"))
+  cli_identify.add_parser(sub)
+  sub.add_parser("demo", help="plan and execute pokes in MuJoCo").set_defaults(
+      run=_pending("closed-loop demo"))
   sub.add_parser("sweep", help="sharded parameter sweeps").set_defaults(
       run=_pending("sweeps"))
 

@@ -1,0 +1,72 @@
+"""The `jaxpoke` command: output against the library, clear errors."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxpoke as jp
+from jaxpoke.cli import main
+
+
+def run(capsys, *argv):
+  code = main(list(argv))
+  return code, capsys.readouterr()
+
+
+def test_help_lists_the_subcommands(capsys):
+  code, out = run(capsys)
+  assert code == 0
+  for command in ("slide", "plan", "identify", "demo", "sweep"):
+    assert command in out.out
+
+
+@pytest.mark.parametrize("model", ["energy", "coupled"])
+def test_slide_json_matches_the_library(capsys, model):
+  code, out = run(capsys, "slide", "--object", "box2", "--twist", "1,0,3", "--model", model,
+                  "--json")
+  assert code == 0
+  result = json.loads(out.out)
+  expected = np.asarray(jp.slide(jp.TABLE_I["box2"], jnp.array([1.0, 0.0, 3.0]), model))
+  got = [result["rest_pose"][k] for k in ("dx", "dy", "dtheta")]
+  np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-7)
+
+
+def test_slide_reads_an_object_file(capsys, tmp_path):
+  spec = tmp_path / "heavy.json"
+  spec.write_text(json.dumps(dict(shape="box", mass=2.0, size=[0.3, 0.2, 0.1], mu_d=0.5)))
+  code, out = run(capsys, "slide", "--object", str(spec), "--twist", "1,0,0", "--json")
+  assert code == 0
+  np.testing.assert_allclose(json.loads(out.out)["rest_pose"]["dx"], 1 / (2 * jp.GRAVITY * 0.5),
+                             rtol=1e-3)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (("slide", "--twist", "1,0"), "3 comma-separated"),
+    (("slide", "--twist", "1,a,0"), "3 comma-separated"),
+    (("slide", "--twist", "nan,0,0"), "finite"),
+    (("slide", "--object", "box9", "--twist", "1,0,0"), "neither a preset"),
+    (("identify", "/no/such/log.csv"), "cannot read"),
+])
+def test_bad_input_is_refused_with_a_reason(argv, message):
+  with pytest.raises(SystemExit, match=message):
+    main(list(argv))
+
+
+def test_identify_recovers_mu_from_a_log(capsys, tmp_path):
+  from jaxpoke.logs import save_log
+  from jaxpoke.synthetic import synthetic_log
+
+  obj = jp.TABLE_I["box1"].replace(mu_d=jnp.float32(0.25))
+  log = synthetic_log(obj, 10, jax.random.PRNGKey(1), corrupt_frac=0.0)
+  path = tmp_path / "pokes.csv"
+  save_log(log, path)
+  png = tmp_path / "res.png"
+  code, out = run(capsys, "identify", str(path), "--object", "box1", "--fit", "mu_d",
+                  "--json", "--plot", str(png))
+  assert code == 0
+  result = json.loads(out.out)
+  assert abs(result["mu_d"] - 0.25) < 0.01
+  assert png.stat().st_size > 1000
