@@ -1,0 +1,319 @@
+"""Planning: the problem's pieces, every solver, `plan` and MuJoCo execution.
+
+One compiled planner (hybrid, fast model, K = 4) serves most tests, so the
+file stays within a few minutes on a 2-core CPU.
+"""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxpoke import TABLE_I, distance_to_contour
+from jaxpoke.planning import (Weights, cem, gradient, hybrid, make_problem, plan, plan_batch,
+                              random_search, trace_count)
+from jaxpoke.planning import problem as P
+from jaxpoke.planning.gradient import residuals_and_jacobian
+from jaxpoke.rollout import body_points_to_world, wrap_angle
+from jaxpoke.workspace import AnnulusSector
+
+# Model-predicted accuracy on reachable goals (goals within 0.6 m, 1.5 rad).
+TRANSLATION_TOLERANCE = 1e-3  # [m]
+ROTATION_TOLERANCE = 1e-2  # [rad]
+SUCCESS_RATE = 0.95
+NUM_PROBLEMS = 40
+# MuJoCo-executed median error with the fast (coupled) model.
+MUJOCO_TRANSLATION_MEDIAN = 5e-3  # [m]
+MUJOCO_ROTATION_MEDIAN = 0.03  # [rad]
+MUJOCO_PROBLEMS = 8
+ON_CONTOUR_TOLERANCE = 1e-5  # [m]
+JACOBIAN_TOLERANCE = 1e-4  # relative to the largest entry, float32
+
+OBJ = TABLE_I["box1"]
+
+
+@pytest.fixture(scope="module")
+def problems():
+  return P.random_problems(0, NUM_PROBLEMS, OBJ)
+
+
+@pytest.fixture(scope="module")
+def plans(problems):
+  starts, goals = problems
+  return [plan(OBJ, s, g, key=jax.random.key(i)) for i, (s, g) in enumerate(zip(starts, goals))]
+
+
+# --------------------------------------------------------------------------
+# The problem, without a solver.
+
+
+def test_default_max_impulse_follows_eq15():
+  # 1.5 m/s, lambda 3.5 kg, e_r 0: iota = V lambda m / (m + lambda).
+  m = float(OBJ.mass)
+  expected = 1.5 * 3.5 * m / (m + 3.5)
+  assert float(P.default_max_impulse(OBJ)) == pytest.approx(expected, rel=1e-6)
+  assert float(make_problem(OBJ, np.zeros(3), np.ones(3)).max_impulse) == pytest.approx(
+      expected, rel=1e-6)
+
+
+def test_encodings_round_trip_and_bounds():
+  x = P.sample_bounded(jax.random.key(1), (5, 4))
+  z = P.bounded_to_unbounded(x)
+  back = P.unbounded_to_bounded(z)
+  np.testing.assert_allclose(back, x, atol=3e-3)
+  pr = make_problem(OBJ, np.zeros(3), np.ones(3), model="energy")
+  pokes = P.from_bounded(pr, P.unbounded_to_bounded(10 * jax.random.normal(jax.random.key(2),
+                                                                           (100, 4, 3))))
+  assert np.all((pokes.u >= 0) & (pokes.u < 1))
+  assert np.all((pokes.magnitude >= 0) & (pokes.magnitude <= pr.max_impulse))
+  assert np.all(np.abs(pokes.alpha) < math.atan(float(OBJ.mu_s)))
+
+
+def test_rotation_error_symmetry():
+  pr = make_problem(OBJ, np.zeros(3), np.array([0.5, 0.0, 0.3]), model="energy", symmetry=2)
+  assert float(P.rotation_error(pr, jnp.asarray(0.3 + math.pi))) == pytest.approx(0.0, abs=1e-6)
+  assert abs(float(P.rotation_error(pr, jnp.asarray(0.3 + math.pi / 2)))) == pytest.approx(
+      math.pi / 2, abs=1e-5)
+  plain = make_problem(OBJ, np.zeros(3), np.array([0.5, 0.0, 0.3]), model="energy")
+  assert abs(float(P.rotation_error(plain, jnp.asarray(0.3 + math.pi)))) == pytest.approx(
+      math.pi, abs=1e-5)
+
+
+def test_violations_of_workspace_and_table():
+  pr = make_problem(OBJ, np.array([0.5, 0.0, 0.0]), np.zeros(3), model="energy",
+                    table_bounds=(0.0, -0.5, 1.0, 0.5), max_pokes=2)
+  poses = jnp.array([[0.5, 0.0, 0.0], [0.5, 0.7, 0.0], [0.5, 0.7, 0.0]])
+  world = jnp.array([[0.5, 0.0], [0.5, 0.9]])  # the second poke point is outside W
+  sim = P.Rollout(jnp.ones((2, 2)), jnp.ones((2, 2)), poses, world)
+  v = P.violations(pr, sim, jnp.array([1.0, 1.0]))
+  sd = float(pr.workspace.signed_distance(world[1]))
+  assert float(v[0]) == pytest.approx(0.2)  # rest pose 1 is 0.2 m off the table
+  assert float(v[1]) == pytest.approx(sd + P.DEFAULT_WORKSPACE_MARGIN + 0.2, rel=1e-5)
+  masked = P.violations(pr, sim, jnp.array([1.0, 0.0]))  # inactive pokes are free
+  assert float(masked[1]) == 0.0
+
+
+def test_structured_jacobian_matches_the_full_one():
+  pr = make_problem(OBJ, np.array([0.5, 0.0, 0.2]), np.array([0.7, 0.2, 1.0]), model="energy")
+  z = P.bounded_to_unbounded(P.sample_bounded(jax.random.key(3), (4,)) * jnp.array(
+      [1.0, 0.6, 0.6]) + jnp.array([0.0, 0.2, 0.0]))
+  mask = jnp.array([1.0, 1.0, 1.0, 0.0])
+  r, jac = jax.jit(residuals_and_jacobian)(pr, z, mask)
+  np.testing.assert_allclose(r, jax.jit(P.residuals)(pr, z, mask), atol=1e-6)
+  full = jax.jit(jax.jacfwd(lambda p, zz: P.residuals(p, zz.reshape(4, 3), mask), argnums=1))(
+      pr, z.reshape(12))
+  scale = float(jnp.max(jnp.abs(full)))
+  np.testing.assert_allclose(jac, full, atol=JACOBIAN_TOLERANCE * scale)
+
+
+# --------------------------------------------------------------------------
+# Every solver factory: jit-able, finite, shapes, deterministic.
+
+
+@pytest.mark.parametrize("factory", [
+    lambda: cem(num_samples=16, num_elites=4, iterations=2),
+    lambda: gradient(num_starts=4, steps=10),
+    lambda: hybrid(num_samples=8, num_elites=4, iterations=1, num_polished=2, polish_steps=2,
+                   polish="adam"),
+    lambda: random_search(num_samples=32),
+], ids=["cem", "gradient", "hybrid_adam", "random"])
+def test_solver_factories(factory):
+  # Energy model and K = 2 keep the compile short; vmap over problems is
+  # exercised by plan_batch.
+  pr = make_problem(OBJ, np.array([0.5, 0.0, 0.0]), np.array([0.7, 0.1, 0.5]), model="energy",
+                    max_pokes=2)
+  solve = jax.jit(factory().solve)
+  a = solve(pr, jax.random.key(0))
+  b = solve(pr, jax.random.key(0))
+  assert a.x.shape == (2, 3) and a.x_per_k.shape == (2, 2, 3) and a.cost_per_k.shape == (2,)
+  assert 1 <= int(a.k) <= 2
+  assert np.all(np.isfinite(a.cost_per_k))
+  assert float(a.cost) == float(jnp.min(a.cost_per_k))
+  np.testing.assert_array_equal(a.x, b.x)
+
+
+def test_coupled_model_plans():
+  p = plan(OBJ, [0.5, 0.0, 0.0], [0.62, 0.05, 0.3], max_pokes=2, model="coupled",
+           method="random", budget=dict(num_samples=16))
+  assert np.all(np.isfinite(np.asarray(p.poses)))
+  assert 1 <= int(p.k) <= 2
+
+
+# --------------------------------------------------------------------------
+# plan(): accuracy, constraints, determinism, replanning, reachability.
+
+
+def test_accuracy_on_reachable_goals(plans):
+  t = np.array([float(p.translation_error) for p in plans])
+  r = np.array([float(p.rotation_error) for p in plans])
+  ok = (t <= TRANSLATION_TOLERANCE) & (r <= ROTATION_TOLERANCE)
+  assert ok.mean() >= SUCCESS_RATE, (t[~ok], r[~ok])
+  reachable = np.array([bool(p.reachable) for p in plans])
+  np.testing.assert_array_equal(reachable, ok & np.array([float(p.violation) == 0 for p in plans]))
+
+
+def test_pokes_on_contour_in_cone_inside_workspace(plans):
+  cone = math.atan(float(OBJ.mu_s))
+  workspace = AnnulusSector()
+  for p in plans:
+    k = int(p.k)
+    points, impulses = np.asarray(p.points), np.asarray(p.impulses)
+    poses, world = np.asarray(p.poses), np.asarray(p.world_points)
+    assert np.all(np.abs(np.asarray(distance_to_contour(OBJ, points[:k]))) <= ON_CONTOUR_TOLERANCE)
+    assert np.all(np.abs(np.asarray(p.alpha)[:k]) < cone)
+    assert np.all(np.asarray(p.magnitude) <= float(P.default_max_impulse(OBJ)) * (1 + 1e-6))
+    np.testing.assert_allclose(np.linalg.norm(impulses, axis=-1), np.asarray(p.magnitude),
+                               atol=1e-6)
+    np.testing.assert_allclose(world[:k], body_points_to_world(poses[:k], points[:k]), atol=1e-6)
+    assert np.all(np.asarray(workspace.contains(world[:k])))
+    # Unused pokes are zeros and leave the pose alone.
+    assert np.all(points[k:] == 0) and np.all(impulses[k:] == 0)
+    np.testing.assert_allclose(poses[k:], np.broadcast_to(poses[k], poses[k:].shape))
+
+
+def test_impulse_angle_from_inward_normal(plans):
+  from jaxpoke.contour import contour_point
+  p = plans[0]
+  k = int(p.k)
+  _, normal = contour_point(OBJ, p.u[:k], P.DEFAULT_CORNER_MARGIN)
+  impulse = np.asarray(p.impulses)[:k]
+  inward = -np.asarray(normal)
+  angle = np.arctan2(inward[:, 0] * impulse[:, 1] - inward[:, 1] * impulse[:, 0],
+                     np.sum(inward * impulse, -1))
+  np.testing.assert_allclose(angle, np.asarray(p.alpha)[:k], atol=1e-5)
+
+
+def test_deterministic_for_a_key(problems):
+  s, g = problems[0][3], problems[1][3]
+  a = plan(OBJ, s, g, key=jax.random.key(7))
+  b = plan(OBJ, s, g, key=jax.random.key(7))
+  for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+    np.testing.assert_array_equal(x, y)
+
+
+def test_replanning_does_not_recompile(problems):
+  s, g = problems[0][5], problems[1][5]
+  first = plan(OBJ, s, g)
+  before = trace_count()
+  observed = np.asarray(first.poses[1]) + np.array([0.003, -0.002, 0.01])  # perturbed pose
+  again = plan(OBJ, observed, g, key=jax.random.key(1))
+  plan(OBJ, [0.5, 0.1, 0.0], [0.6, 0.0, 1.0], weights=Weights(2.0, 0.2, 1e-3),
+       key=jax.random.key(2))
+  assert trace_count() == before
+  assert float(again.translation_error) <= 10 * TRANSLATION_TOLERANCE
+
+
+def test_unreachable_goal_gives_best_reachable_plan():
+  start = np.array([0.5, 0.0, 0.0])
+  goal = np.array([5.5, 0.0, 0.0])  # 5 m away, far beyond K pokes
+  p = plan(OBJ, start, goal)
+  assert not bool(p.reachable)
+  assert "not reachable" in p.message
+  assert float(p.violation) == 0.0  # it stays inside the constraints
+  final = np.asarray(p.poses)[int(p.k)]
+  assert np.linalg.norm(goal[:2] - final[:2]) < np.linalg.norm(goal[:2] - start[:2]) - 0.3
+  assert float(p.translation_error) == pytest.approx(np.linalg.norm(goal[:2] - final[:2]),
+                                                      rel=1e-5)
+
+
+def test_goal_outside_workspace_is_reached():
+  start = np.array([0.6, 0.0, 0.0])
+  goal = np.array([0.85, 0.05, 0.2])  # beyond r_max = 0.75
+  assert not bool(AnnulusSector().contains(goal[:2]))
+  p = plan(OBJ, start, goal)
+  assert bool(p.reachable), p.message
+  assert "reached" in p.message
+
+
+def test_plan_batch_matches_shapes_and_accuracy(problems):
+  starts, goals = problems[0][:6], problems[1][:6]
+  out = plan_batch(OBJ, starts, goals, key=jax.random.key(0), chunk=4)  # 2 chunks, padded
+  assert out.points.shape == (6, 4, 2) and out.poses.shape == (6, 5, 3)
+  assert np.mean(np.asarray(out.reachable)) >= 5 / 6
+  assert len(out.message) == 6
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(start=[np.nan, 0.0, 0.0]), "start must be finite"),
+    (dict(goal=[0.0, np.inf, 0.0]), "goal must be finite"),
+    (dict(goal=[0.0, 0.0]), "goal must be a pose"),
+    (dict(max_pokes=0), "max_pokes must be an integer >= 1"),
+    (dict(method="genetic"), "method must be one of"),
+    (dict(model="mujoco"), "model must be one of"),
+    (dict(weights=(1.0, -0.1, 0.001)), "weights must be three finite numbers >= 0"),
+    (dict(tolerance=(-1.0, 0.01)), "tolerance"),
+    (dict(budget=dict(num_sampels=3)), "unknown budget options"),
+    (dict(workspace="everywhere"), "workspace must be"),
+    (dict(max_impulse=-1.0), "max_impulse"),
+])
+def test_bad_input_is_refused(kwargs, match):
+  args = dict(start=[0.5, 0.0, 0.0], goal=[0.6, 0.0, 0.0])
+  args.update(kwargs)
+  start, goal = args.pop("start"), args.pop("goal")
+  with pytest.raises(ValueError, match=match):
+    plan(OBJ, start, goal, **args)
+
+
+def test_plan_batch_refuses_nan_rows():
+  starts = np.zeros((3, 3))
+  starts[1, 2] = np.nan
+  with pytest.raises(ValueError, match=r"starts must be finite; rows \[1\]"):
+    plan_batch(OBJ, starts, np.ones((3, 3)))
+
+
+def test_plot_plan(plans, problems, tmp_path):
+  from jaxpoke.planning.plot import plot_plan
+  path = tmp_path / "plan.png"
+  plot_plan(OBJ, plans[0], problems[1][0], str(path), workspace=AnnulusSector())
+  assert path.stat().st_size > 10_000
+
+
+# --------------------------------------------------------------------------
+# MuJoCo execution of planned impulses.
+
+
+def execute_in_mujoco(free_object, obj, p, compensate=False):
+  """Runs a plan's impulses in C MuJoCo from its start; (k + 1, 3) poses.
+
+  simulate_pokes holds each impulse as a force for IMPULSE_DURATION while
+  table friction already acts, so the object leaves mu_d m g T short of the
+  impulse (its docstring); `compensate` adds that back along the impulse,
+  as a robot's impact controller would.
+  """
+  k = int(p.k)
+  impulses = np.asarray(p.impulses, dtype=float)[:k]
+  if compensate:
+    loss = float(obj.mu_d) * float(obj.mass) * 9.81 * free_object.IMPULSE_DURATION
+    norm = np.linalg.norm(impulses, axis=-1, keepdims=True)
+    impulses = impulses * (1 + loss / np.maximum(norm, 1e-12))
+  return free_object.simulate_pokes(obj, np.asarray(p.poses[0], dtype=float),
+                                    np.asarray(p.points, dtype=float)[:k], impulses)
+
+
+def test_mujoco_executed_error(plans, problems):
+  free_object = pytest.importorskip("jaxpoke.sim.free_object")
+  _, goals = problems
+  t, r = [], []
+  for p, goal in zip(plans[:MUJOCO_PROBLEMS], goals[:MUJOCO_PROBLEMS]):
+    poses = execute_in_mujoco(free_object, OBJ, p)
+    t.append(np.linalg.norm(poses[-1, :2] - goal[:2]))
+    r.append(abs(float(wrap_angle(goal[2] - poses[-1, 2]))))
+  assert free_object.TIMESTEP <= 1e-4
+  assert np.median(t) <= MUJOCO_TRANSLATION_MEDIAN, t
+  assert np.median(r) <= MUJOCO_ROTATION_MEDIAN, r
+
+
+def test_grid_workspace_in_the_problem():
+  from jaxpoke.workspace import GridWorkspace
+  inside = np.zeros((20, 20), bool)
+  inside[5:15, 5:15] = True  # cells 0.05 m: x, y in [0.25, 0.70] m
+  grid = GridWorkspace.from_occupancy(inside, origin=(0.0, -0.5), resolution=0.05)
+  pr = make_problem(OBJ, np.array([0.5, 0.0, 0.0]), np.zeros(3), model="energy",
+                    workspace=grid, workspace_margin=0.0, max_pokes=1)
+  poses = jnp.array([[0.5, 0.0, 0.0], [0.5, 0.0, 0.0]])
+  sim_in = P.Rollout(jnp.ones((1, 2)), jnp.ones((1, 2)), poses, jnp.array([[0.45, -0.05]]))
+  sim_out = sim_in._replace(world_points=jnp.array([[0.9, -0.05]]))
+  assert float(P.violations(pr, sim_in, jnp.ones(1))[0]) == 0.0
+  assert float(P.violations(pr, sim_out, jnp.ones(1))[0]) > 0.1
