@@ -16,10 +16,11 @@ from jaxpoke.objects import (GRAVITY, TABLE_I, PlanarObject, box, cylinder, from
 from jaxpoke.rollout import body_to_world, poke, rollout, wrap_angle, world_to_body
 from jaxpoke.logs import PokeLog, load_log, save_log
 from jaxpoke.identify import Identification, identify, identify_batch, online_identifier
+from jaxpoke.planning import Plan, Weights, plan, plan_batch
 
 __all__ = [
     "Identification", "PokeLog", "identify", "identify_batch", "load_log", "online_identifier",
-    "save_log",
+    "save_log", "Plan", "Weights", "plan", "plan_batch",
     "GRAVITY", "MODELS", "TABLE_I", "PlanarObject", "SlideTable", "body_to_world", "box",
     "build_slide_table", "contour_point", "cylinder", "delivered_impulse",
     "distance_to_contour", "friction_arm", "friction_cone_angle", "from_dict",

@@ -82,10 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_later_commands(sub) -> None:
-  from jaxpoke import cli_identify
+  from jaxpoke import cli_identify, cli_plan
 
-  sub.add_parser("plan", help="plan the fewest pokes to a goal pose").set_defaults(
-      run=_pending("planning"))
+  cli_plan.add_parser(sub)
   cli_identify.add_parser(sub)
   sub.add_parser("demo", help="plan and execute pokes in MuJoCo").set_defaults(
       run=_pending("closed-loop demo"))

@@ -70,3 +70,22 @@ def test_identify_recovers_mu_from_a_log(capsys, tmp_path):
   result = json.loads(out.out)
   assert abs(result["mu_d"] - 0.25) < 0.01
   assert png.stat().st_size > 1000
+
+
+def test_plan_json_reaches_a_goal_and_plots(capsys, tmp_path):
+  png = tmp_path / "plan.png"
+  code, out = run(capsys, "plan", "--object", "box1", "--start", "0.45,-0.15,0", "--goal",
+                  "0.6,0.1,0.8", "--json", "--plot", str(png))
+  assert code == 0
+  result = json.loads(out.out)
+  assert result["reachable"] and 1 <= result["k"] <= 4
+  # The reported impulses, rolled out by the library, end at the goal.
+  poses = jp.rollout(jp.TABLE_I["box1"], jnp.array(result["start"]),
+                     jnp.array(result["points"]), jnp.array(result["impulses"]), "coupled")
+  np.testing.assert_allclose(poses[-1, :2], [0.6, 0.1], atol=5e-3)
+  assert png.stat().st_size > 1000
+
+
+def test_plan_refuses_nan_goal():
+  with pytest.raises(SystemExit, match="finite"):
+    main(["plan", "--goal", "0.6,nan,0"])

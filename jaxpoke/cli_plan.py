@@ -1,0 +1,77 @@
+"""`jaxpoke plan`: the fewest pokes to a goal pose (part of the CLI)."""
+
+from __future__ import annotations
+
+import json
+import time
+
+
+def add_parser(sub) -> None:
+  p = sub.add_parser("plan", help="plan the fewest pokes that slide an object to a goal pose")
+  p.add_argument("--object", default="box1", help="preset or JSON object file")
+  p.add_argument("--start", default="0.45,-0.15,0", help="x,y,theta [m, m, rad] world")
+  p.add_argument("--goal", required=True, help="x,y,theta [m, m, rad] world")
+  p.add_argument("--max-pokes", type=int, default=4)
+  p.add_argument("--method", default="hybrid", choices=("hybrid", "cem", "gradient", "random"))
+  p.add_argument("--model", default="fast", choices=("fast", "coupled", "energy"))
+  p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--json", action="store_true", help="print JSON")
+  p.add_argument("--plot", default=None, help="write a PNG of the planned footprints")
+  p.set_defaults(run=run)
+
+
+def run(args) -> int:
+  import jax
+  import numpy as np
+
+  from jaxpoke.cli import _floats, _object
+  from jaxpoke.planning import plan, plot_plan
+
+  obj = _object(args.object)
+  start = _floats(args.start, 3, "start")
+  goal = _floats(args.goal, 3, "goal")
+  key = jax.random.PRNGKey(args.seed)
+  began = time.perf_counter()
+  try:
+    result = plan(obj, np.array(start), np.array(goal), max_pokes=args.max_pokes,
+                  method=args.method, model=args.model, key=key)
+    jax.block_until_ready(result.cost)
+  except ValueError as e:
+    raise SystemExit(f"error: {e}")
+  first = time.perf_counter() - began
+  # A second call of the same shapes is what a replanning loop pays.
+  began = time.perf_counter()
+  jax.block_until_ready(plan(obj, np.array(start), np.array(goal), max_pokes=args.max_pokes,
+                             method=args.method, model=args.model, key=key).cost)
+  solve = time.perf_counter() - began
+  k = int(result.k)
+  out = dict(
+      object=args.object, start=start, goal=goal, method=args.method, model=args.model,
+      k=k, points=np.asarray(result.points)[:k].tolist(),
+      impulses=np.asarray(result.impulses)[:k].tolist(),
+      poses=np.asarray(result.poses)[:k + 1].tolist(),
+      cost=float(result.cost), translation_error=float(result.translation_error),
+      rotation_error=float(result.rotation_error), reachable=bool(result.reachable),
+      message=result.message, solve_seconds=solve, first_call_seconds=first,
+      units=dict(points="m, body frame", impulses="N s, body frame",
+                 poses="m, m, rad world, before each poke and at rest"))
+  if args.plot:
+    plot_plan(obj, result, np.array(goal), args.plot)
+    out["plot"] = args.plot
+  if args.json:
+    print(json.dumps(out, indent=2))
+    return 0
+  print(f"{args.object}: {k} poke{'s' if k != 1 else ''} from ({start[0]:g}, {start[1]:g}, "
+        f"{start[2]:g}) to ({goal[0]:g}, {goal[1]:g}, {goal[2]:g}), {args.method} / {args.model}")
+  print(f"  {'poke':>4} {'point x,y [mm]':>18} {'impulse x,y [N s]':>20} {'rest x,y [mm]':>18} "
+        f"{'theta [rad]':>11}")
+  for i in range(k):
+    p, j, r = out["points"][i], out["impulses"][i], out["poses"][i + 1]
+    print(f"  {i + 1:>4} {p[0] * 1e3:8.1f},{p[1] * 1e3:8.1f} {j[0]:9.4f},{j[1]:9.4f}  "
+          f"{r[0] * 1e3:8.1f},{r[1] * 1e3:8.1f} {r[2]:11.4f}")
+  print(f"  predicted error {out['translation_error'] * 1e3:.2f} mm, "
+        f"{out['rotation_error']:.4f} rad; {result.message}")
+  print(f"  solve {solve * 1e3:.1f} ms (first call with compilation {first:.1f} s)")
+  if args.plot:
+    print(f"  figure: {args.plot}")
+  return 0
