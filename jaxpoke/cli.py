@@ -82,12 +82,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_later_commands(sub) -> None:
-  from jaxpoke import cli_identify, cli_plan
+  from jaxpoke import cli_demo, cli_identify, cli_plan
 
   cli_plan.add_parser(sub)
   cli_identify.add_parser(sub)
-  sub.add_parser("demo", help="plan and execute pokes in MuJoCo").set_defaults(
-      run=_pending("closed-loop demo"))
+  cli_demo.add_parser(sub)
   sub.add_parser("sweep", help="sharded parameter sweeps").set_defaults(
       run=_pending("sweeps"))
 
