@@ -123,6 +123,8 @@ def single_plan_run(obj, starts, goals, method, model="fast", budget=None, max_p
 
 
 def mujoco_run(obj, plans, goals, n):
+  if n <= 0:
+    return None
   try:
     from jaxpoke.sim import free_object
   except ImportError:

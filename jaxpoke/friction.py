@@ -385,6 +385,41 @@ def _cell_polynomials(values: jax.Array) -> jax.Array:
   return jnp.concatenate([poly[:, :, :-1], poly[:, :, 1:]], -1)
 
 
+def _read_polynomials(table, i0, j0, s0, ti, tj, ws):
+  """G from the cell polynomials: one contiguous 96-float gather (CPU: 2x faster)."""
+  n_lon = table.values.shape[1]
+  cell = table.coefficients[i0.astype(jnp.int32), jnp.mod(j0.astype(jnp.int32), n_lon),
+                            s0.astype(jnp.int32)]  # (..., 96)
+  c = cell[..., :48] + ws[..., None] * (cell[..., 48:] - cell[..., :48])
+  c = c.reshape(c.shape[:-1] + (4, 4, 3))
+  # c[..., a, b, :] multiplies ti^a tj^b: Horner in tj, then in ti.
+  tj = tj[..., None, None]
+  ti = ti[..., None]
+  per_lat = c[..., :, 0, :] + tj * (c[..., :, 1, :] + tj * (c[..., :, 2, :] + tj * c[..., :, 3, :]))
+  return per_lat[..., 0, :] + ti * (per_lat[..., 1, :] + ti * (per_lat[..., 2, :] +
+                                                              ti * per_lat[..., 3, :]))
+
+
+def _read_stencil(table, i0, j0, s0, ti, tj, ws):
+  """G from the raw samples: 32 small gathers from a table that stays in a GPU's L2
+  (the polynomial table is 30x larger and its gathers go to HBM)."""
+  n_lat, n_lon = table.values.shape[:2]
+  offsets = jnp.arange(-1, 3)
+  rows = i0.astype(jnp.int32)[..., None] + offsets  # (..., 4)
+  cols = j0.astype(jnp.int32)[..., None] + offsets
+  over = (rows < 0) | (rows > n_lat - 1)
+  rows = jnp.where(rows < 0, -rows, jnp.where(rows > n_lat - 1, 2 * (n_lat - 1) - rows, rows))
+  cols = jnp.mod(cols[..., None, :] + jnp.where(over, n_lon // 2, 0)[..., :, None], n_lon)
+  levels = s0.astype(jnp.int32)[..., None] + jnp.arange(2)
+  patch = table.values[rows[..., :, None, None], cols[..., :, :, None],
+                       levels[..., None, None, :]]  # (..., 4, 4, 2, 3)
+  m = jnp.asarray(_CATMULL_ROM, table.values.dtype)
+  powers = lambda t: jnp.stack([jnp.ones_like(t), t, t * t, t * t * t], -1)
+  wi, wj = powers(ti) @ m.T, powers(tj) @ m.T
+  g = jnp.einsum("...i,...j,...ijsc->...sc", wi, wj, patch)
+  return g[..., 0, :] + ws[..., None] * (g[..., 1, :] - g[..., 0, :])
+
+
 def slide_fast(obj: PlanarObject, twist: jax.Array, table: SlideTable) -> jax.Array:
   """Coupled rest pose read from a `SlideTable`.
 
@@ -418,17 +453,11 @@ def slide_fast(obj: PlanarObject, twist: jax.Array, table: SlideTable) -> jax.Ar
   lo, hi = table.log_sigma[0], table.log_sigma[1]
   fs = (jnp.clip(log_sigma, lo, hi) - lo) * ((n_sigma - 1) / (hi - lo))
   s0 = jnp.clip(jnp.floor(fs), 0, n_sigma - 2)
-  ws = (fs - s0)[..., None, None]
-  cell = table.coefficients[i0.astype(jnp.int32), jnp.mod(j0.astype(jnp.int32), n_lon),
-                            s0.astype(jnp.int32)]  # (..., 96)
-  c = cell[..., :48] + ws[..., 0] * (cell[..., 48:] - cell[..., :48])
-  c = c.reshape(c.shape[:-1] + (4, 4, 3))
-  # c[..., a, b, :] multiplies ti^a tj^b: Horner in tj, then in ti.
-  tj = tj[..., None, None]
-  ti = ti[..., None]
-  per_lat = c[..., :, 0, :] + tj * (c[..., :, 1, :] + tj * (c[..., :, 2, :] + tj * c[..., :, 3, :]))
-  g = per_lat[..., 0, :] + ti * (per_lat[..., 1, :] + ti * (per_lat[..., 2, :] +
-                                                             ti * per_lat[..., 3, :]))
+  ws = fs - s0
+  if jax.default_backend() == "cpu":
+    g = _read_polynomials(table, i0, j0, s0, ti, tj, ws)
+  else:
+    g = _read_stencil(table, i0, j0, s0, ti, tj, ws)
   scale = rho2_safe / (obj.mu_d * GRAVITY)
   rest = jnp.stack([scale * g[..., 0], scale * g[..., 1], scale * g[..., 2] / k], -1)
   return jnp.where(moving[..., None], rest, 0.0)
