@@ -26,6 +26,9 @@ def test_short_closed_loop_episode(tmp_path):
     assert rel <= _IMPULSE_TOLERANCE, (rec.reconstructed_impulse, tool_impulse)
     v = result.violations
     assert v.position == 0 and v.torque == 0
+    # Transit waypoints above the object and a reference that stays in the joint
+    # range: no velocity-limit ticks and nothing but the tool tip touches the object.
+    assert v.velocity == 0 and v.arm_object == 0, v
     assert result.qp_timings.shape[1] == 3 and len(result.qp_timings) > 1000
     assert result.log is not None
     path = save_log(result.log, tmp_path / "episode.csv")

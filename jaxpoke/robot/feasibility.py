@@ -144,6 +144,57 @@ class PokeMotion(NamedTuple):
     solution: IKSolution
 
 
+def decelerating_acceleration(q, dq, direction, deceleration: float, limits: JointLimits,
+                              panda=None, fraction: float = 0.8) -> tuple[np.ndarray, float]:
+    """Joint acceleration (7,) [rad/s^2] that decelerates the tool tip along u at impact.
+
+    Solves J ddq = -a u - J_dot dq (tool-tip linear acceleration, world frame;
+    the drift J_dot dq from pinocchio; the tool's angular acceleration is left
+    free) with the least ddq in units of limits.ddq_max (weighted minimum norm),
+    for a [m/s^2] the largest in [0, deceleration] whose ddq stays within
+    `fraction` x limits.ddq_max (ddq is affine in a: a closed form per joint).
+    Returns (ddq, a used); (zeros, 0) when even a = 0 does not fit (the poke
+    then arrives at constant velocity, as without this option).
+    Why: with jerk-limited braking from ddq = 0 the tool decelerates slower
+    than the object (mu g) right after impact, catches it up and pushes it.
+    """
+    import pinocchio as pin
+
+    panda = dynamics._panda(panda)
+    model, data = panda.pin_model, panda.pin_data
+    q = np.asarray(q, float)
+    dq = np.asarray(dq, float)
+    u = horizontal_direction(direction)
+    pin.forwardKinematics(model, data, q, dq, np.zeros(7))
+    pin.updateFramePlacements(model, data)
+    drift = np.array(pin.getFrameClassicalAcceleration(model, data, panda.tool_frame,
+                                                       pin.LOCAL_WORLD_ALIGNED).linear)
+    jac = dynamics.translational_jacobian(q, panda)
+    bound = fraction * np.asarray(limits.ddq_max, float)
+    weight = bound**2
+    gain = (weight[:, None] * jac.T) @ np.linalg.inv((jac * weight) @ jac.T)
+    slope, offset = -gain @ u, -gain @ drift  # ddq(a) = a slope + offset
+    if np.any(np.abs(offset) > bound):
+        return np.zeros(7), 0.0
+    with np.errstate(divide="ignore"):
+        room = np.where(slope > 0, (bound - offset) / slope, (-bound - offset) / slope)
+    a = max(0.0, min(float(deceleration), float(np.min(room[slope != 0], initial=np.inf))))
+    # A joint that decelerates into the poke state was faster just before it:
+    # |dq| + ddq^2 / (2 jerk) must stay within the velocity limit (else Ruckig
+    # has no approach); shrink a until it does.
+    for _ in range(20):
+        ddq = a * slope + offset
+        braking = np.sign(ddq) == -np.sign(dq)
+        peak = np.abs(dq) + np.where(braking, ddq**2 / (2 * limits.dddq_max), 0.0)
+        if np.all(peak <= 0.98 * limits.dq_max) or a == 0.0:
+            break
+        a = 0.0 if a < 0.05 else 0.7 * a
+    ddq = a * slope + offset
+    if np.any(np.abs(dq) + ddq**2 / (2 * limits.dddq_max) > 0.98 * limits.dq_max):
+        return np.zeros(7), 0.0
+    return ddq, a
+
+
 def _nearest_rest_ik(point, u, previous_q) -> np.ndarray:
     seeds = np.concatenate([previous_q[None], library_seeds(point, u)])
     solutions = poking_ik(point, u, seeds=seeds, num_random_seeds=4)
@@ -162,12 +213,21 @@ def plan_poke_motion(
     *,
     limits: JointLimits | None = None,
     dt: float = 1e-3,
+    impact_deceleration: float = 0.0,
+    transit_height: float | None = None,
 ) -> PokeMotion:
     """Plans current -> retract -> avoid -> launch -> poke -> brake (Sec. V-C).
 
     start_point: (2,) or (3,) [m] where the tool is now (previous poke point or
     rest position); point (3,) [m] poke point (its z is the tool height for
     all waypoints); box_diagonal [m] sets the retract/avoid offsets.
+    impact_deceleration [m/s^2]: the tool reaches the poke state already
+    decelerating along u at this rate (`decelerating_acceleration`; 0: at
+    constant velocity, ddq = 0) and the brake starts from that acceleration,
+    so that it leaves an object sliding at mu g instead of pushing it.
+    transit_height [m]: tool height of the retract and avoid waypoints (None:
+    the poke height); above the object, joint-space moves between them cannot
+    sweep the tool or hand through it.
     Raises ValueError with the reason if any step is infeasible.
     """
     limits = planning_limits() if limits is None else limits
@@ -182,7 +242,8 @@ def plan_poke_motion(
     segments, waypoints = [], {}
     state = current
     for label, xy in zip(("retract", "avoid", "launch"), points):
-        target = np.array([xy[0], xy[1], point[2]])
+        z = point[2] if transit_height is None or label == "launch" else transit_height
+        target = np.array([xy[0], xy[1], z])
         try:
             q = _nearest_rest_ik(target, u, np.asarray(state.q, float))
         except ValueError as error:
@@ -190,8 +251,31 @@ def plan_poke_motion(
         segments.append(plan_segment(state, JointState(q), limits, label=label))
         waypoints[label] = target
         state = JointState(q)
-    segments.append(plan_segment(state, JointState(sol.q, sol.joint_velocity), limits, label="poke"))
+    ddq_poke = np.zeros(7)
+    if impact_deceleration > 0:
+        ddq_poke, _ = decelerating_acceleration(sol.q, sol.joint_velocity, u,
+                                                impact_deceleration, limits)
+    try:
+        segments.append(plan_segment(state, JointState(sol.q, sol.joint_velocity, ddq_poke),
+                                     limits, label="poke"))
+    except ValueError:
+        if not np.any(ddq_poke):
+            raise
+        ddq_poke = np.zeros(7)  # arrive at constant velocity rather than not at all
+        segments.append(plan_segment(state, JointState(sol.q, sol.joint_velocity), limits,
+                                     label="poke"))
     waypoints["poke"] = point
     impact_time = sum(s.duration for s in segments)
-    segments.append(plan_brake(JointState(sol.q, check.post_impact_velocity), limits))
-    return PokeMotion(segments, sample(segments, dt), waypoints, impact_time, sol)
+    segments.append(plan_brake(JointState(sol.q, check.post_impact_velocity, ddq_poke), limits,
+                               synchronize=impact_deceleration <= 0))
+    trajectory = sample(segments, dt)
+    # Ruckig (community) does not enforce min/max_position: a segment between
+    # states near a range end can overshoot it, and the tracker then stalls
+    # that joint at the limit and arrives late and slow.
+    low, high = trajectory.q.min(0), trajectory.q.max(0)
+    bad = np.flatnonzero((low < limits.q_min) | (high > limits.q_max))
+    if bad.size:
+        j = bad[0]
+        raise ValueError(f"trajectory leaves joint {j + 1}'s range ([{low[j]:.3f}, {high[j]:.3f}] "
+                         f"vs [{limits.q_min[j]:.3f}, {limits.q_max[j]:.3f}])")
+    return PokeMotion(segments, trajectory, waypoints, impact_time, sol)

@@ -2,11 +2,12 @@
 
 A poke motion is a chain of Ruckig segments (intermediate waypoints are Ruckig
 Pro only): current state -> retract -> avoid -> launch (each at rest) -> poke
-state (q_poke, q_dot_poke, ddq = 0) -> impact -> braking to rest. Every
+state (q_poke, q_dot_poke, ddq = 0 or, with feasibility.plan_poke_motion's
+impact_deceleration, already decelerating) -> impact -> braking to rest. Every
 segment is time-optimal within LIMIT_SAFETY (0.9) of Franka's velocity,
-acceleration and jerk limits and within the joint range; the braking segment
-uses Ruckig's velocity interface (no position target), so its positions are
-checked against the range afterwards.
+acceleration and jerk limits; the community Ruckig does not enforce the joint
+range, so the braking segment (velocity interface) and the whole sampled poke
+motion (plan_poke_motion) are checked against it afterwards.
 """
 
 from __future__ import annotations
@@ -126,15 +127,21 @@ def plan_segment(start: JointState, target: JointState, limits: JointLimits | No
     trajectory = ruckig.Trajectory(NUM_JOINTS)
     try:
         result = ruckig.Ruckig(NUM_JOINTS).calculate(inp, trajectory)
-    except RuntimeError as error:  # ruckig.RuckigError: invalid input
+    except (RuntimeError, ruckig.RuckigError) as error:  # invalid input
         raise ValueError(f"{label}: Ruckig rejected the input: {error}") from error
     if result not in (ruckig.Result.Working, ruckig.Result.Finished):
         raise ValueError(f"{label}: Ruckig found no trajectory ({result})")
     return Segment(label, float(trajectory.duration), start, target, trajectory)
 
 
-def plan_brake(start: JointState, limits: JointLimits | None = None, label: str = "brake") -> Segment:
+def plan_brake(start: JointState, limits: JointLimits | None = None, label: str = "brake",
+               synchronize: bool = True) -> Segment:
     """Time-optimal jerk-limited stop from a moving state (velocity interface, to dq = ddq = 0).
+
+    synchronize: all joints stop together (Ruckig's time synchronisation);
+    False lets each joint stop as fast as it can, so joints that would be
+    slowed down to wait for the slowest keep braking (the tool then leaves a
+    poked object faster, at the price of a curved stopping path).
 
     Raises ValueError if the stop leaves the joint range. The start velocity
     may exceed the planning velocity limit slightly (post-impact states do
@@ -151,10 +158,12 @@ def plan_brake(start: JointState, limits: JointLimits | None = None, label: str 
     inp.target_velocity = np.zeros(NUM_JOINTS)
     inp.target_acceleration = np.zeros(NUM_JOINTS)
     inp.max_velocity = np.maximum(limits.dq_max, np.abs(dq))
+    if not synchronize:
+        inp.synchronization = ruckig.Synchronization.No
     trajectory = ruckig.Trajectory(NUM_JOINTS)
     try:
         result = ruckig.Ruckig(NUM_JOINTS).calculate(inp, trajectory)
-    except RuntimeError as error:
+    except (RuntimeError, ruckig.RuckigError) as error:
         raise ValueError(f"{label}: Ruckig rejected the input: {error}") from error
     if result not in (ruckig.Result.Working, ruckig.Result.Finished):
         raise ValueError(f"{label}: Ruckig found no braking trajectory ({result})")

@@ -15,7 +15,12 @@ Per poke (`run_episode`):
 3. the poke point in the world, moved out by the tip radius along the
    contour normal; the tool speed from eq. (15) with the directional mass and
    the current e_r estimate (inside plan_poke_motion); Ruckig segments at
-   limits the tracker can follow (control.tracking_planning_limits);
+   limits the tracker can follow (control.tracking_planning_limits); the
+   retract and avoid waypoints TRANSIT_CLEARANCE above the object (the moves
+   between them then cannot sweep the tool through it); the tool reaches the
+   poke state already decelerating (IMPACT_DECELERATION x mu_d g, within the
+   joint limits) and brakes on from there, so it falls behind the sliding
+   object instead of catching it up and pushing it;
 4. 1 kHz: QPTracker -> tau -> mj_step; the tactile sensor records the tool
    force; the object slides under MuJoCo's friction until it rests;
 5. the impulse reconstructed from the force trace updates e_r (eq. 33) and,
@@ -121,6 +126,12 @@ REST_SPIN = 1e-2  # [rad/s]
 REST_HOLD = 0.05  # [s] resting this long before the camera is read
 MAX_SLIDE_TIME = 4.0  # [s] give up waiting for rest after this
 IMPULSE_RETRIES = (1.0, 0.8, 0.6, 0.4)  # impulse scales tried when a poke is infeasible
+GRAVITY = 9.81  # [m/s^2]
+# Tool deceleration at impact, in units of the object's mu_d g: the tool must
+# fall behind the sliding object at once or it catches up and pushes it.
+IMPACT_DECELERATION = 2.5
+# [m] the retract and avoid waypoints are this far above the object's top.
+TRANSIT_CLEARANCE = 0.05
 
 
 @dataclasses.dataclass(frozen=True)
@@ -471,6 +482,9 @@ def _poke_motion(sim, obj, p, j, pose_ref, height, diagonal, e_r, limits):
     direction = rot @ impulse_body / max(magnitude, 1e-12)
     q_now, _ = sim.robot_state()
     tool_xy = tool_pose(q_now).position[:2]
+    # The tool leaves the object decelerating faster than friction stops it.
+    deceleration = IMPACT_DECELERATION * float(obj.mu_d) * GRAVITY
+    transit = float(np.asarray(obj.size)[2]) + TRANSIT_CLEARANCE
     reasons = []
     for z in (height, min(height + 0.015, float(np.asarray(obj.size)[2]) - 0.012)):
         target = np.array([*(world_point + TOOL_TIP_RADIUS * normal), z])
@@ -479,7 +493,9 @@ def _poke_motion(sim, obj, p, j, pose_ref, height, diagonal, e_r, limits):
                 try:
                     motion = plan_poke_motion(JointState(q_now, np.zeros(7)), tool_xy, target,
                                               np.array([*direction, 0.0]), scale * magnitude,
-                                              float(obj.mass), e_r, diag, limits=limits)
+                                              float(obj.mass), e_r, diag, limits=limits,
+                                              impact_deceleration=deceleration,
+                                              transit_height=transit)
                     return motion, scale, reasons
                 except ValueError as error:
                     reasons.append(str(error))
