@@ -7,6 +7,10 @@ within +-0.8 rad) inside the Panda's poking region, runs
 jaxpoke.sim.episode.run_episode, and records the true final error, the pokes
 used, planning time and limit violations. Reported beside the paper's
 0.05 m / 0.2 rad and the closed-loop target 5 mm / 0.02 rad.
+
+The planner keeps the poke points in jaxpoke.sim.episode.POKING_REGION (0.33-0.65 m
+from the base, within 0.45 rad of +x, |y| < 0.28 m); starts and goals are drawn
+well inside it (start x 0.45-0.55 m, y -0.15-0.05 m; goal 0.35-0.7 m from the base).
 """
 
 import argparse
@@ -55,6 +59,9 @@ def main():
     parser.add_argument("--modes", nargs="+", default=["closed", "open"])
     parser.add_argument("--time-budget", type=float, default=None,
                         help="stop starting episodes after this many seconds")
+    parser.add_argument("--impact-model", default="point", choices=["point", "rigid"],
+                        help="tool velocity from eq. (15) along the impulse, or from the "
+                             "object's inverse mass at the poke point (EpisodeConfig)")
     args = parser.parse_args()
     from jaxpoke import TABLE_I
     from jaxpoke.sim.episode import EpisodeConfig, run_episode
@@ -70,7 +77,8 @@ def main():
                     break
                 start, goal = draw_problem(rng)
                 res = run_episode(TABLE_I[name], start, goal,
-                                  EpisodeConfig(closed_loop=mode == "closed"), seed=args.seed + e)
+                                  EpisodeConfig(closed_loop=mode == "closed",
+                                                impact_model=args.impact_model), seed=args.seed + e)
                 v = res.violations
                 rows.append(dict(episode=e, start=start.tolist(), goal=goal.tolist(),
                                  error_m=float(res.final_error[0]),

@@ -34,3 +34,22 @@ def test_short_closed_loop_episode(tmp_path):
     path = save_log(result.log, tmp_path / "episode.csv")
     loaded = load_log(path)
     assert len(loaded) == 1 and loaded.force_trace is not None and loaded.pose_track is not None
+
+
+def test_tool_velocity_for_impulse_rigid_impact():
+    from jaxpoke.sim.episode import _restitution_rigid, tool_velocity_for_impulse
+    obj = TABLE_I["box1"]
+    m, izz, e = float(obj.mass), float(obj.inertia), 0.1
+    normal = np.array([-1.0, 0.0])  # poking the -x face towards +x
+    # Through the CoM and along the normal: eq. (15)'s point mass, V = J / (m (1 + e)).
+    v = tool_velocity_for_impulse(obj, np.array([-0.1, 0.0]), np.array([0.2, 0.0]), normal, e)
+    np.testing.assert_allclose(v, [0.2 / (m * (1 + e)), 0.0], rtol=1e-12)
+    # Off centre: the contact point also turns, so the tool must move sideways
+    # with it (tangential velocity r_perp (r_perp . J) / I_zz, no restitution).
+    r, j = np.array([-0.1, 0.05]), np.array([0.2, 0.0])
+    v = tool_velocity_for_impulse(obj, r, j, normal, e)
+    expected_t = -0.1 * -0.01 / izz  # r_perp = (-0.05, -0.1); r_perp . J = -0.01
+    np.testing.assert_allclose(v[1], expected_t, rtol=1e-12)
+    # The restitution estimate inverts it (lambda -> infinity).
+    e_hat = _restitution_rigid(obj, r, j, normal, 1e12, v[0])
+    np.testing.assert_allclose(e_hat, e, rtol=1e-9)

@@ -133,6 +133,27 @@ IMPACT_DECELERATION = 2.5
 # [m] the retract and avoid waypoints are this far above the object's top.
 TRANSIT_CLEARANCE = 0.05
 
+# Where the Panda pokes a Table I object well with the tool at 0.04-0.1 m: the
+# poke points of the plan are kept in the ring sector (r_min [m], r_max [m],
+# half_angle [rad]) around the base facing +x. The planner's default
+# AnnulusSector (0.30-0.75 m, 81 deg) knows nothing of the poke direction or
+# of the launch point up to 0.18 m behind the poke point, and in 5 closed-loop
+# Box 1 episodes 3 had poke points the robot could not reach (x ~ 0.70-0.73 m)
+# or launch points at y = -0.32 m. At r = 0.65 m this sector spans |y| < 0.28 m.
+POKING_REGION = (0.33, 0.65, 0.45)
+# When the first poke of a plan is infeasible for the robot, the episode
+# replans with these (r_min, r_max, half_angle, max-impulse factor) in turn,
+# each with a new PRNG key (same planner shapes: no recompilation), before it
+# falls back to scaling the impulse down (IMPULSE_RETRIES) or skipping it.
+REPLAN_SCHEDULE = ((0.33, 0.65, 0.45, 1.0), (0.35, 0.62, 0.38, 1.0), (0.36, 0.60, 0.32, 0.75),
+                   (0.38, 0.58, 0.28, 0.6))
+
+
+def poking_workspace(r_min: float, r_max: float, half_angle: float):
+    """The planner's workspace (jaxpoke.workspace.AnnulusSector) around a Panda base at 0."""
+    from jaxpoke.workspace import AnnulusSector
+    return AnnulusSector(r_min=float(r_min), r_max=float(r_max), half_angle=float(half_angle))
+
 
 @dataclasses.dataclass(frozen=True)
 class EpisodeConfig:
@@ -152,8 +173,17 @@ class EpisodeConfig:
     cone_fraction: impulse angles within this fraction of atan(mu_s): MuJoCo's
       soft tool contact slips before the cone's edge (the planner's default 0.95
       lost most of the tangential impulse).
-    replans: extra planning calls (new keys) when a plan's first poke is
-      infeasible for the robot (closed loop).
+    workspace: (r_min [m], r_max [m], half_angle [rad]) of the poke points'
+      region (`POKING_REGION`, `poking_workspace`); None: the planner's default.
+    impact_model: "point" (the tool along the impulse at eq. (15)'s speed, the
+      paper's) or "rigid" (the tool velocity from the object's inverse mass at
+      the poke point, `tool_velocity_for_impulse`: in 5 Box 1 episodes the
+      first poke landed 11-26 mm from the plan against 22-77 mm, but faster
+      tilted approaches touched the object early more often; not the default yet).
+    replans: extra planning calls when a plan's first poke is infeasible for
+      the robot at the planned impulse (closed loop): new keys, narrower
+      regions and lower impulse bounds from REPLAN_SCHEDULE; only when all
+      fail is the impulse scaled down or the poke skipped.
     rest_frames: camera frames averaged for one observation.
     camera_latency [s], camera_noise ([m], [rad]).
     plan_method, plan_model, key_seed: passed to jaxpoke.planning.plan.
@@ -174,7 +204,9 @@ class EpisodeConfig:
     cone_fraction: float = 0.6
     tool_speed: float = 1.0
     planning_mass: float = 2.0
-    replans: int = 2
+    workspace: tuple | None = POKING_REGION
+    impact_model: str = "point"
+    replans: int = 3
     plan_method: str = "hybrid"
     plan_model: str = "fast"
     key_seed: int = 0
@@ -467,8 +499,34 @@ def default_poke_height(obj) -> float:
     return float(np.clip(height - 0.02, 0.04, 0.1))
 
 
-def _poke_motion(sim, obj, p, j, pose_ref, height, diagonal, e_r, limits):
-    """IK + Ruckig for poke j of plan p at pose_ref; (motion or None, impulse scale, reasons)."""
+def tool_velocity_for_impulse(obj, point, impulse, normal, restitution: float) -> np.ndarray:
+    """Tool velocity (2,) [m/s], body frame, that delivers `impulse` at `point` (rigid object).
+
+    point (2,) [m] from the CoM, impulse (2,) [N s], normal (2,) the contour's
+    outward unit normal there, all in the body frame; restitution e_r.
+    A sticking impact with normal restitution e_r leaves the contact point at
+    the tool's tangential velocity and (1 + e_r) x its normal one, and the
+    contact point's velocity change is K J with K = I/m + r_perp r_perp^T / I_zz
+    (the object's inverse mass at the point). Driving the tool along J, as
+    eq. (15) does, is right only for J through the CoM: off-centre pokes then
+    turned the delivered impulse up to 20 deg away from the plan and the
+    object's rotation with it. The robot's own inverse mass (1/lambda, ~5% of
+    1/m for Box 1) is left to eq. (15) (see `_poke_motion`).
+    """
+    r = np.asarray(point, float)
+    j = np.asarray(impulse, float)
+    r_perp = np.array([-r[1], r[0]])
+    contact_dv = j / float(obj.mass) + r_perp * float(r_perp @ j) / float(obj.inertia)
+    inward = -np.asarray(normal, float) / np.linalg.norm(normal)
+    normal_part = float(contact_dv @ inward)
+    return normal_part / (1.0 + restitution) * inward + (contact_dv - normal_part * inward)
+
+
+def _poke_motion(sim, obj, p, j, pose_ref, height, diagonal, e_r, limits,
+                 scales=IMPULSE_RETRIES):
+    """IK + Ruckig for poke j of plan p at pose_ref; (motion or None, impulse scale, reasons).
+
+    scales: impulse scales tried in turn while the impulse is what fails."""
     from jaxpoke.contour import contour_point
     from jaxpoke.robot import JointState, plan_poke_motion, tool_pose
 
@@ -480,6 +538,15 @@ def _poke_motion(sim, obj, p, j, pose_ref, height, diagonal, e_r, limits):
     world_point = pose_ref[:2] + rot @ point_body
     normal = rot @ np.asarray(normal_body, float)
     direction = rot @ impulse_body / max(magnitude, 1e-12)
+    if sim.config.impact_model == "rigid":
+        # Tool direction from the rigid-body impact; eq. (15) (inside
+        # plan_poke_motion: V = magnitude (1/m + 1/lambda) / (1 + e_r)) then gives
+        # the speed from this equivalent point-mass impulse.
+        velocity = tool_velocity_for_impulse(obj, point_body, impulse_body,
+                                             np.asarray(normal_body, float), e_r)
+        speed = float(np.linalg.norm(velocity))
+        direction = rot @ velocity / max(speed, 1e-12)
+        magnitude = speed * (1.0 + e_r) * float(obj.mass)
     q_now, _ = sim.robot_state()
     tool_xy = tool_pose(q_now).position[:2]
     # The tool leaves the object decelerating faster than friction stops it.
@@ -488,8 +555,10 @@ def _poke_motion(sim, obj, p, j, pose_ref, height, diagonal, e_r, limits):
     reasons = []
     for z in (height, min(height + 0.015, float(np.asarray(obj.size)[2]) - 0.012)):
         target = np.array([*(world_point + TOOL_TIP_RADIUS * normal), z])
-        for scale in IMPULSE_RETRIES:
-            for diag in (diagonal, 0.7 * diagonal):
+        for scale in scales:
+            # The retract and avoid waypoints pass above the object (transit
+            # height), so a shorter offset still clears it.
+            for diag in (diagonal, 0.7 * diagonal, 0.4 * diagonal):
                 try:
                     motion = plan_poke_motion(JointState(q_now, np.zeros(7)), tool_xy, target,
                                               np.array([*direction, 0.0]), scale * magnitude,
@@ -509,6 +578,18 @@ def _poke_motion(sim, obj, p, j, pose_ref, height, diagonal, e_r, limits):
 def _restitution_eq33(object_speed, tool_speed, object_mass, lam) -> float:
     """Eq. (33): e_r = (m + lambda) / lambda * v_obj / V^- - 1."""
     return (object_mass + lam) / lam * object_speed / tool_speed - 1.0
+
+
+def _restitution_rigid(obj, point, impulse, normal, lam, tool_normal_speed) -> float:
+    """e_r from a measured impulse (2,) [N s] at point (2,) [m] (body frame, outward normal):
+    the contact's normal velocity change (object's K J plus the tool's J / lambda)
+    over the tool's normal speed [m/s], minus 1 (eq. 33 for a poke through the CoM)."""
+    inward = -np.asarray(normal, float) / np.linalg.norm(normal)
+    j = np.asarray(impulse, float)
+    r = np.asarray(point, float)
+    r_perp = np.array([-r[1], r[0]])
+    dv = j / float(obj.mass) + r_perp * float(r_perp @ j) / float(obj.inertia) + j / lam
+    return float(dv @ inward) / max(float(tool_normal_speed), 1e-9) - 1.0
 
 
 def run_episode(obj, start, goal, config: EpisodeConfig = EpisodeConfig(), *, seed: int = 0,
@@ -570,6 +651,18 @@ def run_episode(obj, start, goal, config: EpisodeConfig = EpisodeConfig(), *, se
     e_r_estimates: list[float] = []
     e_r = float(config.restitution)
 
+    if config.workspace is None:
+        regions = [("default", 1.0)]
+    else:
+        regions = [(poking_workspace(*config.workspace), 1.0)]
+        regions += [(poking_workspace(*row[:3]), row[3]) for row in REPLAN_SCHEDULE[1:]]
+
+    def plan_call(pose, workspace, bound, plan_key):
+        return jax.tree.map(np.asarray, plan_pokes(
+            obj, pose, goal, max_pokes=config.max_pokes, method=config.plan_method,
+            model=config.plan_model, key=plan_key, symmetry=config.symmetry,
+            max_impulse=bound, cone_fraction=config.cone_fraction, workspace=workspace))
+
     plans, plan_times, records = [], [], []
     first_plan = None
     traces_before = None
@@ -584,17 +677,19 @@ def run_episode(obj, start, goal, config: EpisodeConfig = EpisodeConfig(), *, se
         if config.closed_loop or first_plan is None:
             if traces_before is None and plans:
                 traces_before = trace_count()
-            p = plan_pokes(obj, observed, goal, max_pokes=config.max_pokes,
-                           method=config.plan_method, model=config.plan_model,
-                           key=jax.random.fold_in(key, i), symmetry=config.symmetry,
-                           max_impulse=max_impulse, cone_fraction=config.cone_fraction)
-            p = jax.tree.map(np.asarray, p)
+            p = plan_call(observed, regions[0][0], max_impulse, jax.random.fold_in(key, i))
             plans.append(p)
             plan_times.append(time.perf_counter() - t_plan)
             if first_plan is None:
                 first_plan = p
         if config.closed_loop:
             p, j, pose_ref = plans[-1], 0, observed
+            if int(p.k) == 0 or np.linalg.norm(p.impulses[0]) < 1e-6:
+                # The model puts the object at the goal already: no poke to execute
+                # (a zero impulse would still drive the tool at 0.1 m/s into it).
+                notes.append(f"poke {i + 1}: the plan has no poke (k = 0: at the goal for the "
+                             "model, or nothing feasible in the region)")
+                break
         else:
             p, j = first_plan, i
             if j >= int(p.k):
@@ -602,22 +697,33 @@ def run_episode(obj, start, goal, config: EpisodeConfig = EpisodeConfig(), *, se
             pose_ref = np.asarray(p.poses[j], float)
         report("motion", fraction, f"IK and Ruckig for poke {i + 1}")
         t_motion = time.perf_counter()
+        # At the planned impulse first: a scaled-down poke leaves the object short
+        # of the plan, so replanning (new key, narrower region, lower bound) comes
+        # before scaling.
         motion, scale, reasons = _poke_motion(sim, obj, p, j, pose_ref, height, diagonal, e_r,
-                                              limits)
+                                              limits, scales=(1.0,))
+        candidates = [p]
         for attempt in range(config.replans if config.closed_loop else 0):
             if motion is not None:
                 break
             t_plan = time.perf_counter()
-            p = jax.tree.map(np.asarray, plan_pokes(
-                obj, observed, goal, max_pokes=config.max_pokes, method=config.plan_method,
-                model=config.plan_model, key=jax.random.fold_in(key, 1000 * (attempt + 1) + i),
-                symmetry=config.symmetry, max_impulse=max_impulse,
-                cone_fraction=config.cone_fraction))
+            # The first replan keeps the region (a new key), later ones narrow it.
+            workspace, factor = regions[min(attempt, len(regions) - 1)]
+            p = plan_call(observed, workspace, factor * max_impulse,
+                          jax.random.fold_in(key, 1000 * (attempt + 1) + i))
             plans.append(p)
+            candidates.append(p)
             plan_times.append(time.perf_counter() - t_plan)
             motion, scale, more = _poke_motion(sim, obj, p, j, pose_ref, height, diagonal, e_r,
-                                               limits)
+                                               limits, scales=(1.0,))
             reasons += more
+        if motion is None:  # last resort: the first plan's poke, scaled down
+            for p in candidates[:1]:
+                motion, scale, more = _poke_motion(sim, obj, p, j, pose_ref, height, diagonal,
+                                                   e_r, limits, scales=IMPULSE_RETRIES[1:])
+                reasons += more
+        if len(candidates) > 1 and motion is not None and scale == 1.0:
+            notes.append(f"poke {i + 1}: feasible after {len(candidates) - 1} replan(s)")
         motion_time = time.perf_counter() - t_motion
         if motion is None:
             notes.append(f"poke {i + 1} infeasible for the robot: {reasons[-1][:200]}")
@@ -630,6 +736,10 @@ def run_episode(obj, start, goal, config: EpisodeConfig = EpisodeConfig(), *, se
         impulse_body = np.asarray(p.impulses[j], float)
         direction = _rot(float(pose_ref[2])) @ impulse_body / max(np.linalg.norm(impulse_body),
                                                                   1e-12)
+        # The tool moves along launch -> poke (not along the impulse, impact_model "rigid").
+        tool_direction = motion.waypoints["poke"][:2] - motion.waypoints["launch"][:2]
+        tool_direction = tool_direction / max(np.linalg.norm(tool_direction), 1e-12)
+        normal_body = np.asarray(contour_point(obj, float(p.u[j]), 0.01)[1], float)
         lam = float(motion.solution.directional_mass)
 
         report("execute", fraction, f"executing poke {i + 1}")
@@ -673,7 +783,7 @@ def run_episode(obj, start, goal, config: EpisodeConfig = EpisodeConfig(), *, se
             if before:
                 qb, dqb, vb, _ = buffer[before[-1]]
                 tool_v = translational_jacobian(qb) @ dqb
-                tool_speed_measured = float(tool_v[:2] @ direction)
+                tool_speed_measured = float(tool_v[:2] @ tool_direction)
             else:
                 vb = np.zeros(2)
             va = buffer[after[0]][2] if after else sim.data.qvel[sim.object_qvel:
@@ -682,7 +792,13 @@ def run_episode(obj, start, goal, config: EpisodeConfig = EpisodeConfig(), *, se
             friction_world = sim.table_impulse[:2].copy()
             object_speed = float(recon_world @ direction) / mass
             if tool_speed_measured and tool_speed_measured > 0.05:
-                e_hat = _restitution_eq33(object_speed, tool_speed_measured, mass, lam)
+                if config.impact_model == "rigid":
+                    e_hat = _restitution_rigid(obj, point_body, _rot(float(pose_ref[2])).T
+                                               @ recon_world, normal_body, lam,
+                                               tool_speed_measured * tool_direction
+                                               @ (-_rot(float(pose_ref[2])) @ normal_body))
+                else:
+                    e_hat = _restitution_eq33(object_speed, tool_speed_measured, mass, lam)
                 e_r_estimates.append(float(np.clip(e_hat, 0.0, 1.0)))
                 # Running mean with the prior as one pseudo-observation.
                 e_r = float(np.mean([config.restitution] + e_r_estimates))
@@ -714,7 +830,7 @@ def run_episode(obj, start, goal, config: EpisodeConfig = EpisodeConfig(), *, se
                 from jaxpoke.identification.online import Poke
                 disp = np.array([*(rot_before.T @ (observed[:2] - pose_before_obs[:2])),
                                  observed[2] - pose_before_obs[2]])
-                tool_v_body = to_body(tool_speed_measured * direction)
+                tool_v_body = to_body(tool_speed_measured * tool_direction)
                 id_state = identifier.update(id_state, Poke(
                     point=point_body, impulse=to_body(recon_world), tool_velocity=tool_v_body,
                     directional_mass=np.asarray(lam), displacement=disp))
