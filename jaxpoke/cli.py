@@ -55,14 +55,6 @@ def cmd_slide(args) -> int:
   return 0
 
 
-def _pending(issue: str):
-  def run(args) -> int:
-    print(f"jaxpoke {args.command}: not available in this version yet ({issue}).",
-          file=sys.stderr)
-    return 2
-  return run
-
-
 def build_parser() -> argparse.ArgumentParser:
   parser = argparse.ArgumentParser(
       prog="jaxpoke",
@@ -87,8 +79,9 @@ def _add_later_commands(sub) -> None:
   cli_plan.add_parser(sub)
   cli_identify.add_parser(sub)
   cli_demo.add_parser(sub)
-  sub.add_parser("sweep", help="sharded parameter sweeps").set_defaults(
-      run=_pending("sweeps"))
+  from jaxpoke.sweep import cli as sweep_cli
+
+  sweep_cli.add_parser(sub)
 
 
 def main(argv: list[str] | None = None) -> int:

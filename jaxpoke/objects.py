@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from collections.abc import Mapping
 from typing import Any, Sequence
 
 import jax
@@ -518,4 +519,28 @@ def _validate(obj: PlanarObject) -> None:
     raise ValueError("support weights must be non-negative and sum to 1")
 
 
-TABLE_I: dict[str, PlanarObject] = _table_i()
+class _Presets(Mapping):
+  """TABLE_I, built on first use: importing jaxpoke must not touch a device,
+  or jax.distributed.initialize could no longer run (multi-host sweeps)."""
+
+  _objects: dict | None = None
+
+  def _built(self) -> dict:
+    if self._objects is None:
+      type(self)._objects = _table_i()
+    return self._objects
+
+  def __getitem__(self, name: str) -> PlanarObject:
+    return self._built()[name]
+
+  def __iter__(self):
+    return iter(("box1", "box2", "box3", "box4", "cylinder", "prism"))
+
+  def __len__(self) -> int:
+    return 6
+
+  def __contains__(self, name) -> bool:
+    return name in ("box1", "box2", "box3", "box4", "cylinder", "prism")
+
+
+TABLE_I: Mapping[str, PlanarObject] = _Presets()
