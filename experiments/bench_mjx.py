@@ -26,9 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import pathlib
-import platform
 import time
 from typing import NamedTuple
 
@@ -40,26 +38,11 @@ from mujoco import mjx
 
 from jaxpoke import TABLE_I, impulse_to_twist, slide
 from jaxpoke.sim import free_object, mjx_rollout, mjx_scene
+from machine_info import describe
 
 SEED = 0
 POKE_POINT = np.array([0.55 - 0.1185 - 0.015, 0.0])  # tip centre on Box 1's -x face
 BOX_POSE = np.array([0.55, 0.0, 0.0])
-
-
-def machine() -> dict:
-  cpu = platform.processor()
-  try:
-    for line in open("/proc/cpuinfo"):
-      if line.startswith("model name"):
-        cpu = line.split(":", 1)[1].strip()
-        break
-  except OSError:
-    pass
-  dev = jax.devices()[0]
-  return dict(platform=dev.platform, device=getattr(dev, "device_kind", str(dev)),
-              devices=len(jax.devices()), cpu=cpu, cpu_count=os.cpu_count(),
-              load=os.getloadavg()[0], jax=jax.__version__, mujoco=mujoco.__version__,
-              python=platform.python_version())
 
 
 def _timed(fn, *args):
@@ -298,7 +281,7 @@ def main():
   parser.add_argument("--skip-uses", action="store_true")
   args = parser.parse_args()
   args.out.mkdir(parents=True, exist_ok=True)
-  info = machine()
+  info = describe(mujoco=mujoco.__version__)
   print(info, flush=True)
   scene = mjx_scene.load_scene()
   report = dict(machine=info, timestep=mjx_scene.TIMESTEP, iterations=mjx_scene.ITERATIONS,

@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import time
 from pathlib import Path
 
@@ -22,19 +20,7 @@ import numpy as np
 
 import jaxpoke as jp
 from jaxpoke import friction as F
-
-
-def machine() -> dict:
-  cpu = platform.processor()
-  try:
-    with open("/proc/cpuinfo") as f:
-      cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-  except (OSError, StopIteration):
-    pass
-  devices = jax.devices()
-  return dict(cpu=cpu, cores=os.cpu_count(), backend=jax.default_backend(),
-              device=str(devices[0].device_kind), n_devices=len(devices),
-              jax=jax.__version__, python=platform.python_version())
+from machine_info import describe
 
 
 def time_fn(fn, *args, repeats=5):
@@ -156,7 +142,7 @@ def main():
                      rotation_p95_rad=float(np.percentile(err[:, 2], 95)))
   print("ratios:", {k: round(v, 2) for k, v in ratios.items()})
   print("accuracy against a 4x finer integrator:", acc)
-  result = dict(machine=machine(), object=args.object, dtype="float32",
+  result = dict(machine=describe(), object=args.object, dtype="float32",
                 slide_table_build_s=table_s, models=rows, ratios=ratios,
                 accuracy_vs_fine=acc)
   out = Path(args.out)

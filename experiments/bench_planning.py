@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import time
 
 import jax
@@ -23,21 +22,10 @@ import numpy as np
 from jaxpoke import TABLE_I, contour_point, impulse_from_angle, rollout, wrap_angle
 from jaxpoke.planning import plan, plan_batch
 from jaxpoke.planning import problem as P
+from machine_info import describe
 
 TRANSLATION_TOLERANCE = 1e-3  # [m]
 ROTATION_TOLERANCE = 1e-2  # [rad]
-
-
-def machine() -> dict:
-  cpu = platform.processor()
-  try:
-    with open("/proc/cpuinfo") as f:
-      cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-  except (OSError, StopIteration):
-    pass
-  return dict(cpu=cpu, cores=os.cpu_count(), platform=platform.platform(),
-              python=platform.python_version(), jax=jax.__version__,
-              backend=jax.default_backend(), load_average_at_start=os.getloadavg())
 
 
 def _stats(times) -> dict:
@@ -186,7 +174,7 @@ def main():
     obj = TABLE_I[args.object]
     starts, goals = P.random_problems(args.seed, args.problems, obj)
     path = os.path.join(args.out, "bench_planning.json")
-    result = json.load(open(path)) if os.path.exists(path) else dict(machine=machine())
+    result = json.load(open(path)) if os.path.exists(path) else dict(machine=describe())
     result["interleaved"] = interleaved(obj, starts, goals)
     with open(path, "w") as f:
       json.dump(result, f, indent=1)
@@ -194,7 +182,7 @@ def main():
   os.makedirs(args.out, exist_ok=True)
   obj = TABLE_I[args.object]
   starts, goals = P.random_problems(args.seed, args.problems, obj)
-  result = dict(machine=machine(), object=args.object, seed=args.seed,
+  result = dict(machine=describe(), object=args.object, seed=args.seed,
                 problems=dict(n=args.problems, max_distance_m=0.6, max_turn_rad=1.5),
                 tolerance=dict(translation_m=TRANSLATION_TOLERANCE,
                                rotation_rad=ROTATION_TOLERANCE), runs=[])

@@ -21,9 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shutil
-import socket
 import tempfile
 import time
 
@@ -32,21 +30,9 @@ import numpy as np
 
 from jaxpoke import sweep
 from jaxpoke.sweep.runner import AUTO_BLOCK
+from machine_info import describe
 
 RTOL, ATOL = 1e-5, 1e-6  # 1 device against N >= 2 (see jaxpoke.sweep.runner)
-
-
-def machine() -> dict:
-  cpu = platform.processor()
-  try:
-    with open("/proc/cpuinfo") as f:
-      cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-  except (OSError, StopIteration):
-    pass
-  devices = jax.local_devices()
-  return dict(host=socket.gethostname(), cpu=cpu, cores=os.cpu_count(),
-              backend=jax.default_backend(), device=str(devices[0].device_kind),
-              n_devices=len(devices), jax=jax.__version__, python=platform.python_version())
 
 
 def poke_config(model: str, count: int, chunk: int) -> sweep.SweepConfig:
@@ -132,7 +118,7 @@ def main() -> int:
   if args.plan_method != "none":
     configs["plan_" + args.plan_method] = plan_config(*sizes("plan", 64, 32), args.plan_method)
 
-  results = dict(machine=machine(), command=" ".join(["python"] + os.sys.argv),
+  results = dict(machine=describe(), command=" ".join(["python"] + os.sys.argv),
                  device_counts=counts, tasks={})
   stem = args.name or ("bench_sweep_gpu" if gpu else "bench_sweep")
   os.makedirs(args.out, exist_ok=True)

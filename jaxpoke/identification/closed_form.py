@@ -5,7 +5,6 @@ Host side (numpy): they read logs and traces, not tracers.
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 

@@ -18,7 +18,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxpoke import friction
-from jaxpoke.identification.closed_form import IdentificationError
 from jaxpoke.identification.data import DEFAULT_POSE_NOISE, NUM_THETA, FitData, _check_guess, _parse_fit
 from jaxpoke.identification.model import INDEX, FitConfig
 from jaxpoke.identification.solver import fit_theta

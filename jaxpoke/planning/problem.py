@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxpoke.contour import contour_point, friction_cone_angle, impulse_from_angle
+from jaxpoke.contour import contour_point, impulse_from_angle
 from jaxpoke.friction import MODELS, SlideTable, slide_table_for
 from jaxpoke.impact import delivered_impulse
 from jaxpoke.objects import PlanarObject

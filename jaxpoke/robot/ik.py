@@ -22,7 +22,6 @@ from jaxpoke.robot import dynamics
 from jaxpoke.robot.kinematics import tool_kinematics
 from jaxpoke.robot.limits import max_speed_along
 from jaxpoke.robot.model import (
-    DQ_MAX,
     LIMIT_SAFETY,
     Q_MAX,
     Q_MIN,

@@ -608,10 +608,8 @@ def run_episode(obj, start, goal, config: EpisodeConfig = EpisodeConfig(), *, se
 
     from jaxpoke.contour import contour_point
     from jaxpoke.control import Reference, tracking_planning_limits
-    from jaxpoke.logs import PokeLog, Trace
     from jaxpoke.planning import plan as plan_pokes
     from jaxpoke.planning import trace_count
-    from jaxpoke.robot import JointState, directional_mass, plan_poke_motion, tool_pose
     from jaxpoke.robot.dynamics import translational_jacobian
 
     wall0 = time.perf_counter()
