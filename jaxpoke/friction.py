@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxpoke._checks import require_finite
 from jaxpoke.objects import GRAVITY, PlanarObject
 
 # Coupled integrator, run in logarithmic time: each step advances a fixed
@@ -486,6 +487,7 @@ def slide(obj: PlanarObject, twist: jax.Array, model: Model = "coupled") -> jax.
   twist = jnp.asarray(twist, obj.mass.dtype)
   if twist.shape[-1:] != (3,):
     raise ValueError(f"twist must have shape (..., 3) = (vx, vy, omega), got {twist.shape}")
+  require_finite("twist", twist, "a twist is (vx, vy, omega) in m/s, m/s, rad/s")
   # Jitted entry points: called eagerly (scripts, tests), each model compiles
   # once per shape instead of re-tracing its scan on every call.
   if isinstance(model, SlideTable):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jaxpoke._checks import require_finite
 from jaxpoke.friction import Model, slide
 from jaxpoke.impact import impulse_to_twist
 from jaxpoke.objects import PlanarObject
@@ -57,6 +58,8 @@ def poke(obj: PlanarObject, pose: jax.Array, point: jax.Array, impulse: jax.Arra
     sequences accumulate turns.
   """
   pose = jnp.asarray(pose, obj.mass.dtype)
+  for name, value in (("pose", pose), ("point", point), ("impulse", impulse)):
+    require_finite(name, jnp.asarray(value))
   twist = impulse_to_twist(obj, point, impulse)
   return body_to_world(pose, slide(obj, twist, model))
 
@@ -81,6 +84,8 @@ def rollout(obj: PlanarObject, pose0: jax.Array, points: jax.Array, impulses: ja
   if points.shape[-1] != 2 or impulses.shape[-1] != 2 or points.ndim < 2:
     raise ValueError(f"points and impulses must be (..., K, 2), got {points.shape} and "
                      f"{impulses.shape}")
+  for name, value in (("pose0", pose0), ("points", points), ("impulses", impulses)):
+    require_finite(name, value)
   points, impulses = jnp.broadcast_arrays(points, impulses)
   lead = jnp.broadcast_shapes(pose0.shape[:-1], points.shape[:-2])
   pose0 = jnp.broadcast_to(pose0, lead + (3,))

@@ -312,3 +312,15 @@ def test_bad_model_and_shape_are_refused():
     jp.slide(BOX, jnp.zeros(3), "newton")
   with pytest.raises(ValueError, match=r"\(\.\.\., 3\)"):
     jp.slide(BOX, jnp.zeros(2), "energy")
+
+
+def test_nan_input_is_refused_eagerly_and_passes_under_jit():
+  with pytest.raises(ValueError, match="twist must be finite"):
+    jp.slide(BOX, jnp.array([1.0, jnp.nan, 0.0]), "coupled")
+  with pytest.raises(ValueError, match="impulse must be finite"):
+    jp.poke(BOX, jnp.zeros(3), jnp.array([0.1185, 0.0]), jnp.array([jnp.inf, 0.0]))
+  with pytest.raises(ValueError, match="pose0 must be finite"):
+    jp.rollout(BOX, jnp.array([0.0, jnp.nan, 0.0]), jnp.zeros((2, 2)), jnp.zeros((2, 2)))
+  # Under jit nothing can be inspected: the value flows through (NaN in, NaN out).
+  out = jax.jit(lambda t: jp.slide(BOX, t, "energy"))(jnp.array([1.0, jnp.nan, 0.0]))
+  assert np.isnan(np.asarray(out)).any()
