@@ -125,13 +125,6 @@ def bench_throughput(scene, batches, after):
 # Free slides: MJX against C MuJoCo, the coupled model against MJX, timesteps.
 
 
-def sample_twists(rng, n):
-  speed = rng.uniform(0.2, 1.4, n)
-  angle = rng.uniform(-np.pi, np.pi, n)
-  omega = rng.uniform(-6.0, 6.0, n)
-  return np.stack([speed * np.cos(angle), speed * np.sin(angle), omega], -1)
-
-
 def _stats(a, b):
   diff = np.asarray(a) - np.asarray(b)
   trans, rot = np.hypot(diff[:, 0], diff[:, 1]), np.abs(diff[:, 2])
@@ -145,7 +138,7 @@ def _stats(a, b):
 def bench_agreement(n_twists, timesteps, boxes):
   rng = np.random.default_rng(SEED)
   out = dict(n_twists_per_box=n_twists, boxes=list(boxes), by_timestep={})
-  twists = {name: sample_twists(rng, n_twists) for name in boxes}
+  twists = {name: free_object.random_twists(rng, n_twists) for name in boxes}
   truth = {name: free_object.simulate_twists(TABLE_I[name], twists[name], timestep=1e-4,
                                              processes=2) for name in boxes}
   coupled = {name: np.asarray(slide(TABLE_I[name], twists[name])) for name in boxes}

@@ -79,18 +79,6 @@ def plain_cem(obj, num_samples=1024, iterations=30, elite_frac=0.1, pokes=3):
 # --------------------------------------------------------------------------
 
 
-def execute_in_mujoco(free_object, obj, p, compensate=True):
-  """A plan's impulses in C MuJoCo (see tests/test_planning.py for `compensate`)."""
-  k = int(p.k)
-  impulses = np.asarray(p.impulses, dtype=float)[:k]
-  if compensate:
-    loss = float(obj.mu_d) * float(obj.mass) * 9.81 * free_object.IMPULSE_DURATION
-    norm = np.linalg.norm(impulses, axis=-1, keepdims=True)
-    impulses = impulses * (1 + loss / np.maximum(norm, 1e-12))
-  return free_object.simulate_pokes(obj, np.asarray(p.poses[0], dtype=float),
-                                    np.asarray(p.points, dtype=float)[:k], impulses)
-
-
 def single_plan_run(obj, starts, goals, method, model="fast", budget=None, max_pokes=4):
   t0 = time.perf_counter()
   jax.block_until_ready(plan(obj, starts[0], goals[0], max_pokes, method, model, budget=budget))
@@ -121,7 +109,7 @@ def mujoco_run(obj, plans, goals, n):
   for compensate in (True, False):
     t, r = [], []
     for p, g in zip(plans[:n], goals[:n]):
-      poses = execute_in_mujoco(free_object, obj, p, compensate)
+      poses = free_object.execute_plan(obj, p, compensate)
       t.append(float(np.linalg.norm(poses[-1, :2] - g[:2])))
       r.append(abs(float(wrap_angle(g[2] - poses[-1, 2]))))
     out["compensated" if compensate else "raw"] = dict(
@@ -279,7 +267,7 @@ def _figure(obj, args, starts, goals):
   executed = None
   try:
     from jaxpoke.sim import free_object
-    executed = execute_in_mujoco(free_object, obj, p)
+    executed = free_object.execute_plan(obj, p, True)
   except ImportError:
     pass
   plot_plan(obj, p, goals[1], os.path.join(args.out, "bench_planning.png"),

@@ -28,13 +28,6 @@ import numpy as np
 MODELS = ("energy", "coupled", "fast")
 
 
-def sample_twists(rng, n):
-  speed = rng.uniform(0.2, 1.4, n)
-  angle = rng.uniform(-np.pi, np.pi, n)
-  omega = rng.uniform(-6.0, 6.0, n)
-  return np.stack([speed * np.cos(angle), speed * np.sin(angle), omega], -1)
-
-
 def error_stats(predicted, truth):
   diff = np.asarray(predicted) - np.asarray(truth)
   translation = np.hypot(diff[:, 0], diff[:, 1])
@@ -110,7 +103,7 @@ def main(argv=None):
     for label, sim_obj, model_obj in variants():
       base = label.split("/")[0]
       if base not in truth_cache:
-        twists = sample_twists(rng, args.n_twists)
+        twists = free_object.random_twists(rng, args.n_twists)
         t0 = time.time()
         truth = free_object.simulate_twists(sim_obj, twists, timestep=args.timestep, pool=pool)
         truth_cache[base] = (twists, truth, time.time() - t0)

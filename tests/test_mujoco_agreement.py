@@ -46,14 +46,6 @@ N_TWISTS = 120
 BOXES = ("box1", "box2", "box3", "box4")
 
 
-def sample_twists(rng, n):
-  """|v| uniform in 0.2-1.4 m/s in a uniform direction, omega uniform in +-6 rad/s."""
-  speed = rng.uniform(0.2, 1.4, n)
-  angle = rng.uniform(-np.pi, np.pi, n)
-  omega = rng.uniform(-6.0, 6.0, n)
-  return np.stack([speed * np.cos(angle), speed * np.sin(angle), omega], -1)
-
-
 def errors(predicted, truth):
   """Translation [m] and rotation [rad] error of each rest pose."""
   diff = np.asarray(predicted) - np.asarray(truth)
@@ -70,7 +62,7 @@ def summary(predicted, truth):
 @pytest.fixture(scope="module")
 def ground_truth():
   """N_TWISTS twists spread over box1..box4 and their MuJoCo rest poses."""
-  twists = sample_twists(np.random.default_rng(SEED), N_TWISTS)
+  twists = free_object.random_twists(np.random.default_rng(SEED), N_TWISTS)
   names = np.array([BOXES[i % len(BOXES)] for i in range(N_TWISTS)])
   truth = np.zeros_like(twists)
   with free_object.worker_pool(2) as pool:

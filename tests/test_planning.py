@@ -274,30 +274,12 @@ def test_plot_plan(plans, problems, tmp_path):
 # MuJoCo execution of planned impulses.
 
 
-def execute_in_mujoco(free_object, obj, p, compensate=False):
-  """Runs a plan's impulses in C MuJoCo from its start; (k + 1, 3) poses.
-
-  simulate_pokes holds each impulse as a force for IMPULSE_DURATION while
-  table friction already acts, so the object leaves mu_d m g T short of the
-  impulse (its docstring); `compensate` adds that back along the impulse,
-  as a robot's impact controller would.
-  """
-  k = int(p.k)
-  impulses = np.asarray(p.impulses, dtype=float)[:k]
-  if compensate:
-    loss = float(obj.mu_d) * float(obj.mass) * 9.81 * free_object.IMPULSE_DURATION
-    norm = np.linalg.norm(impulses, axis=-1, keepdims=True)
-    impulses = impulses * (1 + loss / np.maximum(norm, 1e-12))
-  return free_object.simulate_pokes(obj, np.asarray(p.poses[0], dtype=float),
-                                    np.asarray(p.points, dtype=float)[:k], impulses)
-
-
 def test_mujoco_executed_error(plans, problems):
   free_object = pytest.importorskip("jaxpoke.sim.free_object")
   _, goals = problems
   t, r = [], []
   for p, goal in zip(plans[:MUJOCO_PROBLEMS], goals[:MUJOCO_PROBLEMS]):
-    poses = execute_in_mujoco(free_object, OBJ, p)
+    poses = free_object.execute_plan(OBJ, p)
     t.append(np.linalg.norm(poses[-1, :2] - goal[:2]))
     r.append(abs(float(wrap_angle(goal[2] - poses[-1, 2]))))
   assert free_object.TIMESTEP <= 1e-4

@@ -369,3 +369,33 @@ def simulate_pokes(obj, pose0: Sequence[float], points, impulses, timestep: floa
     poses.append(sim.pose())
   poses = np.asarray(poses)
   return (poses, np.asarray(twists).reshape(-1, 3)) if return_twists else poses
+
+
+def random_twists(rng: np.random.Generator, n: int, speed=(0.2, 1.4),
+                  max_spin: float = 6.0) -> np.ndarray:
+  """The test twists of the physics issue: (n, 3) body-frame (vx, vy, omega).
+
+  |v| uniform in `speed` [m/s] in a uniform direction, omega uniform in
+  +-max_spin [rad/s].
+  """
+  magnitude = rng.uniform(speed[0], speed[1], n)
+  angle = rng.uniform(-np.pi, np.pi, n)
+  omega = rng.uniform(-max_spin, max_spin, n)
+  return np.stack([magnitude * np.cos(angle), magnitude * np.sin(angle), omega], -1)
+
+
+def execute_plan(obj, plan, compensate: bool = False, **simulate_options) -> np.ndarray:
+  """A `jaxpoke.planning.Plan`'s impulses applied to the free object: (k + 1, 3) poses.
+
+  Each poke is a force held IMPULSE_DURATION, during which table friction
+  takes mu_d m g IMPULSE_DURATION of the impulse; `compensate` adds that back
+  along the impulse, as a robot's impact controller would.
+  """
+  k = int(plan.k)
+  impulses = np.asarray(plan.impulses, dtype=float)[:k]
+  if compensate:
+    loss = float(obj.mu_d) * float(obj.mass) * 9.81 * IMPULSE_DURATION
+    norm = np.linalg.norm(impulses, axis=-1, keepdims=True)
+    impulses = impulses * (1 + loss / np.maximum(norm, 1e-12))
+  return simulate_pokes(obj, np.asarray(plan.poses[0], dtype=float),
+                        np.asarray(plan.points, dtype=float)[:k], impulses, **simulate_options)
