@@ -14,6 +14,31 @@ import pinocchio as pin
 
 from jaxpoke.robot.model import PandaModel, default_panda, validate_q, validate_vector
 
+try:  # the gufuncs behind np.linalg.solve, without its per-call errstate setup (~10 us)
+    from numpy.linalg import _umath_linalg as _gufuncs
+
+    _SOLVE, _SOLVE1 = _gufuncs.solve, _gufuncs.solve1
+except (ImportError, AttributeError):  # pragma: no cover - other numpy layouts
+    _SOLVE = _SOLVE1 = None
+
+_LOWER = np.tril_indices(7, -1)
+
+
+def solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.linalg.solve(a, b) for float64 arrays: the same LAPACK call and result, faster.
+
+    Falls back to np.linalg.solve (which raises LinAlgError) when the fast
+    path fails or gives a non-finite result, e.g. for a singular a.
+    """
+    if _SOLVE is not None and a.dtype == np.float64 and b.dtype == np.float64:
+        try:
+            x = _SOLVE1(a, b) if b.ndim == a.ndim - 1 else _SOLVE(a, b)
+        except (RuntimeWarning, FloatingPointError, ValueError, TypeError):
+            x = None
+        if x is not None and np.isfinite(x).all():
+            return x
+    return np.linalg.solve(a, b)
+
 
 class ToolPose(NamedTuple):
     """position: (3,) [m]; rotation: (3, 3) world-from-tool; axis: (3,) tool z axis."""
@@ -57,8 +82,20 @@ def mass_matrix(q, panda: PandaModel | None = None) -> np.ndarray:
     """(7, 7) [kg m^2] joint-space inertia matrix M(q) (symmetric)."""
     panda = _panda(panda)
     q = validate_q(q, check_range=False)
-    upper = np.array(pin.crba(panda.pin_model, panda.pin_data, q))
-    return np.triu(upper) + np.triu(upper, 1).T  # crba fills the upper triangle only
+    return _mass_matrix(q, panda)
+
+
+def _mass_matrix(q: np.ndarray, panda: PandaModel) -> np.ndarray:
+    """mass_matrix without the checks (q: valid float (7,) array)."""
+    full = np.array(pin.crba(panda.pin_model, panda.pin_data, q))
+    full[_LOWER] = full.T[_LOWER]  # crba fills the upper triangle only
+    return full
+
+
+def _translational_jacobian(q: np.ndarray, panda: PandaModel) -> np.ndarray:
+    """translational_jacobian without the checks (q: valid float (7,) array)."""
+    return pin.computeFrameJacobian(panda.pin_model, panda.pin_data, q, panda.tool_frame,
+                                    pin.LOCAL_WORLD_ALIGNED)[:3]
 
 
 def effective_mass(q, panda: PandaModel | None = None) -> np.ndarray:
@@ -124,8 +161,10 @@ def joint_velocity_jump(q, impulse_on_robot, panda: PandaModel | None = None) ->
     impulse_on_robot: (3,) [N s] impulse the robot receives (= -impulse on the object).
     """
     iota = validate_vector(impulse_on_robot, 3, "impulse_on_robot", "[N s]")
-    jac = translational_jacobian(q, panda)
-    return np.linalg.solve(mass_matrix(q, panda), jac.T @ iota)
+    panda = _panda(panda)
+    q = validate_q(q, check_range=False)
+    jac = _translational_jacobian(q, panda)
+    return solve(_mass_matrix(q, panda), jac.T @ iota)
 
 
 def torque_jump(q, force_on_robot, panda: PandaModel | None = None) -> np.ndarray:

@@ -13,6 +13,7 @@ least squares handles without choosing a basis.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -20,13 +21,15 @@ import pinocchio as pin
 
 from jaxpoke.robot import dynamics
 from jaxpoke.robot.kinematics import tool_kinematics
-from jaxpoke.robot.limits import max_speed_along
 from jaxpoke.robot.model import (
+    CARTESIAN_SPEED_MAX,
+    DQ_MAX,
     LIMIT_SAFETY,
     Q_MAX,
     Q_MIN,
     PandaModel,
     default_panda,
+    validate_q,
     validate_vector,
 )
 
@@ -119,6 +122,70 @@ def _residuals(q, points, directions, panda):
     return err, np.concatenate([jac_pos, jac_axis], axis=1), pos_err, ang_err
 
 
+def _solve_small(q, pos_err, ang_err, points, directions, lo, hi, iterations, damping, max_step,
+                 patience, panda):
+    """solve_batch's main loop, one problem at a time (in place on q, pos_err, ang_err).
+
+    Same steps as the batched loop (pinocchio kinematics, damped least squares,
+    clamping, the same stopping rules) without the per-iteration batch bookkeeping,
+    which dominates for the few seeds of a latency-bound call.
+    """
+    model, data, frame = panda.pin_model, panda.pin_data, panda.tool_frame
+    world = pin.LOCAL_WORLD_ALIGNED
+    compute_jacobian, solve1 = pin.computeFrameJacobian, dynamics.solve
+    tol_pos, tol_ang = 0.1 * POSITION_TOLERANCE, 0.1 * AXIS_TOLERANCE
+    damping2 = damping**2
+    diagonal = np.arange(6), np.arange(6)
+    jac = np.empty((6, 7))
+    err = np.empty(6)
+    active = list(range(q.shape[0]))
+    point_list, direction_list = points.tolist(), directions.tolist()
+    first_converged = None
+    for it in range(iterations + 1):
+        still = []
+        steps = []
+        for k in active:
+            qk = q[k]
+            full = compute_jacobian(model, data, qk, frame, world)
+            placement = data.oMf[frame]
+            t0, t1, t2 = placement.translation.tolist()
+            a0, a1, a2 = placement.rotation[:, 2].tolist()
+            p0, p1, p2 = point_list[k]
+            e0, e1, e2 = p0 - t0, p1 - t1, p2 - t2
+            d0, d1, d2 = direction_list[k]
+            p_err = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+            a_err = math.acos(min(1.0, max(-1.0, a0 * d0 + a1 * d1 + a2 * d2)))
+            pos_err[k], ang_err[k] = p_err, a_err
+            if p_err < tol_pos and a_err < tol_ang:
+                continue
+            still.append(k)
+            if it == iterations:
+                continue
+            w = full[3:]
+            jac[:3] = full[:3]
+            jac[3] = w[1] * a2 - w[2] * a1  # d axis = omega x axis, column by column
+            jac[4] = w[2] * a0 - w[0] * a2
+            jac[5] = w[0] * a1 - w[1] * a0
+            err[:] = (e0, e1, e2, d0 - a0, d1 - a1, d2 - a2)
+            gram = jac @ jac.T
+            gram[diagonal] += damping2
+            step = jac.T @ solve1(gram, err)
+            norm = math.sqrt((step * step).sum())
+            steps.append((k, step * min(1.0, max_step / max(norm, 1e-12))))
+        if first_converged is None and len(still) < len(active):
+            first_converged = it
+        active = still
+        if not active or it == iterations:
+            break
+        if patience is not None and first_converged is not None and it - first_converged >= patience:
+            break
+        for k, step in steps:
+            qk = q[k]
+            qk += step
+            np.maximum(qk, lo, out=qk)
+            np.minimum(qk, hi, out=qk)
+
+
 def solve_batch(
     points: np.ndarray,
     directions: np.ndarray,
@@ -148,9 +215,14 @@ def solve_batch(
     q = np.clip(np.array(seeds, dtype=float), lo, hi)
     pos_err = np.full(q.shape[0], np.inf)
     ang_err = np.full(q.shape[0], np.inf)
-    idx = np.arange(q.shape[0])
+    if q.shape[0] <= _PINOCCHIO_BATCH:
+        _solve_small(q, pos_err, ang_err, np.asarray(points, float), np.asarray(directions, float),
+                     lo, hi, iterations, damping, max_step, patience, panda)
+        idx = np.arange(0)
+    else:
+        idx = np.arange(q.shape[0])
     first_converged = None
-    for it in range(iterations + 1):
+    for it in range(iterations + 1 if idx.size else 0):
         err, jac, pos_err[idx], ang_err[idx] = _residuals(q[idx], points[idx], directions[idx], panda)
         keep = (pos_err[idx] >= 0.1 * POSITION_TOLERANCE) | (ang_err[idx] >= 0.1 * AXIS_TOLERANCE)
         if first_converged is None and not keep.all():
@@ -248,9 +320,9 @@ def poking_ik(
             raise ValueError("object_mass [kg] is needed with an impulse")
         if not (np.isfinite(impulse) and impulse > 0):
             raise ValueError(f"impulse must be > 0 N s, got {impulse}")
-    rng = np.random.default_rng(0) if rng is None else rng
     all_seeds = [] if seeds is None else [np.asarray(seeds, dtype=float).reshape(-1, 7)]
     if num_random_seeds > 0:
+        rng = np.random.default_rng(0) if rng is None else rng  # only built when used
         all_seeds.append(random_seeds(point, num_random_seeds, rng))
     if not all_seeds:
         raise ValueError("no seeds: pass seeds or num_random_seeds > 0")
@@ -282,16 +354,25 @@ def poking_ik(
 def describe_solution(q, u, position_error, axis_error, impulse, object_mass, restitution,
                       panda, velocity_scale=LIMIT_SAFETY) -> IKSolution:
     """Fills an IKSolution: lambda, V^- and q_dot for the requested impulse."""
-    jac = dynamics.translational_jacobian(q, panda)
-    inverse_lambda = jac @ np.linalg.solve(dynamics.mass_matrix(q, panda), jac.T)
-    lam = float(u @ np.linalg.solve(inverse_lambda, u))
-    per_speed = jac.T @ np.linalg.solve(jac @ jac.T, u)  # J^+ u for a full-rank 3 x 7 J
+    panda = default_panda() if panda is None else panda
+    q = validate_q(q, check_range=False)
+    jac = dynamics._translational_jacobian(q, panda)
+    inverse_lambda = jac @ dynamics.solve(dynamics._mass_matrix(q, panda), jac.T)
+    lam = float(u @ dynamics.solve(inverse_lambda, u))
+    per_speed = jac.T @ dynamics.solve(jac @ jac.T, u)  # J^+ u for a full-rank 3 x 7 J
     if impulse is None:
         speed, joint_velocity, feasible = float("nan"), np.zeros(7), True
     else:
         speed = dynamics.pre_impact_speed(impulse, object_mass, lam, restitution)
         joint_velocity = per_speed * speed
-        max_speed, _ = max_speed_along(per_speed, velocity_scale)
-        feasible = bool(speed <= max_speed)
+        feasible = bool(speed <= _max_speed(per_speed, velocity_scale))
     return IKSolution(np.array(q), position_error, axis_error, lam, speed, joint_velocity,
                       feasible, float(limit_margin(q)))
+
+
+def _max_speed(per_speed: np.ndarray, scale: float) -> float:
+    """limits.max_speed_along(per_speed, scale)[0] for one (7,) vector (same arithmetic)."""
+    a = np.abs(per_speed)
+    moving = a > 1e-12
+    speed = float(np.min(scale * DQ_MAX[moving] / a[moving], initial=np.inf))
+    return min(speed, scale * CARTESIAN_SPEED_MAX)

@@ -42,6 +42,7 @@ Q_HOME = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi /
 
 # Tolerance when testing q against the joint range [rad] (float round-off).
 _RANGE_TOL = 1e-9
+_Q_LOW, _Q_HIGH = Q_MIN - _RANGE_TOL, Q_MAX + _RANGE_TOL
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,6 +97,12 @@ def validate_q(q, *, check_range: bool = True) -> np.ndarray:
     (when check_range) a joint outside [Q_MIN, Q_MAX].
     """
     q = np.asarray(q, dtype=float)
+    if q.shape == (NUM_JOINTS,):  # fast path for the common valid case (NaN fails both tests)
+        if check_range:
+            if ((q >= _Q_LOW) & (q <= _Q_HIGH)).all():
+                return q
+        elif np.isfinite(q).all():
+            return q
     if q.shape != (NUM_JOINTS,):
         raise ValueError(f"q must have shape ({NUM_JOINTS},) [rad], got {q.shape}")
     if not np.all(np.isfinite(q)):
@@ -114,6 +121,8 @@ def validate_q(q, *, check_range: bool = True) -> np.ndarray:
 def validate_vector(v, size: int, name: str, unit: str) -> np.ndarray:
     """Checks that v is a finite float array of shape (size,); returns it."""
     v = np.asarray(v, dtype=float)
+    if v.shape == (size,) and np.isfinite(v).all():
+        return v
     if v.shape != (size,):
         raise ValueError(f"{name} must have shape ({size},) {unit}, got {v.shape}")
     if not np.all(np.isfinite(v)):

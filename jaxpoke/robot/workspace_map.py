@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 
 import numpy as np
 
@@ -84,26 +85,45 @@ class RadialSolutions:
         azimuth = np.arctan2(point[1], point[0])
         relative = np.arctan2(direction[1], direction[0]) - azimuth
         radius = np.hypot(point[0], point[1])
-        ri = int(np.clip(np.round((radius - self.radii[0]) / (self.radii[1] - self.radii[0])),
-                         0, len(self.radii) - 1))
+        ri = min(max(round(float((radius - self.radii[0]) / (self.radii[1] - self.radii[0]))), 0),
+                 len(self.radii) - 1)
         step = self.directions[1] - self.directions[0]
-        position = np.mod(relative - self.directions[0], 2 * np.pi) / step
-        nearest = int(np.round(position)) % len(self.directions)
-        second = int(np.floor(position) + np.ceil(position) - nearest) % len(self.directions)
+        position = float(np.mod(relative - self.directions[0], 2 * np.pi) / step)
+        nearest = round(position) % len(self.directions)
+        second = (math.floor(position) + math.ceil(position) - nearest) % len(self.directions)
         candidates = []
+        q_low, q_high = float(Q_MIN[0]), float(Q_MAX[0])
         # Nearest sample first, then the other bracketing direction and neighbouring radii.
         for rank, (dr, pj) in enumerate([(0, nearest), (0, second), (-1, nearest), (1, nearest),
                                          (-1, second), (1, second)]):
             r = ri + dr
             if not 0 <= r < len(self.radii):
                 continue
-            for k in np.flatnonzero(self.valid[r, pj]):
-                q = self.q[r, pj, k].copy()
-                q[0] += azimuth
-                if Q_MIN[0] <= q[0] <= Q_MAX[0]:
-                    candidates.append((rank, -self.margin[r, pj, k], q))
+            qs, first_joint, neg_margin = self._valid_at(r, pj)
+            for i, q0 in enumerate(first_joint):
+                q0 = q0 + azimuth
+                if q_low <= q0 <= q_high:
+                    candidates.append((rank, neg_margin[i], qs[i], q0))
         candidates.sort(key=lambda c: (c[0], c[1]))
-        return np.array([c[2] for c in candidates[:count]]).reshape(-1, 7)
+        if not candidates:
+            return np.empty((0, 7))
+        seeds = np.array([c[2] for c in candidates[:count]])
+        seeds[:, 0] = [c[3] for c in candidates[:count]]
+        return seeds
+
+    def _valid_at(self, r: int, pj: int):
+        """(valid q (m, 7), their q1 as floats, their -margin as floats) at (r, pj), cached."""
+        cache = self.__dict__.get("_seed_cache")
+        if cache is None:
+            cache = {}
+            object.__setattr__(self, "_seed_cache", cache)
+        entry = cache.get((r, pj))
+        if entry is None:
+            ks = np.flatnonzero(self.valid[r, pj])
+            qs = self.q[r, pj, ks]
+            entry = (qs, qs[:, 0].tolist(), (-self.margin[r, pj, ks]).tolist())
+            cache[(r, pj)] = entry
+        return entry
 
 
 def radial_solutions(
