@@ -25,82 +25,111 @@ TARGET = (0.005, 0.02)
 
 
 def draw_problem(rng):
-    start = np.array([rng.uniform(0.45, 0.55), rng.uniform(-0.15, 0.05), rng.uniform(-0.3, 0.3)])
-    for _ in range(100):
-        d, a = rng.uniform(0.15, 0.25), rng.uniform(-0.6, 1.2)
-        goal = np.array([start[0] + d * np.cos(a), start[1] + d * np.sin(a),
-                         start[2] + rng.uniform(-0.8, 0.8)])
-        if 0.35 <= np.hypot(goal[0], goal[1]) <= 0.7:
-            return start, goal
-    return start, goal
+  start = np.array([rng.uniform(0.45, 0.55), rng.uniform(-0.15, 0.05), rng.uniform(-0.3, 0.3)])
+  for _ in range(100):
+    d, a = rng.uniform(0.15, 0.25), rng.uniform(-0.6, 1.2)
+    goal = np.array(
+      [start[0] + d * np.cos(a), start[1] + d * np.sin(a), start[2] + rng.uniform(-0.8, 0.8)]
+    )
+    if 0.35 <= np.hypot(goal[0], goal[1]) <= 0.7:
+      return start, goal
+  return start, goal
 
 
 def summarise(rows):
-    t = np.array([r["error_m"] for r in rows])
-    a = np.array([r["error_rad"] for r in rows])
-    return dict(n=len(rows), translation_median=float(np.median(t)),
-                translation_p90=float(np.percentile(t, 90)), rotation_median=float(np.median(a)),
-                rotation_p90=float(np.percentile(a, 90)),
-                pokes_mean=float(np.mean([r["pokes"] for r in rows])),
-                plan_time_median=float(np.median([r["plan_time"] for r in rows])),
-                success_target=float(np.mean((t <= TARGET[0]) & (a <= TARGET[1]))),
-                success_paper=float(np.mean((t <= PAPER[0]) & (a <= PAPER[1]))),
-                violations=int(sum(r["violations"] for r in rows)),
-                velocity_violation_ticks=int(sum(r["velocity_ticks"] for r in rows)))
+  t = np.array([r["error_m"] for r in rows])
+  a = np.array([r["error_rad"] for r in rows])
+  return dict(
+    n=len(rows),
+    translation_median=float(np.median(t)),
+    translation_p90=float(np.percentile(t, 90)),
+    rotation_median=float(np.median(a)),
+    rotation_p90=float(np.percentile(a, 90)),
+    pokes_mean=float(np.mean([r["pokes"] for r in rows])),
+    plan_time_median=float(np.median([r["plan_time"] for r in rows])),
+    success_target=float(np.mean((t <= TARGET[0]) & (a <= TARGET[1]))),
+    success_paper=float(np.mean((t <= PAPER[0]) & (a <= PAPER[1]))),
+    violations=int(sum(r["violations"] for r in rows)),
+    velocity_violation_ticks=int(sum(r["velocity_ticks"] for r in rows)),
+  )
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--episodes", type=int, default=20)
-    parser.add_argument("--out", default="experiments/results")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--objects", nargs="+",
-                        default=["box1", "box2", "box3", "box4", "cylinder", "prism"])
-    parser.add_argument("--modes", nargs="+", default=["closed", "open"])
-    parser.add_argument("--time-budget", type=float, default=None,
-                        help="stop starting episodes after this many seconds")
-    parser.add_argument("--impact-model", default="point", choices=["point", "rigid"],
-                        help="tool velocity from eq. (15) along the impulse, or from the "
-                             "object's inverse mass at the poke point (EpisodeConfig)")
-    args = parser.parse_args()
-    from jaxpoke import TABLE_I
-    from jaxpoke.sim.episode import EpisodeConfig, run_episode
-    t0 = time.perf_counter()
-    table = {}
-    raw = {}
-    for name in args.objects:
-        for mode in args.modes:
-            rng = np.random.default_rng(args.seed)
-            rows = []
-            for e in range(args.episodes):
-                if args.time_budget and time.perf_counter() - t0 > args.time_budget:
-                    break
-                start, goal = draw_problem(rng)
-                res = run_episode(TABLE_I[name], start, goal,
-                                  EpisodeConfig(closed_loop=mode == "closed",
-                                                impact_model=args.impact_model), seed=args.seed + e)
-                v = res.violations
-                rows.append(dict(episode=e, start=start.tolist(), goal=goal.tolist(),
-                                 error_m=float(res.final_error[0]),
-                                 error_rad=float(res.final_error[1]), pokes=len(res.pokes),
-                                 plan_time=float(np.sum(res.plan_times)),
-                                 violations=v.position + v.torque + v.velocity,
-                                 velocity_ticks=v.velocity, notes=res.notes,
-                                 wall=res.wall_time, sim=res.sim_time))
-            if rows:
-                table[f"{name}/{mode}"] = summarise(rows)
-                raw[f"{name}/{mode}"] = rows
-                s = table[f"{name}/{mode}"]
-                print(f"{name:9s} {mode:6s} n={s['n']:2d}  trans {s['translation_median'] * 1e3:6.1f}/"
-                      f"{s['translation_p90'] * 1e3:6.1f} mm  rot {s['rotation_median']:.3f}/"
-                      f"{s['rotation_p90']:.3f} rad  pokes {s['pokes_mean']:.1f}  "
-                      f"ok(5mm,0.02) {s['success_target']:.0%} ok(paper) {s['success_paper']:.0%}  "
-                      f"viol {s['violations']}", flush=True)
-    os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, "accuracy_table.json"), "w") as f:
-        json.dump(dict(settings=vars(args), paper=PAPER, target=TARGET, table=table,
-                       episodes=raw), f, indent=2)
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument("--episodes", type=int, default=20)
+  parser.add_argument("--out", default="experiments/results")
+  parser.add_argument("--seed", type=int, default=0)
+  parser.add_argument(
+    "--objects", nargs="+", default=["box1", "box2", "box3", "box4", "cylinder", "prism"]
+  )
+  parser.add_argument("--modes", nargs="+", default=["closed", "open"])
+  parser.add_argument(
+    "--time-budget", type=float, default=None, help="stop starting episodes after this many seconds"
+  )
+  parser.add_argument(
+    "--impact-model",
+    default="point",
+    choices=["point", "rigid"],
+    help="tool velocity from eq. (15) along the impulse, or from the "
+    "object's inverse mass at the poke point (EpisodeConfig)",
+  )
+  args = parser.parse_args()
+  from jaxpoke import TABLE_I
+  from jaxpoke.sim.episode import EpisodeConfig, run_episode
+
+  t0 = time.perf_counter()
+  table = {}
+  raw = {}
+  for name in args.objects:
+    for mode in args.modes:
+      rng = np.random.default_rng(args.seed)
+      rows = []
+      for e in range(args.episodes):
+        if args.time_budget and time.perf_counter() - t0 > args.time_budget:
+          break
+        start, goal = draw_problem(rng)
+        res = run_episode(
+          TABLE_I[name],
+          start,
+          goal,
+          EpisodeConfig(closed_loop=mode == "closed", impact_model=args.impact_model),
+          seed=args.seed + e,
+        )
+        v = res.violations
+        rows.append(
+          dict(
+            episode=e,
+            start=start.tolist(),
+            goal=goal.tolist(),
+            error_m=float(res.final_error[0]),
+            error_rad=float(res.final_error[1]),
+            pokes=len(res.pokes),
+            plan_time=float(np.sum(res.plan_times)),
+            violations=v.position + v.torque + v.velocity,
+            velocity_ticks=v.velocity,
+            notes=res.notes,
+            wall=res.wall_time,
+            sim=res.sim_time,
+          )
+        )
+      if rows:
+        table[f"{name}/{mode}"] = summarise(rows)
+        raw[f"{name}/{mode}"] = rows
+        s = table[f"{name}/{mode}"]
+        print(
+          f"{name:9s} {mode:6s} n={s['n']:2d}  trans {s['translation_median'] * 1e3:6.1f}/"
+          f"{s['translation_p90'] * 1e3:6.1f} mm  rot {s['rotation_median']:.3f}/"
+          f"{s['rotation_p90']:.3f} rad  pokes {s['pokes_mean']:.1f}  "
+          f"ok(5mm,0.02) {s['success_target']:.0%} ok(paper) {s['success_paper']:.0%}  "
+          f"viol {s['violations']}",
+          flush=True,
+        )
+  os.makedirs(args.out, exist_ok=True)
+  with open(os.path.join(args.out, "accuracy_table.json"), "w") as f:
+    json.dump(
+      dict(settings=vars(args), paper=PAPER, target=TARGET, table=table, episodes=raw), f, indent=2
+    )
 
 
 if __name__ == "__main__":
-    main()
+  main()

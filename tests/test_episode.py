@@ -12,44 +12,50 @@ _IMPULSE_TOLERANCE = 0.10
 
 
 def test_short_closed_loop_episode(tmp_path):
-    obj = TABLE_I["box1"]
-    stages = []
-    result = run_episode(obj, (0.5, -0.05, 0.0), (0.62, -0.02, 0.0),
-                         EpisodeConfig(poke_budget=1, rest_frames=4), seed=0,
-                         progress=lambda stage, fraction, message: stages.append(stage))
-    assert stages[0] == "observe" and stages[-1] == "done"
-    assert len(result.pokes) == 1, result.notes
-    rec = result.pokes[0]
-    assert rec.contact
-    tool_impulse = rec.momentum_change - rec.table_impulse
-    rel = np.linalg.norm(rec.reconstructed_impulse - tool_impulse) / np.linalg.norm(tool_impulse)
-    assert rel <= _IMPULSE_TOLERANCE, (rec.reconstructed_impulse, tool_impulse)
-    v = result.violations
-    assert v.position == 0 and v.torque == 0
-    # Transit waypoints above the object and a reference that stays in the joint
-    # range: no velocity-limit ticks and nothing but the tool tip touches the object.
-    assert v.velocity == 0 and v.arm_object == 0, v
-    assert result.qp_timings.shape[1] == 3 and len(result.qp_timings) > 1000
-    assert result.log is not None
-    path = save_log(result.log, tmp_path / "episode.csv")
-    loaded = load_log(path)
-    assert len(loaded) == 1 and loaded.force_trace is not None and loaded.pose_track is not None
+  obj = TABLE_I["box1"]
+  stages = []
+  result = run_episode(
+    obj,
+    (0.5, -0.05, 0.0),
+    (0.62, -0.02, 0.0),
+    EpisodeConfig(poke_budget=1, rest_frames=4),
+    seed=0,
+    progress=lambda stage, fraction, message: stages.append(stage),
+  )
+  assert stages[0] == "observe" and stages[-1] == "done"
+  assert len(result.pokes) == 1, result.notes
+  rec = result.pokes[0]
+  assert rec.contact
+  tool_impulse = rec.momentum_change - rec.table_impulse
+  rel = np.linalg.norm(rec.reconstructed_impulse - tool_impulse) / np.linalg.norm(tool_impulse)
+  assert rel <= _IMPULSE_TOLERANCE, (rec.reconstructed_impulse, tool_impulse)
+  v = result.violations
+  assert v.position == 0 and v.torque == 0
+  # Transit waypoints above the object and a reference that stays in the joint
+  # range: no velocity-limit ticks and nothing but the tool tip touches the object.
+  assert v.velocity == 0 and v.arm_object == 0, v
+  assert result.qp_timings.shape[1] == 3 and len(result.qp_timings) > 1000
+  assert result.log is not None
+  path = save_log(result.log, tmp_path / "episode.csv")
+  loaded = load_log(path)
+  assert len(loaded) == 1 and loaded.force_trace is not None and loaded.pose_track is not None
 
 
 def test_tool_velocity_for_impulse_rigid_impact():
-    from jaxpoke.sim.episode import _restitution_rigid, tool_velocity_for_impulse
-    obj = TABLE_I["box1"]
-    m, izz, e = float(obj.mass), float(obj.inertia), 0.1
-    normal = np.array([-1.0, 0.0])  # poking the -x face towards +x
-    # Through the CoM and along the normal: eq. (15)'s point mass, V = J / (m (1 + e)).
-    v = tool_velocity_for_impulse(obj, np.array([-0.1, 0.0]), np.array([0.2, 0.0]), normal, e)
-    np.testing.assert_allclose(v, [0.2 / (m * (1 + e)), 0.0], rtol=1e-12)
-    # Off centre: the contact point also turns, so the tool must move sideways
-    # with it (tangential velocity r_perp (r_perp . J) / I_zz, no restitution).
-    r, j = np.array([-0.1, 0.05]), np.array([0.2, 0.0])
-    v = tool_velocity_for_impulse(obj, r, j, normal, e)
-    expected_t = -0.1 * -0.01 / izz  # r_perp = (-0.05, -0.1); r_perp . J = -0.01
-    np.testing.assert_allclose(v[1], expected_t, rtol=1e-12)
-    # The restitution estimate inverts it (lambda -> infinity).
-    e_hat = _restitution_rigid(obj, r, j, normal, 1e12, v[0])
-    np.testing.assert_allclose(e_hat, e, rtol=1e-9)
+  from jaxpoke.sim.episode import _restitution_rigid, tool_velocity_for_impulse
+
+  obj = TABLE_I["box1"]
+  m, izz, e = float(obj.mass), float(obj.inertia), 0.1
+  normal = np.array([-1.0, 0.0])  # poking the -x face towards +x
+  # Through the CoM and along the normal: eq. (15)'s point mass, V = J / (m (1 + e)).
+  v = tool_velocity_for_impulse(obj, np.array([-0.1, 0.0]), np.array([0.2, 0.0]), normal, e)
+  np.testing.assert_allclose(v, [0.2 / (m * (1 + e)), 0.0], rtol=1e-12)
+  # Off centre: the contact point also turns, so the tool must move sideways
+  # with it (tangential velocity r_perp (r_perp . J) / I_zz, no restitution).
+  r, j = np.array([-0.1, 0.05]), np.array([0.2, 0.0])
+  v = tool_velocity_for_impulse(obj, r, j, normal, e)
+  expected_t = -0.1 * -0.01 / izz  # r_perp = (-0.05, -0.1); r_perp . J = -0.01
+  np.testing.assert_allclose(v[1], expected_t, rtol=1e-12)
+  # The restitution estimate inverts it (lambda -> infinity).
+  e_hat = _restitution_rigid(obj, r, j, normal, 1e12, v[0])
+  np.testing.assert_allclose(e_hat, e, rtol=1e-9)

@@ -14,8 +14,16 @@ from typing import NamedTuple
 
 import numpy as np
 
-from jaxpoke.robot.model import (DDDQ_MAX, DDQ_MAX, DQ_MAX, DTAU_MAX, LIMIT_SAFETY, Q_MAX, Q_MIN,
-                                 TAU_MAX)
+from jaxpoke.robot.model import (
+  DDDQ_MAX,
+  DDQ_MAX,
+  DQ_MAX,
+  DTAU_MAX,
+  LIMIT_SAFETY,
+  Q_MAX,
+  Q_MIN,
+  TAU_MAX,
+)
 from jaxpoke.robot.trajectory import CONTROL_PERIOD, JointLimits
 
 # Jerk [rad/s^3] of references planned for the tracker: with M's largest row
@@ -24,33 +32,47 @@ TRACKING_JERK = 400.0
 
 
 class TrackerLimits(NamedTuple):
-    """Per-joint bounds (7,) and the control period.
+  """Per-joint bounds (7,) and the control period.
 
-    q_min, q_max [rad]; dq_max [rad/s]; ddq_max [rad/s^2]; dddq_max [rad/s^3];
-    tau_max [N m]; dtau_max [N m/s]; dt [s] control period.
-    """
+  q_min, q_max [rad]; dq_max [rad/s]; ddq_max [rad/s^2]; dddq_max [rad/s^3];
+  tau_max [N m]; dtau_max [N m/s]; dt [s] control period.
+  """
 
-    q_min: np.ndarray
-    q_max: np.ndarray
-    dq_max: np.ndarray
-    ddq_max: np.ndarray
-    dddq_max: np.ndarray
-    tau_max: np.ndarray
-    dtau_max: np.ndarray
-    dt: float = CONTROL_PERIOD
+  q_min: np.ndarray
+  q_max: np.ndarray
+  dq_max: np.ndarray
+  ddq_max: np.ndarray
+  dddq_max: np.ndarray
+  tau_max: np.ndarray
+  dtau_max: np.ndarray
+  dt: float = CONTROL_PERIOD
 
 
 def franka_limits(dt: float = CONTROL_PERIOD) -> TrackerLimits:
-    """Franka's limits (physics notes sec. 5), unscaled: what Franka checks."""
-    return TrackerLimits(Q_MIN.copy(), Q_MAX.copy(), DQ_MAX.copy(), DDQ_MAX.copy(),
-                         DDDQ_MAX.copy(), TAU_MAX.copy(), DTAU_MAX.copy(), float(dt))
+  """Franka's limits (physics notes sec. 5), unscaled: what Franka checks."""
+  return TrackerLimits(
+    Q_MIN.copy(),
+    Q_MAX.copy(),
+    DQ_MAX.copy(),
+    DDQ_MAX.copy(),
+    DDDQ_MAX.copy(),
+    TAU_MAX.copy(),
+    DTAU_MAX.copy(),
+    float(dt),
+  )
 
 
-def tracking_planning_limits(safety: float = LIMIT_SAFETY,
-                             jerk: float = TRACKING_JERK) -> JointLimits:
-    """Ruckig limits for references the QP tracker follows (see module docstring).
+def tracking_planning_limits(
+  safety: float = LIMIT_SAFETY, jerk: float = TRACKING_JERK
+) -> JointLimits:
+  """Ruckig limits for references the QP tracker follows (see module docstring).
 
-    Velocity and acceleration at `safety` x Franka's, jerk min(safety x Franka's, jerk).
-    """
-    return JointLimits(Q_MIN.copy(), Q_MAX.copy(), safety * DQ_MAX, safety * DDQ_MAX,
-                       np.minimum(safety * DDDQ_MAX, jerk))
+  Velocity and acceleration at `safety` x Franka's, jerk min(safety x Franka's, jerk).
+  """
+  return JointLimits(
+    Q_MIN.copy(),
+    Q_MAX.copy(),
+    safety * DQ_MAX,
+    safety * DDQ_MAX,
+    np.minimum(safety * DDDQ_MAX, jerk),
+  )

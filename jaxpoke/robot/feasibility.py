@@ -16,266 +16,295 @@ from jaxpoke.robot.ik import IKSolution, horizontal_direction, poking_ik
 from jaxpoke.robot.limits import max_pokable_mass
 from jaxpoke.robot.model import LIMIT_SAFETY, validate_vector
 from jaxpoke.robot.trajectory import (
-    JointLimits,
-    JointState,
-    SampledTrajectory,
-    Segment,
-    launch_distance_for,
-    plan_brake,
-    plan_segment,
-    planning_limits,
-    sample,
-    transition_points,
+  JointLimits,
+  JointState,
+  SampledTrajectory,
+  Segment,
+  launch_distance_for,
+  plan_brake,
+  plan_segment,
+  planning_limits,
+  sample,
+  transition_points,
 )
 from jaxpoke.robot.workspace_map import cached_radial_solutions
 
 
 class PokeFeasibility(NamedTuple):
-    """feasible: bool; reason: '' when feasible, else what failed (str).
+  """feasible: bool; reason: '' when feasible, else what failed (str).
 
-    solution: the IKSolution used (or the best one tried); approach: Segment from
-    the current state to the poke state; brake: Segment from the post-impact
-    state to rest; post_impact_velocity: (7,) [rad/s] q_dot after the jump (eq. 10).
-    """
+  solution: the IKSolution used (or the best one tried); approach: Segment from
+  the current state to the poke state; brake: Segment from the post-impact
+  state to rest; post_impact_velocity: (7,) [rad/s] q_dot after the jump (eq. 10).
+  """
 
-    feasible: bool
-    reason: str
-    solution: IKSolution | None = None
-    approach: Segment | None = None
-    brake: Segment | None = None
-    post_impact_velocity: np.ndarray | None = None
+  feasible: bool
+  reason: str
+  solution: IKSolution | None = None
+  approach: Segment | None = None
+  brake: Segment | None = None
+  post_impact_velocity: np.ndarray | None = None
 
 
 def library_seeds(point, direction, count: int = 4) -> np.ndarray:
-    """(<= count, 7) [rad] IK seeds from the cached radial solutions at the point's height."""
-    z_cm = int(np.clip(round(float(point[2]) * 100), 1, 60))
-    return cached_radial_solutions(z_cm).seeds_for(point, direction, count)
+  """(<= count, 7) [rad] IK seeds from the cached radial solutions at the point's height."""
+  z_cm = int(np.clip(round(float(point[2]) * 100), 1, 60))
+  return cached_radial_solutions(z_cm).seeds_for(point, direction, count)
 
 
 def post_impact_velocity(q, pre_impact_velocity, impulse: float, direction, panda=None):
-    """q_dot^+ = q_dot^- + M^-1 J^T (-iota u) [rad/s] (7,): the robot receives -iota u."""
-    u = horizontal_direction(direction)
-    return pre_impact_velocity + dynamics.joint_velocity_jump(q, -impulse * u, panda)
+  """q_dot^+ = q_dot^- + M^-1 J^T (-iota u) [rad/s] (7,): the robot receives -iota u."""
+  u = horizontal_direction(direction)
+  return pre_impact_velocity + dynamics.joint_velocity_jump(q, -impulse * u, panda)
 
 
 def check_poke(
-    point,
-    direction,
-    impulse: float,
-    object_mass: float,
-    restitution: float,
-    current: JointState,
-    *,
-    static_friction: float | None = None,
-    seeds: np.ndarray | None = None,
-    use_library: bool = True,
-    num_random_seeds: int = 0,
-    iterations: int = 30,
-    limits: JointLimits | None = None,
-    max_candidates: int = 3,
-    num_library_seeds: int = 2,
-    patience: int | None = 4,
+  point,
+  direction,
+  impulse: float,
+  object_mass: float,
+  restitution: float,
+  current: JointState,
+  *,
+  static_friction: float | None = None,
+  seeds: np.ndarray | None = None,
+  use_library: bool = True,
+  num_random_seeds: int = 0,
+  iterations: int = 30,
+  limits: JointLimits | None = None,
+  max_candidates: int = 3,
+  num_library_seeds: int = 2,
+  patience: int | None = 4,
 ) -> PokeFeasibility:
-    """Feasibility of poking `point` (3,) [m] along `direction` with `impulse` [N s].
+  """Feasibility of poking `point` (3,) [m] along `direction` with `impulse` [N s].
 
-    object_mass [kg], restitution e_r; current: the robot's state now (may move).
-    static_friction mu_s: if given, also require object_mass <= m_max (eq. 20).
-    Tries up to max_candidates IK solutions in rank order; each must be
-    velocity-feasible, then Ruckig must reach (q, q_dot^-, 0) from `current`
-    and stop from the post-impact state within the joint range.
-    patience: IK iterations allowed to the other seeds once one has converged.
-    Raises ValueError only for malformed inputs; infeasibility is a result.
-    """
-    limits = planning_limits() if limits is None else limits
-    point = validate_vector(point, 3, "point", "[m]")
-    u = horizontal_direction(direction)
-    all_seeds = [] if seeds is None else [np.asarray(seeds, float).reshape(-1, 7)]
-    if use_library:
-        all_seeds.append(library_seeds(point, u, num_library_seeds))
-    seed_array = np.concatenate(all_seeds) if all_seeds else None
-    if (seed_array is None or len(seed_array) == 0) and num_random_seeds == 0:
-        num_random_seeds = 8  # nothing stored near this point: fall back to random seeds
-    ik_args = dict(impulse=impulse, object_mass=object_mass, restitution=restitution,
-                   velocity_scale=LIMIT_SAFETY)
+  object_mass [kg], restitution e_r; current: the robot's state now (may move).
+  static_friction mu_s: if given, also require object_mass <= m_max (eq. 20).
+  Tries up to max_candidates IK solutions in rank order; each must be
+  velocity-feasible, then Ruckig must reach (q, q_dot^-, 0) from `current`
+  and stop from the post-impact state within the joint range.
+  patience: IK iterations allowed to the other seeds once one has converged.
+  Raises ValueError only for malformed inputs; infeasibility is a result.
+  """
+  limits = planning_limits() if limits is None else limits
+  point = validate_vector(point, 3, "point", "[m]")
+  u = horizontal_direction(direction)
+  all_seeds = [] if seeds is None else [np.asarray(seeds, float).reshape(-1, 7)]
+  if use_library:
+    all_seeds.append(library_seeds(point, u, num_library_seeds))
+  seed_array = np.concatenate(all_seeds) if all_seeds else None
+  if (seed_array is None or len(seed_array) == 0) and num_random_seeds == 0:
+    num_random_seeds = 8  # nothing stored near this point: fall back to random seeds
+  ik_args = dict(
+    impulse=impulse, object_mass=object_mass, restitution=restitution, velocity_scale=LIMIT_SAFETY
+  )
+  try:
+    solutions = poking_ik(
+      point,
+      u,
+      seeds=seed_array,
+      num_random_seeds=num_random_seeds,
+      iterations=iterations,
+      patience=patience,
+      **ik_args,
+    )
+  except ValueError:
+    try:  # the stored seeds did not converge: a slower search from random seeds
+      solutions = poking_ik(point, u, num_random_seeds=16, iterations=100, **ik_args)
+    except ValueError as error:
+      return PokeFeasibility(False, f"unreachable: {error}")
+  best = solutions[0]
+  if not best.velocity_feasible:
+    return PokeFeasibility(
+      False,
+      f"impulse infeasible: {impulse:.3f} N s needs V^- = {best.speed:.3f} m/s "
+      f"(lambda = {best.directional_mass:.2f} kg), beyond {LIMIT_SAFETY} x the joint "
+      "velocity limits in every IK solution",
+      best,
+    )
+  reasons = []
+  for solution in [s for s in solutions if s.velocity_feasible][:max_candidates]:
+    if static_friction is not None:
+      m_max = max_pokable_mass(solution.q, u, static_friction)
+      if object_mass > m_max:
+        reasons.append(f"object mass {object_mass} kg above m_max = {m_max:.2f} kg (eq. 20)")
+        continue
     try:
-        solutions = poking_ik(point, u, seeds=seed_array, num_random_seeds=num_random_seeds,
-                              iterations=iterations, patience=patience, **ik_args)
-    except ValueError:
-        try:  # the stored seeds did not converge: a slower search from random seeds
-            solutions = poking_ik(point, u, num_random_seeds=16, iterations=100, **ik_args)
-        except ValueError as error:
-            return PokeFeasibility(False, f"unreachable: {error}")
-    best = solutions[0]
-    if not best.velocity_feasible:
-        return PokeFeasibility(
-            False, f"impulse infeasible: {impulse:.3f} N s needs V^- = {best.speed:.3f} m/s "
-            f"(lambda = {best.directional_mass:.2f} kg), beyond {LIMIT_SAFETY} x the joint "
-            "velocity limits in every IK solution", best)
-    reasons = []
-    for solution in [s for s in solutions if s.velocity_feasible][:max_candidates]:
-        if static_friction is not None:
-            m_max = max_pokable_mass(solution.q, u, static_friction)
-            if object_mass > m_max:
-                reasons.append(f"object mass {object_mass} kg above m_max = {m_max:.2f} kg (eq. 20)")
-                continue
-        try:
-            approach = plan_segment(current, JointState(solution.q, solution.joint_velocity),
-                                    limits, label="approach")
-            after = post_impact_velocity(solution.q, solution.joint_velocity, impulse, u)
-            brake = plan_brake(JointState(solution.q, after), limits)
-        except ValueError as error:
-            reasons.append(str(error))
-            continue
-        return PokeFeasibility(True, "", solution, approach, brake, after)
-    return PokeFeasibility(False, "trajectory infeasible: " + "; ".join(reasons), best)
+      approach = plan_segment(
+        current, JointState(solution.q, solution.joint_velocity), limits, label="approach"
+      )
+      after = post_impact_velocity(solution.q, solution.joint_velocity, impulse, u)
+      brake = plan_brake(JointState(solution.q, after), limits)
+    except ValueError as error:
+      reasons.append(str(error))
+      continue
+    return PokeFeasibility(True, "", solution, approach, brake, after)
+  return PokeFeasibility(False, "trajectory infeasible: " + "; ".join(reasons), best)
 
 
 class PokeMotion(NamedTuple):
-    """Full poke motion: segments (retract, avoid, launch, poke, brake), sampled at 1 kHz.
+  """Full poke motion: segments (retract, avoid, launch, poke, brake), sampled at 1 kHz.
 
-    waypoints: dict label -> (3,) [m] tool-tip targets; impact_time: [s] time of the poke
-    state in `trajectory.t`; solution: the IKSolution of the poke.
-    """
+  waypoints: dict label -> (3,) [m] tool-tip targets; impact_time: [s] time of the poke
+  state in `trajectory.t`; solution: the IKSolution of the poke.
+  """
 
-    segments: list[Segment]
-    trajectory: SampledTrajectory
-    waypoints: dict
-    impact_time: float
-    solution: IKSolution
+  segments: list[Segment]
+  trajectory: SampledTrajectory
+  waypoints: dict
+  impact_time: float
+  solution: IKSolution
 
 
-def decelerating_acceleration(q, dq, direction, deceleration: float, limits: JointLimits,
-                              panda=None, fraction: float = 0.8) -> tuple[np.ndarray, float]:
-    """Joint acceleration (7,) [rad/s^2] that decelerates the tool tip along u at impact.
+def decelerating_acceleration(
+  q, dq, direction, deceleration: float, limits: JointLimits, panda=None, fraction: float = 0.8
+) -> tuple[np.ndarray, float]:
+  """Joint acceleration (7,) [rad/s^2] that decelerates the tool tip along u at impact.
 
-    Solves J ddq = -a u - J_dot dq (tool-tip linear acceleration, world frame;
-    the drift J_dot dq from pinocchio; the tool's angular acceleration is left
-    free) with the least ddq in units of limits.ddq_max (weighted minimum norm),
-    for a [m/s^2] the largest in [0, deceleration] whose ddq stays within
-    `fraction` x limits.ddq_max (ddq is affine in a: a closed form per joint).
-    Returns (ddq, a used); (zeros, 0) when even a = 0 does not fit (the poke
-    then arrives at constant velocity, as without this option).
-    Why: with jerk-limited braking from ddq = 0 the tool decelerates slower
-    than the object (mu g) right after impact, catches it up and pushes it.
-    """
-    import pinocchio as pin
+  Solves J ddq = -a u - J_dot dq (tool-tip linear acceleration, world frame;
+  the drift J_dot dq from pinocchio; the tool's angular acceleration is left
+  free) with the least ddq in units of limits.ddq_max (weighted minimum norm),
+  for a [m/s^2] the largest in [0, deceleration] whose ddq stays within
+  `fraction` x limits.ddq_max (ddq is affine in a: a closed form per joint).
+  Returns (ddq, a used); (zeros, 0) when even a = 0 does not fit (the poke
+  then arrives at constant velocity, as without this option).
+  Why: with jerk-limited braking from ddq = 0 the tool decelerates slower
+  than the object (mu g) right after impact, catches it up and pushes it.
+  """
+  import pinocchio as pin
 
-    panda = dynamics._panda(panda)
-    model, data = panda.pin_model, panda.pin_data
-    q = np.asarray(q, float)
-    dq = np.asarray(dq, float)
-    u = horizontal_direction(direction)
-    pin.forwardKinematics(model, data, q, dq, np.zeros(7))
-    pin.updateFramePlacements(model, data)
-    drift = np.array(pin.getFrameClassicalAcceleration(model, data, panda.tool_frame,
-                                                       pin.LOCAL_WORLD_ALIGNED).linear)
-    jac = dynamics.translational_jacobian(q, panda)
-    bound = fraction * np.asarray(limits.ddq_max, float)
-    weight = bound**2
-    gain = (weight[:, None] * jac.T) @ np.linalg.inv((jac * weight) @ jac.T)
-    slope, offset = -gain @ u, -gain @ drift  # ddq(a) = a slope + offset
-    if np.any(np.abs(offset) > bound):
-        return np.zeros(7), 0.0
-    with np.errstate(divide="ignore"):
-        room = np.where(slope > 0, (bound - offset) / slope, (-bound - offset) / slope)
-    a = max(0.0, min(float(deceleration), float(np.min(room[slope != 0], initial=np.inf))))
-    # A joint that decelerates into the poke state was faster just before it:
-    # |dq| + ddq^2 / (2 jerk) must stay within the velocity limit (else Ruckig
-    # has no approach); shrink a until it does.
-    for _ in range(20):
-        ddq = a * slope + offset
-        braking = np.sign(ddq) == -np.sign(dq)
-        peak = np.abs(dq) + np.where(braking, ddq**2 / (2 * limits.dddq_max), 0.0)
-        if np.all(peak <= 0.98 * limits.dq_max) or a == 0.0:
-            break
-        a = 0.0 if a < 0.05 else 0.7 * a
+  panda = dynamics._panda(panda)
+  model, data = panda.pin_model, panda.pin_data
+  q = np.asarray(q, float)
+  dq = np.asarray(dq, float)
+  u = horizontal_direction(direction)
+  pin.forwardKinematics(model, data, q, dq, np.zeros(7))
+  pin.updateFramePlacements(model, data)
+  drift = np.array(
+    pin.getFrameClassicalAcceleration(model, data, panda.tool_frame, pin.LOCAL_WORLD_ALIGNED).linear
+  )
+  jac = dynamics.translational_jacobian(q, panda)
+  bound = fraction * np.asarray(limits.ddq_max, float)
+  weight = bound**2
+  gain = (weight[:, None] * jac.T) @ np.linalg.inv((jac * weight) @ jac.T)
+  slope, offset = -gain @ u, -gain @ drift  # ddq(a) = a slope + offset
+  if np.any(np.abs(offset) > bound):
+    return np.zeros(7), 0.0
+  with np.errstate(divide="ignore"):
+    room = np.where(slope > 0, (bound - offset) / slope, (-bound - offset) / slope)
+  a = max(0.0, min(float(deceleration), float(np.min(room[slope != 0], initial=np.inf))))
+  # A joint that decelerates into the poke state was faster just before it:
+  # |dq| + ddq^2 / (2 jerk) must stay within the velocity limit (else Ruckig
+  # has no approach); shrink a until it does.
+  for _ in range(20):
     ddq = a * slope + offset
-    if np.any(np.abs(dq) + ddq**2 / (2 * limits.dddq_max) > 0.98 * limits.dq_max):
-        return np.zeros(7), 0.0
-    return ddq, a
+    braking = np.sign(ddq) == -np.sign(dq)
+    peak = np.abs(dq) + np.where(braking, ddq**2 / (2 * limits.dddq_max), 0.0)
+    if np.all(peak <= 0.98 * limits.dq_max) or a == 0.0:
+      break
+    a = 0.0 if a < 0.05 else 0.7 * a
+  ddq = a * slope + offset
+  if np.any(np.abs(dq) + ddq**2 / (2 * limits.dddq_max) > 0.98 * limits.dq_max):
+    return np.zeros(7), 0.0
+  return ddq, a
 
 
 def _nearest_rest_ik(point, u, previous_q) -> np.ndarray:
-    seeds = np.concatenate([previous_q[None], library_seeds(point, u)])
-    solutions = poking_ik(point, u, seeds=seeds, num_random_seeds=4)
-    return min(solutions, key=lambda s: np.max(np.abs(s.q - previous_q))).q
+  seeds = np.concatenate([previous_q[None], library_seeds(point, u)])
+  solutions = poking_ik(point, u, seeds=seeds, num_random_seeds=4)
+  return min(solutions, key=lambda s: np.max(np.abs(s.q - previous_q))).q
 
 
 def plan_poke_motion(
-    current: JointState,
-    start_point,
-    point,
-    direction,
-    impulse: float,
-    object_mass: float,
-    restitution: float,
-    box_diagonal: float,
-    *,
-    limits: JointLimits | None = None,
-    dt: float = 1e-3,
-    impact_deceleration: float = 0.0,
-    transit_height: float | None = None,
+  current: JointState,
+  start_point,
+  point,
+  direction,
+  impulse: float,
+  object_mass: float,
+  restitution: float,
+  box_diagonal: float,
+  *,
+  limits: JointLimits | None = None,
+  dt: float = 1e-3,
+  impact_deceleration: float = 0.0,
+  transit_height: float | None = None,
 ) -> PokeMotion:
-    """Plans current -> retract -> avoid -> launch -> poke -> brake (Sec. V-C).
+  """Plans current -> retract -> avoid -> launch -> poke -> brake (Sec. V-C).
 
-    start_point: (2,) or (3,) [m] where the tool is now (previous poke point or
-    rest position); point (3,) [m] poke point (its z is the tool height for
-    all waypoints); box_diagonal [m] sets the retract/avoid offsets.
-    impact_deceleration [m/s^2]: the tool reaches the poke state already
-    decelerating along u at this rate (`decelerating_acceleration`; 0: at
-    constant velocity, ddq = 0) and the brake starts from that acceleration,
-    so that it leaves an object sliding at mu g instead of pushing it.
-    transit_height [m]: tool height of the retract and avoid waypoints (None:
-    the poke height); above the object, joint-space moves between them cannot
-    sweep the tool or hand through it.
-    Raises ValueError with the reason if any step is infeasible.
-    """
-    limits = planning_limits() if limits is None else limits
-    point = validate_vector(point, 3, "point", "[m]")
-    u = horizontal_direction(direction)
-    check = check_poke(point, u, impulse, object_mass, restitution, current, limits=limits)
-    if not check.feasible:
-        raise ValueError(f"poke infeasible: {check.reason}")
-    sol = check.solution
-    points = transition_points(point[:2], u[:2], np.asarray(start_point, float)[:2], box_diagonal,
-                               launch_distance_for(sol.speed))
-    segments, waypoints = [], {}
-    state = current
-    for label, xy in zip(("retract", "avoid", "launch"), points):
-        z = point[2] if transit_height is None or label == "launch" else transit_height
-        target = np.array([xy[0], xy[1], z])
-        try:
-            q = _nearest_rest_ik(target, u, np.asarray(state.q, float))
-        except ValueError as error:
-            raise ValueError(f"{label} point {target} unreachable: {error}") from error
-        segments.append(plan_segment(state, JointState(q), limits, label=label))
-        waypoints[label] = target
-        state = JointState(q)
-    ddq_poke = np.zeros(7)
-    if impact_deceleration > 0:
-        ddq_poke, _ = decelerating_acceleration(sol.q, sol.joint_velocity, u,
-                                                impact_deceleration, limits)
+  start_point: (2,) or (3,) [m] where the tool is now (previous poke point or
+  rest position); point (3,) [m] poke point (its z is the tool height for
+  all waypoints); box_diagonal [m] sets the retract/avoid offsets.
+  impact_deceleration [m/s^2]: the tool reaches the poke state already
+  decelerating along u at this rate (`decelerating_acceleration`; 0: at
+  constant velocity, ddq = 0) and the brake starts from that acceleration,
+  so that it leaves an object sliding at mu g instead of pushing it.
+  transit_height [m]: tool height of the retract and avoid waypoints (None:
+  the poke height); above the object, joint-space moves between them cannot
+  sweep the tool or hand through it.
+  Raises ValueError with the reason if any step is infeasible.
+  """
+  limits = planning_limits() if limits is None else limits
+  point = validate_vector(point, 3, "point", "[m]")
+  u = horizontal_direction(direction)
+  check = check_poke(point, u, impulse, object_mass, restitution, current, limits=limits)
+  if not check.feasible:
+    raise ValueError(f"poke infeasible: {check.reason}")
+  sol = check.solution
+  points = transition_points(
+    point[:2],
+    u[:2],
+    np.asarray(start_point, float)[:2],
+    box_diagonal,
+    launch_distance_for(sol.speed),
+  )
+  segments, waypoints = [], {}
+  state = current
+  for label, xy in zip(("retract", "avoid", "launch"), points):
+    z = point[2] if transit_height is None or label == "launch" else transit_height
+    target = np.array([xy[0], xy[1], z])
     try:
-        segments.append(plan_segment(state, JointState(sol.q, sol.joint_velocity, ddq_poke),
-                                     limits, label="poke"))
-    except ValueError:
-        if not np.any(ddq_poke):
-            raise
-        ddq_poke = np.zeros(7)  # arrive at constant velocity rather than not at all
-        segments.append(plan_segment(state, JointState(sol.q, sol.joint_velocity), limits,
-                                     label="poke"))
-    waypoints["poke"] = point
-    impact_time = sum(s.duration for s in segments)
-    segments.append(plan_brake(JointState(sol.q, check.post_impact_velocity, ddq_poke), limits,
-                               synchronize=impact_deceleration <= 0))
-    trajectory = sample(segments, dt)
-    # Ruckig (community) does not enforce min/max_position: a segment between
-    # states near a range end can overshoot it, and the tracker then stalls
-    # that joint at the limit and arrives late and slow.
-    low, high = trajectory.q.min(0), trajectory.q.max(0)
-    bad = np.flatnonzero((low < limits.q_min) | (high > limits.q_max))
-    if bad.size:
-        j = bad[0]
-        raise ValueError(f"trajectory leaves joint {j + 1}'s range ([{low[j]:.3f}, {high[j]:.3f}] "
-                         f"vs [{limits.q_min[j]:.3f}, {limits.q_max[j]:.3f}])")
-    return PokeMotion(segments, trajectory, waypoints, impact_time, sol)
+      q = _nearest_rest_ik(target, u, np.asarray(state.q, float))
+    except ValueError as error:
+      raise ValueError(f"{label} point {target} unreachable: {error}") from error
+    segments.append(plan_segment(state, JointState(q), limits, label=label))
+    waypoints[label] = target
+    state = JointState(q)
+  ddq_poke = np.zeros(7)
+  if impact_deceleration > 0:
+    ddq_poke, _ = decelerating_acceleration(
+      sol.q, sol.joint_velocity, u, impact_deceleration, limits
+    )
+  try:
+    segments.append(
+      plan_segment(state, JointState(sol.q, sol.joint_velocity, ddq_poke), limits, label="poke")
+    )
+  except ValueError:
+    if not np.any(ddq_poke):
+      raise
+    ddq_poke = np.zeros(7)  # arrive at constant velocity rather than not at all
+    segments.append(
+      plan_segment(state, JointState(sol.q, sol.joint_velocity), limits, label="poke")
+    )
+  waypoints["poke"] = point
+  impact_time = sum(s.duration for s in segments)
+  segments.append(
+    plan_brake(
+      JointState(sol.q, check.post_impact_velocity, ddq_poke),
+      limits,
+      synchronize=impact_deceleration <= 0,
+    )
+  )
+  trajectory = sample(segments, dt)
+  # Ruckig (community) does not enforce min/max_position: a segment between
+  # states near a range end can overshoot it, and the tracker then stalls
+  # that joint at the limit and arrives late and slow.
+  low, high = trajectory.q.min(0), trajectory.q.max(0)
+  bad = np.flatnonzero((low < limits.q_min) | (high > limits.q_max))
+  if bad.size:
+    j = bad[0]
+    raise ValueError(
+      f"trajectory leaves joint {j + 1}'s range ([{low[j]:.3f}, {high[j]:.3f}] "
+      f"vs [{limits.q_min[j]:.3f}, {limits.q_max[j]:.3f}])"
+    )
+  return PokeMotion(segments, trajectory, waypoints, impact_time, sol)

@@ -47,84 +47,84 @@ _Q_LOW, _Q_HIGH = Q_MIN - _RANGE_TOL, Q_MAX + _RANGE_TOL
 
 @dataclasses.dataclass(frozen=True)
 class PandaModel:
-    """Pinocchio model of panda.xml plus the frame ids used by jaxpoke.
+  """Pinocchio model of panda.xml plus the frame ids used by jaxpoke.
 
-    pin_model: pinocchio.Model (nq = nv = 7).
-    pin_data: a pinocchio.Data scratch buffer (not thread safe; one per thread).
-    tool_frame: frame id of the `tool_tip` site.
-    q_min, q_max: (7,) [rad] joint range; dq_max: (7,) [rad/s]; tau_max: (7,) [N m].
-    """
+  pin_model: pinocchio.Model (nq = nv = 7).
+  pin_data: a pinocchio.Data scratch buffer (not thread safe; one per thread).
+  tool_frame: frame id of the `tool_tip` site.
+  q_min, q_max: (7,) [rad] joint range; dq_max: (7,) [rad/s]; tau_max: (7,) [N m].
+  """
 
-    pin_model: object
-    pin_data: object
-    tool_frame: int
-    q_min: np.ndarray = dataclasses.field(default_factory=lambda: Q_MIN.copy())
-    q_max: np.ndarray = dataclasses.field(default_factory=lambda: Q_MAX.copy())
-    dq_max: np.ndarray = dataclasses.field(default_factory=lambda: DQ_MAX.copy())
-    tau_max: np.ndarray = dataclasses.field(default_factory=lambda: TAU_MAX.copy())
+  pin_model: object
+  pin_data: object
+  tool_frame: int
+  q_min: np.ndarray = dataclasses.field(default_factory=lambda: Q_MIN.copy())
+  q_max: np.ndarray = dataclasses.field(default_factory=lambda: Q_MAX.copy())
+  dq_max: np.ndarray = dataclasses.field(default_factory=lambda: DQ_MAX.copy())
+  tau_max: np.ndarray = dataclasses.field(default_factory=lambda: TAU_MAX.copy())
 
 
 def load_panda(xml_path: str | pathlib.Path = PANDA_XML) -> PandaModel:
-    """Loads panda.xml into pinocchio (a new model each call)."""
-    import pinocchio as pin
+  """Loads panda.xml into pinocchio (a new model each call)."""
+  import pinocchio as pin
 
-    pin_model = pin.buildModelFromMJCF(str(xml_path))
-    if pin_model.nq != NUM_JOINTS:
-        raise ValueError(f"{xml_path}: expected {NUM_JOINTS} joints, got nq={pin_model.nq}")
-    if not pin_model.existFrame(TOOL_TIP_SITE):
-        raise ValueError(f"{xml_path}: no site named {TOOL_TIP_SITE!r}")
-    return PandaModel(pin_model, pin_model.createData(), pin_model.getFrameId(TOOL_TIP_SITE))
+  pin_model = pin.buildModelFromMJCF(str(xml_path))
+  if pin_model.nq != NUM_JOINTS:
+    raise ValueError(f"{xml_path}: expected {NUM_JOINTS} joints, got nq={pin_model.nq}")
+  if not pin_model.existFrame(TOOL_TIP_SITE):
+    raise ValueError(f"{xml_path}: no site named {TOOL_TIP_SITE!r}")
+  return PandaModel(pin_model, pin_model.createData(), pin_model.getFrameId(TOOL_TIP_SITE))
 
 
 @functools.lru_cache(maxsize=1)
 def default_panda() -> PandaModel:
-    """The cached PandaModel of models/panda.xml."""
-    return load_panda()
+  """The cached PandaModel of models/panda.xml."""
+  return load_panda()
 
 
 def load_mujoco(xml_path: str | pathlib.Path = SCENE_XML):
-    """Returns (mujoco.MjModel, mujoco.MjData) of an MJCF file (default: the scene)."""
-    import mujoco
+  """Returns (mujoco.MjModel, mujoco.MjData) of an MJCF file (default: the scene)."""
+  import mujoco
 
-    m = mujoco.MjModel.from_xml_path(str(xml_path))
-    return m, mujoco.MjData(m)
+  m = mujoco.MjModel.from_xml_path(str(xml_path))
+  return m, mujoco.MjData(m)
 
 
 def validate_q(q, *, check_range: bool = True) -> np.ndarray:
-    """Checks a joint configuration and returns it as a float (7,) array.
+  """Checks a joint configuration and returns it as a float (7,) array.
 
-    Raises ValueError naming the problem: wrong shape, non-finite entries, or
-    (when check_range) a joint outside [Q_MIN, Q_MAX].
-    """
-    q = np.asarray(q, dtype=float)
-    if q.shape == (NUM_JOINTS,):  # fast path for the common valid case (NaN fails both tests)
-        if check_range:
-            if ((q >= _Q_LOW) & (q <= _Q_HIGH)).all():
-                return q
-        elif np.isfinite(q).all():
-            return q
-    if q.shape != (NUM_JOINTS,):
-        raise ValueError(f"q must have shape ({NUM_JOINTS},) [rad], got {q.shape}")
-    if not np.all(np.isfinite(q)):
-        raise ValueError(f"q must be finite, got {q}")
+  Raises ValueError naming the problem: wrong shape, non-finite entries, or
+  (when check_range) a joint outside [Q_MIN, Q_MAX].
+  """
+  q = np.asarray(q, dtype=float)
+  if q.shape == (NUM_JOINTS,):  # fast path for the common valid case (NaN fails both tests)
     if check_range:
-        bad = np.flatnonzero((q < Q_MIN - _RANGE_TOL) | (q > Q_MAX + _RANGE_TOL))
-        if bad.size:
-            j = bad[0]
-            raise ValueError(
-                f"q[{j}] = {q[j]:.4f} rad is outside joint {j + 1}'s range "
-                f"[{Q_MIN[j]:.4f}, {Q_MAX[j]:.4f}] rad"
-            )
-    return q
+      if ((q >= _Q_LOW) & (q <= _Q_HIGH)).all():
+        return q
+    elif np.isfinite(q).all():
+      return q
+  if q.shape != (NUM_JOINTS,):
+    raise ValueError(f"q must have shape ({NUM_JOINTS},) [rad], got {q.shape}")
+  if not np.all(np.isfinite(q)):
+    raise ValueError(f"q must be finite, got {q}")
+  if check_range:
+    bad = np.flatnonzero((q < Q_MIN - _RANGE_TOL) | (q > Q_MAX + _RANGE_TOL))
+    if bad.size:
+      j = bad[0]
+      raise ValueError(
+        f"q[{j}] = {q[j]:.4f} rad is outside joint {j + 1}'s range "
+        f"[{Q_MIN[j]:.4f}, {Q_MAX[j]:.4f}] rad"
+      )
+  return q
 
 
 def validate_vector(v, size: int, name: str, unit: str) -> np.ndarray:
-    """Checks that v is a finite float array of shape (size,); returns it."""
-    v = np.asarray(v, dtype=float)
-    if v.shape == (size,) and np.isfinite(v).all():
-        return v
-    if v.shape != (size,):
-        raise ValueError(f"{name} must have shape ({size},) {unit}, got {v.shape}")
-    if not np.all(np.isfinite(v)):
-        raise ValueError(f"{name} must be finite, got {v}")
+  """Checks that v is a finite float array of shape (size,); returns it."""
+  v = np.asarray(v, dtype=float)
+  if v.shape == (size,) and np.isfinite(v).all():
     return v
+  if v.shape != (size,):
+    raise ValueError(f"{name} must have shape ({size},) {unit}, got {v.shape}")
+  if not np.all(np.isfinite(v)):
+    raise ValueError(f"{name} must be finite, got {v}")
+  return v

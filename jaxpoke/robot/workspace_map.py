@@ -41,225 +41,248 @@ BASE_CLEARANCE_HEIGHT = 0.30
 
 
 def clear_of_table_and_base(origins: np.ndarray, tip: np.ndarray) -> np.ndarray:
-    """(N,) bool: coarse collision check of a batch with the table and the robot base.
+  """(N,) bool: coarse collision check of a batch with the table and the robot base.
 
-    origins: (N, 7, 3) [m] joint origins; tip: (N, 3) [m]. Joint origins 2..6
-    must be TABLE_CLEARANCE above z = 0, and joint origins 4..7 and the tip
-    outside the base cylinder (BASE_CLEARANCE_RADIUS, up to BASE_CLEARANCE_HEIGHT).
-    """
-    above_table = np.all(origins[:, 1:6, 2] >= TABLE_CLEARANCE, axis=1)
-    points = np.concatenate([origins[:, 3:], tip[:, None]], axis=1)
-    near_base = ((np.hypot(points[..., 0], points[..., 1]) < BASE_CLEARANCE_RADIUS)
-                 & (points[..., 2] < BASE_CLEARANCE_HEIGHT))
-    return above_table & ~near_base.any(axis=1)
+  origins: (N, 7, 3) [m] joint origins; tip: (N, 3) [m]. Joint origins 2..6
+  must be TABLE_CLEARANCE above z = 0, and joint origins 4..7 and the tip
+  outside the base cylinder (BASE_CLEARANCE_RADIUS, up to BASE_CLEARANCE_HEIGHT).
+  """
+  above_table = np.all(origins[:, 1:6, 2] >= TABLE_CLEARANCE, axis=1)
+  points = np.concatenate([origins[:, 3:], tip[:, None]], axis=1)
+  near_base = (np.hypot(points[..., 0], points[..., 1]) < BASE_CLEARANCE_RADIUS) & (
+    points[..., 2] < BASE_CLEARANCE_HEIGHT
+  )
+  return above_table & ~near_base.any(axis=1)
 
 
 @dataclasses.dataclass(frozen=True)
 class RadialSolutions:
-    """Poking-IK solutions on the radial line y = 0 at tool height z.
+  """Poking-IK solutions on the radial line y = 0 at tool height z.
 
-    radii: (R,) [m]; directions: (P,) [rad] relative poke directions psi
-    (world direction when the point is at azimuth 0).
-    q: (R, P, K, 7) [rad]; valid: (R, P, K) bool (converged, clear of the table);
-    directional_mass: (R, P, K) [kg]; max_speed: (R, P, K) [m/s] largest V^-
-    within LIMIT_SAFETY * joint velocity limits; margin: (R, P, K) [-].
+  radii: (R,) [m]; directions: (P,) [rad] relative poke directions psi
+  (world direction when the point is at azimuth 0).
+  q: (R, P, K, 7) [rad]; valid: (R, P, K) bool (converged, clear of the table);
+  directional_mass: (R, P, K) [kg]; max_speed: (R, P, K) [m/s] largest V^-
+  within LIMIT_SAFETY * joint velocity limits; margin: (R, P, K) [-].
+  """
+
+  z: float
+  radii: np.ndarray
+  directions: np.ndarray
+  q: np.ndarray
+  valid: np.ndarray
+  directional_mass: np.ndarray
+  max_speed: np.ndarray
+  margin: np.ndarray
+
+  def seeds_for(self, point, direction, count: int = 4) -> np.ndarray:
+    """(<= count, 7) [rad] seeds for poking `point` (3,) along `direction` (2,)/(3,).
+
+    Rotates the stored solutions at the nearest radius and relative direction
+    by the point's azimuth (joint 1), keeps those inside joint 1's range and
+    returns them by decreasing joint-limit margin. May be empty.
     """
+    point = np.asarray(point, dtype=float)
+    azimuth = np.arctan2(point[1], point[0])
+    relative = np.arctan2(direction[1], direction[0]) - azimuth
+    radius = np.hypot(point[0], point[1])
+    ri = min(
+      max(round(float((radius - self.radii[0]) / (self.radii[1] - self.radii[0]))), 0),
+      len(self.radii) - 1,
+    )
+    step = self.directions[1] - self.directions[0]
+    position = float(np.mod(relative - self.directions[0], 2 * np.pi) / step)
+    nearest = round(position) % len(self.directions)
+    second = (math.floor(position) + math.ceil(position) - nearest) % len(self.directions)
+    candidates = []
+    q_low, q_high = float(Q_MIN[0]), float(Q_MAX[0])
+    # Nearest sample first, then the other bracketing direction and neighbouring radii.
+    for rank, (dr, pj) in enumerate(
+      [(0, nearest), (0, second), (-1, nearest), (1, nearest), (-1, second), (1, second)]
+    ):
+      r = ri + dr
+      if not 0 <= r < len(self.radii):
+        continue
+      qs, first_joint, neg_margin = self._valid_at(r, pj)
+      for i, q0 in enumerate(first_joint):
+        q0 = q0 + azimuth
+        if q_low <= q0 <= q_high:
+          candidates.append((rank, neg_margin[i], qs[i], q0))
+    candidates.sort(key=lambda c: (c[0], c[1]))
+    if not candidates:
+      return np.empty((0, 7))
+    seeds = np.array([c[2] for c in candidates[:count]])
+    seeds[:, 0] = [c[3] for c in candidates[:count]]
+    return seeds
 
-    z: float
-    radii: np.ndarray
-    directions: np.ndarray
-    q: np.ndarray
-    valid: np.ndarray
-    directional_mass: np.ndarray
-    max_speed: np.ndarray
-    margin: np.ndarray
-
-    def seeds_for(self, point, direction, count: int = 4) -> np.ndarray:
-        """(<= count, 7) [rad] seeds for poking `point` (3,) along `direction` (2,)/(3,).
-
-        Rotates the stored solutions at the nearest radius and relative direction
-        by the point's azimuth (joint 1), keeps those inside joint 1's range and
-        returns them by decreasing joint-limit margin. May be empty.
-        """
-        point = np.asarray(point, dtype=float)
-        azimuth = np.arctan2(point[1], point[0])
-        relative = np.arctan2(direction[1], direction[0]) - azimuth
-        radius = np.hypot(point[0], point[1])
-        ri = min(max(round(float((radius - self.radii[0]) / (self.radii[1] - self.radii[0]))), 0),
-                 len(self.radii) - 1)
-        step = self.directions[1] - self.directions[0]
-        position = float(np.mod(relative - self.directions[0], 2 * np.pi) / step)
-        nearest = round(position) % len(self.directions)
-        second = (math.floor(position) + math.ceil(position) - nearest) % len(self.directions)
-        candidates = []
-        q_low, q_high = float(Q_MIN[0]), float(Q_MAX[0])
-        # Nearest sample first, then the other bracketing direction and neighbouring radii.
-        for rank, (dr, pj) in enumerate([(0, nearest), (0, second), (-1, nearest), (1, nearest),
-                                         (-1, second), (1, second)]):
-            r = ri + dr
-            if not 0 <= r < len(self.radii):
-                continue
-            qs, first_joint, neg_margin = self._valid_at(r, pj)
-            for i, q0 in enumerate(first_joint):
-                q0 = q0 + azimuth
-                if q_low <= q0 <= q_high:
-                    candidates.append((rank, neg_margin[i], qs[i], q0))
-        candidates.sort(key=lambda c: (c[0], c[1]))
-        if not candidates:
-            return np.empty((0, 7))
-        seeds = np.array([c[2] for c in candidates[:count]])
-        seeds[:, 0] = [c[3] for c in candidates[:count]]
-        return seeds
-
-    def _valid_at(self, r: int, pj: int):
-        """(valid q (m, 7), their q1 as floats, their -margin as floats) at (r, pj), cached."""
-        cache = self.__dict__.get("_seed_cache")
-        if cache is None:
-            cache = {}
-            object.__setattr__(self, "_seed_cache", cache)
-        entry = cache.get((r, pj))
-        if entry is None:
-            ks = np.flatnonzero(self.valid[r, pj])
-            qs = self.q[r, pj, ks]
-            entry = (qs, qs[:, 0].tolist(), (-self.margin[r, pj, ks]).tolist())
-            cache[(r, pj)] = entry
-        return entry
+  def _valid_at(self, r: int, pj: int):
+    """(valid q (m, 7), their q1 as floats, their -margin as floats) at (r, pj), cached."""
+    cache = self.__dict__.get("_seed_cache")
+    if cache is None:
+      cache = {}
+      object.__setattr__(self, "_seed_cache", cache)
+    entry = cache.get((r, pj))
+    if entry is None:
+      ks = np.flatnonzero(self.valid[r, pj])
+      qs = self.q[r, pj, ks]
+      entry = (qs, qs[:, 0].tolist(), (-self.margin[r, pj, ks]).tolist())
+      cache[(r, pj)] = entry
+    return entry
 
 
 def radial_solutions(
-    z: float = 0.1,
-    *,
-    r_min: float = 0.2,
-    r_max: float = 1.0,
-    radial_step: float = 0.01,
-    num_directions: int = 12,
-    num_seeds: int = 8,
-    iterations: int = 50,
-    polish_iterations: int = 10,
-    seed: int = 0,
-    velocity_scale: float = LIMIT_SAFETY,
+  z: float = 0.1,
+  *,
+  r_min: float = 0.2,
+  r_max: float = 1.0,
+  radial_step: float = 0.01,
+  num_directions: int = 12,
+  num_seeds: int = 8,
+  iterations: int = 50,
+  polish_iterations: int = 10,
+  seed: int = 0,
+  velocity_scale: float = LIMIT_SAFETY,
 ) -> RadialSolutions:
-    """Solves poking IK at (r, 0, z) for every radius and relative direction (one batch)."""
-    panda = default_panda()
-    rng = np.random.default_rng(seed)
-    radii = np.arange(r_min, r_max + 0.5 * radial_step, radial_step)
-    directions = np.arange(num_directions) * 2 * np.pi / num_directions
-    shape = (len(radii), num_directions, num_seeds)
-    rr, pp, _ = np.meshgrid(radii, directions, np.arange(num_seeds), indexing="ij")
-    points = np.stack([rr.ravel(), np.zeros(rr.size), np.full(rr.size, z)], axis=1)
-    dirs = np.stack([np.cos(pp.ravel()), np.sin(pp.ravel()), np.zeros(rr.size)], axis=1)
-    seeds = rng.uniform(Q_MIN, Q_MAX, size=(rr.size, 7))
-    seeds[:, 0] = np.clip(rng.normal(0.0, 0.5, rr.size), Q_MIN[0], Q_MAX[0])
-    q, pos_err, ang_err = solve_batch(points, dirs, seeds, iterations=iterations,
-                                      polish_iterations=polish_iterations, panda=panda)
-    tip, _, jac_pos, _, origins = tool_kinematics(q)
-    valid = ((pos_err <= POSITION_TOLERANCE) & (ang_err <= AXIS_TOLERANCE)
-             & clear_of_table_and_base(origins, tip))
-    lam = np.zeros(rr.size)
-    max_speed = np.zeros(rr.size)
-    for n in np.flatnonzero(valid):
-        jac = jac_pos[n]
-        inverse_lambda = jac @ np.linalg.solve(dynamics.mass_matrix(q[n], panda), jac.T)
-        lam[n] = dirs[n] @ np.linalg.solve(inverse_lambda, np.eye(3)) @ dirs[n]
-        per_speed = np.linalg.pinv(jac) @ dirs[n]
-        max_speed[n] = max_speed_along(per_speed, velocity_scale)[0]
-    return RadialSolutions(z, radii, directions, q.reshape(*shape, 7), valid.reshape(shape),
-                           lam.reshape(shape), max_speed.reshape(shape),
-                           limit_margin(q).reshape(shape))
+  """Solves poking IK at (r, 0, z) for every radius and relative direction (one batch)."""
+  panda = default_panda()
+  rng = np.random.default_rng(seed)
+  radii = np.arange(r_min, r_max + 0.5 * radial_step, radial_step)
+  directions = np.arange(num_directions) * 2 * np.pi / num_directions
+  shape = (len(radii), num_directions, num_seeds)
+  rr, pp, _ = np.meshgrid(radii, directions, np.arange(num_seeds), indexing="ij")
+  points = np.stack([rr.ravel(), np.zeros(rr.size), np.full(rr.size, z)], axis=1)
+  dirs = np.stack([np.cos(pp.ravel()), np.sin(pp.ravel()), np.zeros(rr.size)], axis=1)
+  seeds = rng.uniform(Q_MIN, Q_MAX, size=(rr.size, 7))
+  seeds[:, 0] = np.clip(rng.normal(0.0, 0.5, rr.size), Q_MIN[0], Q_MAX[0])
+  q, pos_err, ang_err = solve_batch(
+    points, dirs, seeds, iterations=iterations, polish_iterations=polish_iterations, panda=panda
+  )
+  tip, _, jac_pos, _, origins = tool_kinematics(q)
+  valid = (
+    (pos_err <= POSITION_TOLERANCE)
+    & (ang_err <= AXIS_TOLERANCE)
+    & clear_of_table_and_base(origins, tip)
+  )
+  lam = np.zeros(rr.size)
+  max_speed = np.zeros(rr.size)
+  for n in np.flatnonzero(valid):
+    jac = jac_pos[n]
+    inverse_lambda = jac @ np.linalg.solve(dynamics.mass_matrix(q[n], panda), jac.T)
+    lam[n] = dirs[n] @ np.linalg.solve(inverse_lambda, np.eye(3)) @ dirs[n]
+    per_speed = np.linalg.pinv(jac) @ dirs[n]
+    max_speed[n] = max_speed_along(per_speed, velocity_scale)[0]
+  return RadialSolutions(
+    z,
+    radii,
+    directions,
+    q.reshape(*shape, 7),
+    valid.reshape(shape),
+    lam.reshape(shape),
+    max_speed.reshape(shape),
+    limit_margin(q).reshape(shape),
+  )
 
 
 @functools.lru_cache(maxsize=8)
 def cached_radial_solutions(z_cm: int) -> RadialSolutions:
-    """RadialSolutions at height z_cm / 100 m with default settings, computed once."""
-    return radial_solutions(z_cm / 100.0)
+  """RadialSolutions at height z_cm / 100 m with default settings, computed once."""
+  return radial_solutions(z_cm / 100.0)
 
 
 @dataclasses.dataclass(frozen=True)
 class WorkspaceMaps:
-    """reachable: W; pokable: W plus slide segments (both GridWorkspace on the same grid).
+  """reachable: W; pokable: W plus slide segments (both GridWorkspace on the same grid).
 
-    reachable_mask, pokable_mask: (nx, ny) bool; max_slide: (nx, ny) [m] largest
-    slide distance started from each reachable cell (0 elsewhere).
-    """
+  reachable_mask, pokable_mask: (nx, ny) bool; max_slide: (nx, ny) [m] largest
+  slide distance started from each reachable cell (0 elsewhere).
+  """
 
-    reachable: GridWorkspace
-    pokable: GridWorkspace
-    reachable_mask: np.ndarray
-    pokable_mask: np.ndarray
-    max_slide: np.ndarray
-    origin: np.ndarray
-    resolution: float
+  reachable: GridWorkspace
+  pokable: GridWorkspace
+  reachable_mask: np.ndarray
+  pokable_mask: np.ndarray
+  max_slide: np.ndarray
+  origin: np.ndarray
+  resolution: float
 
 
 def workspace_maps(
-    object_mass: float,
-    kinetic_friction: float,
-    restitution: float,
-    *,
-    z: float = 0.1,
-    resolution: float = 0.01,
-    extent: float = 1.6,
-    solutions: RadialSolutions | None = None,
+  object_mass: float,
+  kinetic_friction: float,
+  restitution: float,
+  *,
+  z: float = 0.1,
+  resolution: float = 0.01,
+  extent: float = 1.6,
+  solutions: RadialSolutions | None = None,
 ) -> WorkspaceMaps:
-    """W and the reachable-by-poking region at tool height z [m] on a square grid.
+  """W and the reachable-by-poking region at tool height z [m] on a square grid.
 
-    object_mass [kg], kinetic_friction mu_d [-], restitution e_r in [0, 1].
-    The grid covers [-extent, extent]^2 [m] at `resolution` [m].
-    """
-    if object_mass <= 0 or kinetic_friction <= 0 or not 0 <= restitution <= 1:
-        raise ValueError("need object_mass > 0 kg, kinetic_friction > 0, restitution in [0, 1]; "
-                         f"got {object_mass}, {kinetic_friction}, {restitution}")
-    sol = radial_solutions(z) if solutions is None else solutions
-    # Object speed after impact: v = iota / m = V^- (1 + e_r) lambda / (m + lambda), eq. (15).
-    object_speed = sol.max_speed * (1 + restitution) * sol.directional_mass / (
-        object_mass + sol.directional_mass)
-    slide = np.where(sol.valid, object_speed**2 / (2 * GRAVITY * kinetic_friction), -1.0)
+  object_mass [kg], kinetic_friction mu_d [-], restitution e_r in [0, 1].
+  The grid covers [-extent, extent]^2 [m] at `resolution` [m].
+  """
+  if object_mass <= 0 or kinetic_friction <= 0 or not 0 <= restitution <= 1:
+    raise ValueError(
+      "need object_mass > 0 kg, kinetic_friction > 0, restitution in [0, 1]; "
+      f"got {object_mass}, {kinetic_friction}, {restitution}"
+    )
+  sol = radial_solutions(z) if solutions is None else solutions
+  # Object speed after impact: v = iota / m = V^- (1 + e_r) lambda / (m + lambda), eq. (15).
+  object_speed = (
+    sol.max_speed * (1 + restitution) * sol.directional_mass / (object_mass + sol.directional_mass)
+  )
+  slide = np.where(sol.valid, object_speed**2 / (2 * GRAVITY * kinetic_friction), -1.0)
 
-    n = int(round(2 * extent / resolution)) + 1
-    origin = np.array([-extent, -extent])
-    axis = origin[0] + resolution * np.arange(n)
-    gx, gy = np.meshgrid(axis, axis, indexing="ij")
-    radius = np.hypot(gx, gy)
-    azimuth = np.arctan2(gy, gx)
-    dr = sol.radii[1] - sol.radii[0]
-    ring = np.round((radius - sol.radii[0]) / dr).astype(int)
-    reachable = np.zeros((n, n), dtype=bool)
-    pokable = np.zeros((n, n), dtype=bool)
-    max_slide = np.zeros((n, n))
-    q1 = sol.q[..., 0]  # (R, P, K) joint 1 at azimuth 0
-    segment_starts, segment_dirs, segment_lengths = [], [], []
-    for ri in range(len(sol.radii)):
-        cells = np.flatnonzero(ring.ravel() == ri)
-        if cells.size == 0 or not sol.valid[ri].any():
-            continue
-        theta = azimuth.ravel()[cells]
-        turned = q1[ri][None] + theta[:, None, None]  # (cells, P, K)
-        usable = sol.valid[ri][None] & (turned >= Q_MIN[0]) & (turned <= Q_MAX[0])
-        best = np.max(np.where(usable, slide[ri][None], -1.0), axis=2)  # (cells, P)
-        hit = best >= 0
-        reach = hit.any(axis=1)
-        reachable.ravel()[cells[reach]] = True
-        max_slide.ravel()[cells[reach]] = best[reach].max(axis=1)
-        c, p = np.nonzero(hit)
-        starts = np.stack([gx.ravel()[cells[c]], gy.ravel()[cells[c]]], axis=1)
-        world = theta[c] + sol.directions[p]
-        segment_starts.append(starts)
-        segment_dirs.append(np.stack([np.cos(world), np.sin(world)], axis=1))
-        segment_lengths.append(best[c, p])
-    pokable |= reachable
-    if segment_starts:
-        starts = np.concatenate(segment_starts)
-        dirs = np.concatenate(segment_dirs)
-        lengths = np.concatenate(segment_lengths)
-        steps = np.arange(0.0, lengths.max() + resolution, 0.7 * resolution)
-        for chunk in range(0, len(starts), 20000):  # bounded memory
-            s = slice(chunk, chunk + 20000)
-            along = np.minimum(steps[None, :], lengths[s, None])  # clamp: endpoint repeats
-            pts = starts[s, None, :] + along[..., None] * dirs[s, None, :]
-            idx = np.round((pts - origin) / resolution).astype(int).reshape(-1, 2)
-            inside = np.all((idx >= 0) & (idx < n), axis=1)
-            pokable[idx[inside, 0], idx[inside, 1]] = True
-    return WorkspaceMaps(
-        GridWorkspace.from_occupancy(reachable, origin, resolution),
-        GridWorkspace.from_occupancy(pokable, origin, resolution),
-        reachable, pokable, max_slide, origin, resolution)
+  n = int(round(2 * extent / resolution)) + 1
+  origin = np.array([-extent, -extent])
+  axis = origin[0] + resolution * np.arange(n)
+  gx, gy = np.meshgrid(axis, axis, indexing="ij")
+  radius = np.hypot(gx, gy)
+  azimuth = np.arctan2(gy, gx)
+  dr = sol.radii[1] - sol.radii[0]
+  ring = np.round((radius - sol.radii[0]) / dr).astype(int)
+  reachable = np.zeros((n, n), dtype=bool)
+  pokable = np.zeros((n, n), dtype=bool)
+  max_slide = np.zeros((n, n))
+  q1 = sol.q[..., 0]  # (R, P, K) joint 1 at azimuth 0
+  segment_starts, segment_dirs, segment_lengths = [], [], []
+  for ri in range(len(sol.radii)):
+    cells = np.flatnonzero(ring.ravel() == ri)
+    if cells.size == 0 or not sol.valid[ri].any():
+      continue
+    theta = azimuth.ravel()[cells]
+    turned = q1[ri][None] + theta[:, None, None]  # (cells, P, K)
+    usable = sol.valid[ri][None] & (turned >= Q_MIN[0]) & (turned <= Q_MAX[0])
+    best = np.max(np.where(usable, slide[ri][None], -1.0), axis=2)  # (cells, P)
+    hit = best >= 0
+    reach = hit.any(axis=1)
+    reachable.ravel()[cells[reach]] = True
+    max_slide.ravel()[cells[reach]] = best[reach].max(axis=1)
+    c, p = np.nonzero(hit)
+    starts = np.stack([gx.ravel()[cells[c]], gy.ravel()[cells[c]]], axis=1)
+    world = theta[c] + sol.directions[p]
+    segment_starts.append(starts)
+    segment_dirs.append(np.stack([np.cos(world), np.sin(world)], axis=1))
+    segment_lengths.append(best[c, p])
+  pokable |= reachable
+  if segment_starts:
+    starts = np.concatenate(segment_starts)
+    dirs = np.concatenate(segment_dirs)
+    lengths = np.concatenate(segment_lengths)
+    steps = np.arange(0.0, lengths.max() + resolution, 0.7 * resolution)
+    for chunk in range(0, len(starts), 20000):  # bounded memory
+      s = slice(chunk, chunk + 20000)
+      along = np.minimum(steps[None, :], lengths[s, None])  # clamp: endpoint repeats
+      pts = starts[s, None, :] + along[..., None] * dirs[s, None, :]
+      idx = np.round((pts - origin) / resolution).astype(int).reshape(-1, 2)
+      inside = np.all((idx >= 0) & (idx < n), axis=1)
+      pokable[idx[inside, 0], idx[inside, 1]] = True
+  return WorkspaceMaps(
+    GridWorkspace.from_occupancy(reachable, origin, resolution),
+    GridWorkspace.from_occupancy(pokable, origin, resolution),
+    reachable,
+    pokable,
+    max_slide,
+    origin,
+    resolution,
+  )

@@ -49,71 +49,82 @@ DEFAULT_RESTITUTION = 0.11
 
 
 def _vec(values) -> str:
-    return " ".join(f"{float(v):.9g}" for v in values)
+  return " ".join(f"{float(v):.9g}" for v in values)
 
 
 def object_body_mjcf(obj, pose=(0.55, 0.0, 0.0), name: str = "object") -> tuple[str, str]:
-    """(asset, body) MJCF snippets of a PlanarObject as a free body at `pose` (x, y, theta)."""
-    mass, izz, mu = float(obj.mass), float(obj.inertia), float(obj.mu_d)
-    length, width, height = (float(v) for v in np.asarray(obj.size))
-    offset = np.asarray(obj.com_offset, float)
-    com_height = float(obj.com_height)
-    centre = (-offset[0], -offset[1], height / 2 - com_height)
-    contact = (f'friction="{mu:.9g} 0 0" condim="3" solref="{_vec(SOLREF)}" '
-               f'solimp="{_vec(SOLIMP)}" rgba="0.8 0.6 0.3 1"')
-    asset = ""
-    if obj.shape == "box":
-        geom = (f'<geom name="{name}" type="box" size="{_vec((length / 2, width / 2, height / 2))}"'
-                f' pos="{_vec(centre)}" {contact}/>')
-        ixx, iyy = mass * (width**2 + height**2) / 12, mass * (length**2 + height**2) / 12
-    elif obj.shape == "cylinder":
-        radius = float(obj.radius)
-        geom = (f'<geom name="{name}" type="cylinder" size="{_vec((radius, height / 2))}" '
-                f'pos="{_vec(centre)}" {contact}/>')
-        ixx = iyy = mass * (3 * radius**2 + height**2) / 12
-    elif obj.shape == "prism":
-        contour = np.asarray(obj.contour, float)
-        bottom = np.concatenate([contour, np.full((len(contour), 1), -com_height)], 1)
-        top = bottom + np.array([0.0, 0.0, height])
-        asset = (f'<mesh name="{name}_mesh" vertex="{_vec(np.concatenate([bottom, top]).ravel())}"'
-                 '/>')
-        geom = f'<geom name="{name}" type="mesh" mesh="{name}_mesh" {contact}/>'
-        ixx = iyy = izz / 2 + mass * height**2 / 12
-    else:
-        raise ValueError(f"unknown shape {obj.shape!r}; allowed: box, cylinder, prism")
-    x, y, theta = (float(v) for v in pose)
-    quat = (math.cos(theta / 2), 0.0, 0.0, math.sin(theta / 2))
-    body = (f'<body name="{name}" pos="{x:.9g} {y:.9g} {com_height + 1e-4:.9g}" '
-            f'quat="{_vec(quat)}">\n      <freejoint name="{name}_free"/>\n'
-            f'      <inertial pos="0 0 0" mass="{mass:.9g}" diaginertia="{_vec((ixx, iyy, izz))}"/>'
-            f'\n      {geom}\n    </body>')
-    return asset, body
+  """(asset, body) MJCF snippets of a PlanarObject as a free body at `pose` (x, y, theta)."""
+  mass, izz, mu = float(obj.mass), float(obj.inertia), float(obj.mu_d)
+  length, width, height = (float(v) for v in np.asarray(obj.size))
+  offset = np.asarray(obj.com_offset, float)
+  com_height = float(obj.com_height)
+  centre = (-offset[0], -offset[1], height / 2 - com_height)
+  contact = (
+    f'friction="{mu:.9g} 0 0" condim="3" solref="{_vec(SOLREF)}" '
+    f'solimp="{_vec(SOLIMP)}" rgba="0.8 0.6 0.3 1"'
+  )
+  asset = ""
+  if obj.shape == "box":
+    geom = (
+      f'<geom name="{name}" type="box" size="{_vec((length / 2, width / 2, height / 2))}"'
+      f' pos="{_vec(centre)}" {contact}/>'
+    )
+    ixx, iyy = mass * (width**2 + height**2) / 12, mass * (length**2 + height**2) / 12
+  elif obj.shape == "cylinder":
+    radius = float(obj.radius)
+    geom = (
+      f'<geom name="{name}" type="cylinder" size="{_vec((radius, height / 2))}" '
+      f'pos="{_vec(centre)}" {contact}/>'
+    )
+    ixx = iyy = mass * (3 * radius**2 + height**2) / 12
+  elif obj.shape == "prism":
+    contour = np.asarray(obj.contour, float)
+    bottom = np.concatenate([contour, np.full((len(contour), 1), -com_height)], 1)
+    top = bottom + np.array([0.0, 0.0, height])
+    asset = f'<mesh name="{name}_mesh" vertex="{_vec(np.concatenate([bottom, top]).ravel())}"/>'
+    geom = f'<geom name="{name}" type="mesh" mesh="{name}_mesh" {contact}/>'
+    ixx = iyy = izz / 2 + mass * height**2 / 12
+  else:
+    raise ValueError(f"unknown shape {obj.shape!r}; allowed: box, cylinder, prism")
+  x, y, theta = (float(v) for v in pose)
+  quat = (math.cos(theta / 2), 0.0, 0.0, math.sin(theta / 2))
+  body = (
+    f'<body name="{name}" pos="{x:.9g} {y:.9g} {com_height + 1e-4:.9g}" '
+    f'quat="{_vec(quat)}">\n      <freejoint name="{name}_free"/>\n'
+    f'      <inertial pos="0 0 0" mass="{mass:.9g}" diaginertia="{_vec((ixx, iyy, izz))}"/>'
+    f"\n      {geom}\n    </body>"
+  )
+  return asset, body
 
 
 def episode_mjcf(obj, pose=(0.55, 0.0, 0.0), timestep: float = DT) -> str:
-    """The episode scene as one MJCF string: panda.xml + table + the object at `pose`.
+  """The episode scene as one MJCF string: panda.xml + table + the object at `pose`.
 
-    The tool tip's friction is set to obj.mu_s (tool-object friction, eq. 26).
-    """
-    text = PANDA_XML.read_text()
-    asset, body = object_body_mjcf(obj, pose)
-    mu_s = float(obj.mu_s)
-    tip = 'friction="0.1 0.005 0.0001"'
-    if tip not in text:
-        raise ValueError("panda.xml changed: tool_tip_col friction attribute not found")
-    text = text.replace(tip, f'friction="{mu_s:.9g} 0.005 0.0001"', 1)
-    head = '<compiler angle="radian" autolimits="true"/>'
-    option = (f'{head}\n  <option timestep="{timestep:.9g}" cone="elliptic" '
-              'integrator="implicitfast"/>\n  <visual><global offwidth="640" offheight="480"/>'
-              '</visual>')
-    if asset:
-        option += f"\n  <asset>{asset}</asset>"
-    text = text.replace(head, option, 1)
-    world = (f'  <light pos="0.5 0 2.0" dir="0 0 -1" directional="true"/>\n'
-             f'    <geom name="table" type="plane" size="2 2 0.05" rgba="0.75 0.6 0.45 1" '
-             f'friction="{float(obj.mu_d):.9g} 0 0" condim="3" solref="{_vec(SOLREF)}" '
-             f'solimp="{_vec(SOLIMP)}"/>\n    {body}\n  </worldbody>')
-    return text.replace("</worldbody>", world, 1)
+  The tool tip's friction is set to obj.mu_s (tool-object friction, eq. 26).
+  """
+  text = PANDA_XML.read_text()
+  asset, body = object_body_mjcf(obj, pose)
+  mu_s = float(obj.mu_s)
+  tip = 'friction="0.1 0.005 0.0001"'
+  if tip not in text:
+    raise ValueError("panda.xml changed: tool_tip_col friction attribute not found")
+  text = text.replace(tip, f'friction="{mu_s:.9g} 0.005 0.0001"', 1)
+  head = '<compiler angle="radian" autolimits="true"/>'
+  option = (
+    f'{head}\n  <option timestep="{timestep:.9g}" cone="elliptic" '
+    'integrator="implicitfast"/>\n  <visual><global offwidth="640" offheight="480"/>'
+    "</visual>"
+  )
+  if asset:
+    option += f"\n  <asset>{asset}</asset>"
+  text = text.replace(head, option, 1)
+  world = (
+    f'  <light pos="0.5 0 2.0" dir="0 0 -1" directional="true"/>\n'
+    f'    <geom name="table" type="plane" size="2 2 0.05" rgba="0.75 0.6 0.45 1" '
+    f'friction="{float(obj.mu_d):.9g} 0 0" condim="3" solref="{_vec(SOLREF)}" '
+    f'solimp="{_vec(SOLIMP)}"/>\n    {body}\n  </worldbody>'
+  )
+  return text.replace("</worldbody>", world, 1)
 
 
 # --------------------------------------------------------------------------
@@ -145,760 +156,882 @@ POKING_REGION = (0.33, 0.65, 0.45)
 # replans with these (r_min, r_max, half_angle, max-impulse factor) in turn,
 # each with a new PRNG key (same planner shapes: no recompilation), before it
 # falls back to scaling the impulse down (IMPULSE_RETRIES) or skipping it.
-REPLAN_SCHEDULE = ((0.33, 0.65, 0.45, 1.0), (0.35, 0.62, 0.38, 1.0), (0.36, 0.60, 0.32, 0.75),
-                   (0.38, 0.58, 0.28, 0.6))
+REPLAN_SCHEDULE = (
+  (0.33, 0.65, 0.45, 1.0),
+  (0.35, 0.62, 0.38, 1.0),
+  (0.36, 0.60, 0.32, 0.75),
+  (0.38, 0.58, 0.28, 0.6),
+)
 
 
 def poking_workspace(r_min: float, r_max: float, half_angle: float):
-    """The planner's workspace (jaxpoke.workspace.AnnulusSector) around a Panda base at 0."""
-    from jaxpoke.workspace import AnnulusSector
-    return AnnulusSector(r_min=float(r_min), r_max=float(r_max), half_angle=float(half_angle))
+  """The planner's workspace (jaxpoke.workspace.AnnulusSector) around a Panda base at 0."""
+  from jaxpoke.workspace import AnnulusSector
+
+  return AnnulusSector(r_min=float(r_min), r_max=float(r_max), half_angle=float(half_angle))
 
 
 @dataclasses.dataclass(frozen=True)
 class EpisodeConfig:
-    """Settings of one episode.
+  """Settings of one episode.
 
-    closed_loop: replan from each observed rest pose (else execute the first
-      plan's pokes at its predicted poses, no feedback).
-    poke_budget: most pokes executed; max_pokes: K of every planning call.
-    tolerance: ([m], [rad]) success on the observed pose (closed loop stops there).
-    symmetry: orientation symmetry passed to the planner (1: none).
-    restitution: prior e_r; updated per poke from the reconstructed impulse (eq. 33).
-    identify: feed each poke to jaxpoke.identify.online_identifier (estimates
-      are logged; planning keeps the nominal object).
-    poke_height: tool-tip height [m] (None: `default_poke_height`).
-    tool_speed: [m/s] tool speed that sets the planner's impulse bound (eq. 15
-      with lambda = planning_mass and the prior e_r); planning_mass [kg].
-    cone_fraction: impulse angles within this fraction of atan(mu_s): MuJoCo's
-      soft tool contact slips before the cone's edge (the planner's default 0.95
-      lost most of the tangential impulse).
-    workspace: (r_min [m], r_max [m], half_angle [rad]) of the poke points'
-      region (`POKING_REGION`, `poking_workspace`); None: the planner's default.
-    impact_model: "point" (the tool along the impulse at eq. (15)'s speed, the
-      paper's) or "rigid" (the tool velocity from the object's inverse mass at
-      the poke point, `tool_velocity_for_impulse`: in 5 Box 1 episodes the
-      first poke landed 11-26 mm from the plan against 22-77 mm, but faster
-      tilted approaches touched the object early more often; not the default yet).
-    replans: extra planning calls when a plan's first poke is infeasible for
-      the robot at the planned impulse (closed loop): new keys, narrower
-      regions and lower impulse bounds from REPLAN_SCHEDULE; only when all
-      fail is the impulse scaled down or the poke skipped.
-    rest_frames: camera frames averaged for one observation.
-    camera_latency [s], camera_noise ([m], [rad]).
-    plan_method, plan_model, key_seed: passed to jaxpoke.planning.plan.
-    record_timings: keep every QP tick's timings.
-    """
+  closed_loop: replan from each observed rest pose (else execute the first
+    plan's pokes at its predicted poses, no feedback).
+  poke_budget: most pokes executed; max_pokes: K of every planning call.
+  tolerance: ([m], [rad]) success on the observed pose (closed loop stops there).
+  symmetry: orientation symmetry passed to the planner (1: none).
+  restitution: prior e_r; updated per poke from the reconstructed impulse (eq. 33).
+  identify: feed each poke to jaxpoke.identify.online_identifier (estimates
+    are logged; planning keeps the nominal object).
+  poke_height: tool-tip height [m] (None: `default_poke_height`).
+  tool_speed: [m/s] tool speed that sets the planner's impulse bound (eq. 15
+    with lambda = planning_mass and the prior e_r); planning_mass [kg].
+  cone_fraction: impulse angles within this fraction of atan(mu_s): MuJoCo's
+    soft tool contact slips before the cone's edge (the planner's default 0.95
+    lost most of the tangential impulse).
+  workspace: (r_min [m], r_max [m], half_angle [rad]) of the poke points'
+    region (`POKING_REGION`, `poking_workspace`); None: the planner's default.
+  impact_model: "point" (the tool along the impulse at eq. (15)'s speed, the
+    paper's) or "rigid" (the tool velocity from the object's inverse mass at
+    the poke point, `tool_velocity_for_impulse`: in 5 Box 1 episodes the
+    first poke landed 11-26 mm from the plan against 22-77 mm, but faster
+    tilted approaches touched the object early more often; not the default yet).
+  replans: extra planning calls when a plan's first poke is infeasible for
+    the robot at the planned impulse (closed loop): new keys, narrower
+    regions and lower impulse bounds from REPLAN_SCHEDULE; only when all
+    fail is the impulse scaled down or the poke skipped.
+  rest_frames: camera frames averaged for one observation.
+  camera_latency [s], camera_noise ([m], [rad]).
+  plan_method, plan_model, key_seed: passed to jaxpoke.planning.plan.
+  record_timings: keep every QP tick's timings.
+  """
 
-    closed_loop: bool = True
-    poke_budget: int = 4
-    max_pokes: int = 4
-    tolerance: tuple = (0.005, 0.02)
-    symmetry: int = 1
-    restitution: float = DEFAULT_RESTITUTION
-    identify: bool = False
-    poke_height: float | None = None
-    rest_frames: int = 8
-    camera_latency: float = 0.05
-    camera_noise: tuple = (0.002, 0.01)
-    cone_fraction: float = 0.6
-    tool_speed: float = 1.0
-    planning_mass: float = 2.0
-    workspace: tuple | None = POKING_REGION
-    impact_model: str = "point"
-    replans: int = 3
-    plan_method: str = "hybrid"
-    plan_model: str = "fast"
-    key_seed: int = 0
-    record_timings: bool = True
+  closed_loop: bool = True
+  poke_budget: int = 4
+  max_pokes: int = 4
+  tolerance: tuple = (0.005, 0.02)
+  symmetry: int = 1
+  restitution: float = DEFAULT_RESTITUTION
+  identify: bool = False
+  poke_height: float | None = None
+  rest_frames: int = 8
+  camera_latency: float = 0.05
+  camera_noise: tuple = (0.002, 0.01)
+  cone_fraction: float = 0.6
+  tool_speed: float = 1.0
+  planning_mass: float = 2.0
+  workspace: tuple | None = POKING_REGION
+  impact_model: str = "point"
+  replans: int = 3
+  plan_method: str = "hybrid"
+  plan_model: str = "fast"
+  key_seed: int = 0
+  record_timings: bool = True
 
 
 @dataclasses.dataclass
 class PokeRecord:
-    """One executed poke (world frame unless said; body frame at pose_before).
+  """One executed poke (world frame unless said; body frame at pose_before).
 
-    planned_point (2,) body [m]; planned_impulse (2,) body [N s];
-    reconstructed_impulse (2,) body [N s] from the 100 Hz tactile trace;
-    momentum_change (2,) body [N s] m dv of the object over the contact window (truth);
-    table_impulse (2,) body [N s] the table's friction on the object over that window
-      (truth; the tool's impulse is momentum_change - table_impulse);
-    predicted_pose (3,): the planner's rest pose; observed_pose (3,): camera;
-    true_pose (3,): MuJoCo; pose_before (3,) observed; error: (translation [m],
-    rotation [rad]) of the true pose from the goal after this poke;
-    tool_speed [m/s] planned V^-; measured_tool_speed [m/s] along u just before contact;
-    directional_mass [kg]; restitution_used, restitution_estimate;
-    impact_error [m] |tool tip - planned| at the planned impact time;
-    plan_time [s] planning call; motion_time [s] IK + Ruckig; impulse_scale: 1 unless retried;
-    contact: whether the tool touched the object.
-    """
+  planned_point (2,) body [m]; planned_impulse (2,) body [N s];
+  reconstructed_impulse (2,) body [N s] from the 100 Hz tactile trace;
+  momentum_change (2,) body [N s] m dv of the object over the contact window (truth);
+  table_impulse (2,) body [N s] the table's friction on the object over that window
+    (truth; the tool's impulse is momentum_change - table_impulse);
+  predicted_pose (3,): the planner's rest pose; observed_pose (3,): camera;
+  true_pose (3,): MuJoCo; pose_before (3,) observed; error: (translation [m],
+  rotation [rad]) of the true pose from the goal after this poke;
+  tool_speed [m/s] planned V^-; measured_tool_speed [m/s] along u just before contact;
+  directional_mass [kg]; restitution_used, restitution_estimate;
+  impact_error [m] |tool tip - planned| at the planned impact time;
+  plan_time [s] planning call; motion_time [s] IK + Ruckig; impulse_scale: 1 unless retried;
+  contact: whether the tool touched the object.
+  """
 
-    index: int
-    planned_point: np.ndarray
-    planned_impulse: np.ndarray
-    reconstructed_impulse: np.ndarray
-    momentum_change: np.ndarray
-    table_impulse: np.ndarray
-    predicted_pose: np.ndarray
-    observed_pose: np.ndarray
-    true_pose: np.ndarray
-    pose_before: np.ndarray
-    error: np.ndarray
-    tool_speed: float
-    measured_tool_speed: float
-    directional_mass: float
-    restitution_used: float
-    restitution_estimate: float
-    impact_error: float
-    plan_time: float
-    motion_time: float
-    impulse_scale: float
-    contact: bool
-    t_start: float
-    t_impact: float
-    t_rest: float
-    force_trace: np.ndarray = dataclasses.field(repr=False, default=None)
-    pose_track: np.ndarray = dataclasses.field(repr=False, default=None)
+  index: int
+  planned_point: np.ndarray
+  planned_impulse: np.ndarray
+  reconstructed_impulse: np.ndarray
+  momentum_change: np.ndarray
+  table_impulse: np.ndarray
+  predicted_pose: np.ndarray
+  observed_pose: np.ndarray
+  true_pose: np.ndarray
+  pose_before: np.ndarray
+  error: np.ndarray
+  tool_speed: float
+  measured_tool_speed: float
+  directional_mass: float
+  restitution_used: float
+  restitution_estimate: float
+  impact_error: float
+  plan_time: float
+  motion_time: float
+  impulse_scale: float
+  contact: bool
+  t_start: float
+  t_impact: float
+  t_rest: float
+  force_trace: np.ndarray = dataclasses.field(repr=False, default=None)
+  pose_track: np.ndarray = dataclasses.field(repr=False, default=None)
 
-    def row(self) -> dict:
-        """A flat dict for tables (JSON-ready floats)."""
-        f = lambda a: [float(v) for v in np.asarray(a).ravel()]
-        return dict(poke=self.index, point=f(self.planned_point), impulse=f(self.planned_impulse),
-                    impulse_measured=f(self.reconstructed_impulse),
-                    predicted=f(self.predicted_pose), observed=f(self.observed_pose),
-                    true=f(self.true_pose), error_m=float(self.error[0]),
-                    error_rad=float(self.error[1]), tool_speed=self.tool_speed,
-                    e_r=self.restitution_estimate, impact_error_m=self.impact_error,
-                    contact=self.contact)
+  def row(self) -> dict:
+    """A flat dict for tables (JSON-ready floats)."""
+    f = lambda a: [float(v) for v in np.asarray(a).ravel()]
+    return dict(
+      poke=self.index,
+      point=f(self.planned_point),
+      impulse=f(self.planned_impulse),
+      impulse_measured=f(self.reconstructed_impulse),
+      predicted=f(self.predicted_pose),
+      observed=f(self.observed_pose),
+      true=f(self.true_pose),
+      error_m=float(self.error[0]),
+      error_rad=float(self.error[1]),
+      tool_speed=self.tool_speed,
+      e_r=self.restitution_estimate,
+      impact_error_m=self.impact_error,
+      contact=self.contact,
+    )
 
 
 @dataclasses.dataclass
 class Violations:
-    """Ticks at which a Franka limit was exceeded in MuJoCo (must all be 0).
+  """Ticks at which a Franka limit was exceeded in MuJoCo (must all be 0).
 
-    position: q outside [Q_MIN, Q_MAX]; velocity: |dq| > DQ_MAX; torque:
-    commanded |tau| beyond the actuator range (clip active); relaxed: QP ticks
-    whose torque-rate or collision rows had to be relaxed; robot_table:
-    steps with a robot-table contact; arm_object: steps with a contact between
-    the object and any robot geom but the tool tip.
-    """
+  position: q outside [Q_MIN, Q_MAX]; velocity: |dq| > DQ_MAX; torque:
+  commanded |tau| beyond the actuator range (clip active); relaxed: QP ticks
+  whose torque-rate or collision rows had to be relaxed; robot_table:
+  steps with a robot-table contact; arm_object: steps with a contact between
+  the object and any robot geom but the tool tip.
+  """
 
-    position: int = 0
-    velocity: int = 0
-    torque: int = 0
-    relaxed: int = 0
-    robot_table: int = 0
-    arm_object: int = 0
+  position: int = 0
+  velocity: int = 0
+  torque: int = 0
+  relaxed: int = 0
+  robot_table: int = 0
+  arm_object: int = 0
 
-    def total(self) -> int:
-        return self.position + self.velocity + self.torque
+  def total(self) -> int:
+    return self.position + self.velocity + self.torque
 
 
 @dataclasses.dataclass
 class EpisodeResult:
-    """pokes: list[PokeRecord]; plans: the Plan of every planning call;
-    start/goal (3,); initial_observed (3,); final_pose (3,) MuJoCo; final_error
-    (translation [m], rotation [rad]) of the true final pose; success: within
-    tolerance; violations: Violations; qp_timings: (T, 3) [s] (model, build,
-    solve) per tick; sim_time [s]; wall_time [s] (all); loop_wall_time [s]
-    (the 1 kHz loop only, no planning or IK); plan_times [s]; log: PokeLog;
-    identification: last online estimate (or None); notes: list[str]."""
+  """pokes: list[PokeRecord]; plans: the Plan of every planning call;
+  start/goal (3,); initial_observed (3,); final_pose (3,) MuJoCo; final_error
+  (translation [m], rotation [rad]) of the true final pose; success: within
+  tolerance; violations: Violations; qp_timings: (T, 3) [s] (model, build,
+  solve) per tick; sim_time [s]; wall_time [s] (all); loop_wall_time [s]
+  (the 1 kHz loop only, no planning or IK); plan_times [s]; log: PokeLog;
+  identification: last online estimate (or None); notes: list[str]."""
 
-    pokes: list
-    plans: list
-    start: np.ndarray
-    goal: np.ndarray
-    initial_observed: np.ndarray
-    final_pose: np.ndarray
-    final_error: np.ndarray
-    success: bool
-    violations: Violations
-    qp_timings: np.ndarray
-    sim_time: float
-    wall_time: float
-    loop_wall_time: float
-    plan_times: list
-    log: object
-    identification: dict | None
-    notes: list
+  pokes: list
+  plans: list
+  start: np.ndarray
+  goal: np.ndarray
+  initial_observed: np.ndarray
+  final_pose: np.ndarray
+  final_error: np.ndarray
+  success: bool
+  violations: Violations
+  qp_timings: np.ndarray
+  sim_time: float
+  wall_time: float
+  loop_wall_time: float
+  plan_times: list
+  log: object
+  identification: dict | None
+  notes: list
 
-    @property
-    def real_time_factor(self) -> float:
-        """Simulated time / wall time of the whole episode (> 1: faster than real time)."""
-        return self.sim_time / max(self.wall_time, 1e-9)
+  @property
+  def real_time_factor(self) -> float:
+    """Simulated time / wall time of the whole episode (> 1: faster than real time)."""
+    return self.sim_time / max(self.wall_time, 1e-9)
 
 
 def pose_error(pose, goal, symmetry: int = 1) -> np.ndarray:
-    """(translation [m], rotation [rad]) of a pose from the goal (rotation modulo 2 pi / symmetry)."""
-    period = 2 * math.pi / symmetry
-    d = (float(goal[2]) - float(pose[2]) + period / 2) % period - period / 2
-    return np.array([math.hypot(pose[0] - goal[0], pose[1] - goal[1]), abs(d)])
+  """(translation [m], rotation [rad]) of a pose from the goal (rotation modulo 2 pi / symmetry)."""
+  period = 2 * math.pi / symmetry
+  d = (float(goal[2]) - float(pose[2]) + period / 2) % period - period / 2
+  return np.array([math.hypot(pose[0] - goal[0], pose[1] - goal[1]), abs(d)])
 
 
 def _rot(theta: float) -> np.ndarray:
-    c, s = math.cos(theta), math.sin(theta)
-    return np.array([[c, -s], [s, c]])
+  c, s = math.cos(theta), math.sin(theta)
+  return np.array([[c, -s], [s, c]])
 
 
 class EpisodeSim:
-    """MuJoCo model + data, the tracker, the sensors and the bookkeeping of one episode."""
+  """MuJoCo model + data, the tracker, the sensors and the bookkeeping of one episode."""
 
-    def __init__(self, obj, start, config: EpisodeConfig, rng: np.random.Generator,
-                 q0=Q_HOME):
-        from jaxpoke.control import QPTracker, object_geometry
-        from jaxpoke.robot.model import load_panda
-        from jaxpoke.sim.sensors import PoseCamera, TactileSensor
+  def __init__(self, obj, start, config: EpisodeConfig, rng: np.random.Generator, q0=Q_HOME):
+    from jaxpoke.control import QPTracker, object_geometry
+    from jaxpoke.robot.model import load_panda
+    from jaxpoke.sim.sensors import PoseCamera, TactileSensor
 
-        self.obj, self.config = obj, config
-        self.model = mujoco.MjModel.from_xml_string(episode_mjcf(obj, start))
-        self.data = mujoco.MjData(self.model)
-        m = self.model
-        self.object_body = m.body("object").id
-        self.object_qpos = int(m.jnt_qposadr[m.joint("object_free").id])
-        self.object_qvel = int(m.jnt_dofadr[m.joint("object_free").id])
-        self.tool_geom = m.geom("tool_tip_col").id
-        self.table_geom = m.geom("table").id
-        self.object_geom = m.geom("object").id
-        self.robot_bodies = set(range(1, self.object_body))
-        self.q_min, self.q_max = m.jnt_range[:7, 0].copy(), m.jnt_range[:7, 1].copy()
-        from jaxpoke.robot.model import DQ_MAX, TAU_MAX
-        self.dq_max, self.tau_max = DQ_MAX, TAU_MAX
-        self.data.qpos[:7] = q0
-        mujoco.mj_forward(m, self.data)
-        self.tracker = QPTracker(load_panda())
-        self.tracker.reset(q0)
-        self.geometry = object_geometry(obj)
-        self.camera = PoseCamera(rng, latency=config.camera_latency, noise=config.camera_noise)
-        self.tactile = TactileSensor(m, self.tool_geom, self.object_body)
-        self.violations = Violations()
-        self.timings: list = []
-        self.theta = float(start[2])
-        self.obstacle_pose = np.asarray(start, float)
-        self.loop_wall = 0.0
-        self.contact_times: list = []
-        self.table_impulse = np.zeros(3)  # [N s] table on object while the tool touches it
-        self._wrench = np.zeros(6)
-        self.frame_hook: Callable | None = None
+    self.obj, self.config = obj, config
+    self.model = mujoco.MjModel.from_xml_string(episode_mjcf(obj, start))
+    self.data = mujoco.MjData(self.model)
+    m = self.model
+    self.object_body = m.body("object").id
+    self.object_qpos = int(m.jnt_qposadr[m.joint("object_free").id])
+    self.object_qvel = int(m.jnt_dofadr[m.joint("object_free").id])
+    self.tool_geom = m.geom("tool_tip_col").id
+    self.table_geom = m.geom("table").id
+    self.object_geom = m.geom("object").id
+    self.robot_bodies = set(range(1, self.object_body))
+    self.q_min, self.q_max = m.jnt_range[:7, 0].copy(), m.jnt_range[:7, 1].copy()
+    from jaxpoke.robot.model import DQ_MAX, TAU_MAX
 
-    # -- state -------------------------------------------------------------
-    def object_pose(self) -> np.ndarray:
-        from jaxpoke.sim.sensors import planar_pose
-        pose = planar_pose(self.data, self.object_qpos, self.theta)
-        self.theta = float(pose[2])
-        return pose
+    self.dq_max, self.tau_max = DQ_MAX, TAU_MAX
+    self.data.qpos[:7] = q0
+    mujoco.mj_forward(m, self.data)
+    self.tracker = QPTracker(load_panda())
+    self.tracker.reset(q0)
+    self.geometry = object_geometry(obj)
+    self.camera = PoseCamera(rng, latency=config.camera_latency, noise=config.camera_noise)
+    self.tactile = TactileSensor(m, self.tool_geom, self.object_body)
+    self.violations = Violations()
+    self.timings: list = []
+    self.theta = float(start[2])
+    self.obstacle_pose = np.asarray(start, float)
+    self.loop_wall = 0.0
+    self.contact_times: list = []
+    self.table_impulse = np.zeros(3)  # [N s] table on object while the tool touches it
+    self._wrench = np.zeros(6)
+    self.frame_hook: Callable | None = None
 
-    def object_twist(self) -> np.ndarray:
-        v = self.data.qvel[self.object_qvel:self.object_qvel + 6]
-        return np.array([v[0], v[1], v[5]])
+  # -- state -------------------------------------------------------------
+  def object_pose(self) -> np.ndarray:
+    from jaxpoke.sim.sensors import planar_pose
 
-    def object_resting(self) -> bool:
-        v = self.object_twist()
-        return math.hypot(v[0], v[1]) < REST_SPEED and abs(v[2]) < REST_SPIN
+    pose = planar_pose(self.data, self.object_qpos, self.theta)
+    self.theta = float(pose[2])
+    return pose
 
-    def robot_state(self):
-        return self.data.qpos[:7].copy(), self.data.qvel[:7].copy()
+  def object_twist(self) -> np.ndarray:
+    v = self.data.qvel[self.object_qvel : self.object_qvel + 6]
+    return np.array([v[0], v[1], v[5]])
 
-    # -- one tick ----------------------------------------------------------
-    def tick(self, reference, exempt: frozenset = frozenset()):
-        from jaxpoke.control import Obstacle
-        d, m = self.data, self.model
-        start = time.perf_counter()
-        q, dq = d.qpos[:7], d.qvel[:7]
-        cmd = self.tracker.command(q, dq, reference,
-                                   Obstacle(self.geometry, self.obstacle_pose, exempt))
-        d.ctrl[:7] = cmd.tau
-        if self.config.record_timings:
-            self.timings.append(cmd.timings)
-        v = self.violations
-        v.torque += int(cmd.clipped)
-        v.relaxed += int(bool(cmd.relaxed))
-        mujoco.mj_step(m, d)
-        q, dq = d.qpos[:7], d.qvel[:7]
-        v.position += int(np.any((q < self.q_min - 1e-9) | (q > self.q_max + 1e-9)))
-        v.velocity += int(np.any(np.abs(dq) > self.dq_max))
-        table, arm, tool = False, False, False
-        for i in range(d.ncon):
-            con = d.contact[i]
-            b1, b2 = m.geom_bodyid[con.geom1], m.geom_bodyid[con.geom2]
-            robot1, robot2 = b1 in self.robot_bodies, b2 in self.robot_bodies
-            if not (robot1 or robot2):
-                continue
-            other_geom = con.geom2 if robot1 else con.geom1
-            robot_geom = con.geom1 if robot1 else con.geom2
-            if other_geom == self.table_geom:
-                table = True
-            elif m.geom_bodyid[other_geom] == self.object_body:
-                if robot_geom == self.tool_geom:
-                    tool = True
-                else:
-                    arm = True
-        v.robot_table += int(table)
-        v.arm_object += int(arm)
-        if tool:
-            self.contact_times.append(d.time)
-        if tool or (self.contact_times and d.time - self.contact_times[-1] < 2.5 * DT):
-            self.table_impulse += self._table_force() * m.opt.timestep
-        self.tactile.step(d, m.opt.timestep)
-        true_pose = self.object_pose()
-        n_frames = len(self.camera.frames)
-        self.camera.step(d.time, true_pose)
-        latest = self.camera.latest(d.time)
-        if latest is not None:
-            self.obstacle_pose = latest.pose
-        self.loop_wall += time.perf_counter() - start
-        if self.frame_hook is not None and len(self.camera.frames) > n_frames:
-            self.frame_hook(self)
+  def object_resting(self) -> bool:
+    v = self.object_twist()
+    return math.hypot(v[0], v[1]) < REST_SPEED and abs(v[2]) < REST_SPIN
 
-    def _table_force(self) -> np.ndarray:
-        """(3,) [N] world force of the table on the object now."""
-        d, m = self.data, self.model
-        total = np.zeros(3)
-        for i in range(d.ncon):
-            con = d.contact[i]
-            if {con.geom1, con.geom2} != {self.table_geom, self.object_geom}:
-                continue
-            mujoco.mj_contactForce(m, d, i, self._wrench)
-            force = con.frame.reshape(3, 3).T @ self._wrench[:3]
-            total += force if con.geom2 == self.object_geom else -force
-        return total
+  def robot_state(self):
+    return self.data.qpos[:7].copy(), self.data.qvel[:7].copy()
 
-    def hold(self, q, duration: float):
-        from jaxpoke.control import Reference
-        ref = Reference(np.asarray(q, float), np.zeros(7), np.zeros(7))
-        for _ in range(int(round(duration / self.model.opt.timestep))):
-            self.tick(ref)
+  # -- one tick ----------------------------------------------------------
+  def tick(self, reference, exempt: frozenset = frozenset()):
+    from jaxpoke.control import Obstacle
 
-    def observe(self, q_hold, max_wait: float = MAX_SLIDE_TIME):
-        """Holds the robot at q_hold until the object rests, then averages camera frames.
+    d, m = self.data, self.model
+    start = time.perf_counter()
+    q, dq = d.qpos[:7], d.qvel[:7]
+    cmd = self.tracker.command(
+      q, dq, reference, Obstacle(self.geometry, self.obstacle_pose, exempt)
+    )
+    d.ctrl[:7] = cmd.tau
+    if self.config.record_timings:
+      self.timings.append(cmd.timings)
+    v = self.violations
+    v.torque += int(cmd.clipped)
+    v.relaxed += int(bool(cmd.relaxed))
+    mujoco.mj_step(m, d)
+    q, dq = d.qpos[:7], d.qvel[:7]
+    v.position += int(np.any((q < self.q_min - 1e-9) | (q > self.q_max + 1e-9)))
+    v.velocity += int(np.any(np.abs(dq) > self.dq_max))
+    table, arm, tool = False, False, False
+    for i in range(d.ncon):
+      con = d.contact[i]
+      b1, b2 = m.geom_bodyid[con.geom1], m.geom_bodyid[con.geom2]
+      robot1, robot2 = b1 in self.robot_bodies, b2 in self.robot_bodies
+      if not (robot1 or robot2):
+        continue
+      other_geom = con.geom2 if robot1 else con.geom1
+      robot_geom = con.geom1 if robot1 else con.geom2
+      if other_geom == self.table_geom:
+        table = True
+      elif m.geom_bodyid[other_geom] == self.object_body:
+        if robot_geom == self.tool_geom:
+          tool = True
+        else:
+          arm = True
+    v.robot_table += int(table)
+    v.arm_object += int(arm)
+    if tool:
+      self.contact_times.append(d.time)
+    if tool or (self.contact_times and d.time - self.contact_times[-1] < 2.5 * DT):
+      self.table_impulse += self._table_force() * m.opt.timestep
+    self.tactile.step(d, m.opt.timestep)
+    true_pose = self.object_pose()
+    n_frames = len(self.camera.frames)
+    self.camera.step(d.time, true_pose)
+    latest = self.camera.latest(d.time)
+    if latest is not None:
+      self.obstacle_pose = latest.pose
+    self.loop_wall += time.perf_counter() - start
+    if self.frame_hook is not None and len(self.camera.frames) > n_frames:
+      self.frame_hook(self)
 
-        Returns (observed pose (3,), time the object came to rest [s])."""
-        from jaxpoke.sim.sensors import average_pose
-        from jaxpoke.control import Reference
-        ref = Reference(np.asarray(q_hold, float), np.zeros(7), np.zeros(7))
-        dt = self.model.opt.timestep
-        calm, t0 = 0.0, self.data.time
-        while calm < REST_HOLD and self.data.time - t0 < max_wait:
-            self.tick(ref)
-            calm = calm + dt if self.object_resting() else 0.0
-        t_rest = self.data.time
-        while True:
-            frames = self.camera.delivered(self.data.time, since=t_rest)
-            if len(frames) >= self.config.rest_frames:
-                return average_pose(frames[:self.config.rest_frames]), t_rest
-            self.tick(ref)
+  def _table_force(self) -> np.ndarray:
+    """(3,) [N] world force of the table on the object now."""
+    d, m = self.data, self.model
+    total = np.zeros(3)
+    for i in range(d.ncon):
+      con = d.contact[i]
+      if {con.geom1, con.geom2} != {self.table_geom, self.object_geom}:
+        continue
+      mujoco.mj_contactForce(m, d, i, self._wrench)
+      force = con.frame.reshape(3, 3).T @ self._wrench[:3]
+      total += force if con.geom2 == self.object_geom else -force
+    return total
+
+  def hold(self, q, duration: float):
+    from jaxpoke.control import Reference
+
+    ref = Reference(np.asarray(q, float), np.zeros(7), np.zeros(7))
+    for _ in range(int(round(duration / self.model.opt.timestep))):
+      self.tick(ref)
+
+  def observe(self, q_hold, max_wait: float = MAX_SLIDE_TIME):
+    """Holds the robot at q_hold until the object rests, then averages camera frames.
+
+    Returns (observed pose (3,), time the object came to rest [s])."""
+    from jaxpoke.sim.sensors import average_pose
+    from jaxpoke.control import Reference
+
+    ref = Reference(np.asarray(q_hold, float), np.zeros(7), np.zeros(7))
+    dt = self.model.opt.timestep
+    calm, t0 = 0.0, self.data.time
+    while calm < REST_HOLD and self.data.time - t0 < max_wait:
+      self.tick(ref)
+      calm = calm + dt if self.object_resting() else 0.0
+    t_rest = self.data.time
+    while True:
+      frames = self.camera.delivered(self.data.time, since=t_rest)
+      if len(frames) >= self.config.rest_frames:
+        return average_pose(frames[: self.config.rest_frames]), t_rest
+      self.tick(ref)
 
 
 def default_poke_height(obj) -> float:
-    """Tool-tip height [m]: 2 cm under the object's top, at most 0.1 m.
+  """Tool-tip height [m]: 2 cm under the object's top, at most 0.1 m.
 
-    Low pokes bring link 6 within millimetres of the table while the tool is
-    horizontal (IK solutions at 0.056 m clear it by 11 mm, and the joint-space
-    launch segment dips below it); the Panda also reaches more poke directions
-    higher up (20/24 test pokes at 0.1 m against 15/24 at 0.056 m).
-    """
-    height = float(np.asarray(obj.size)[2])
-    return float(np.clip(height - 0.02, 0.04, 0.1))
+  Low pokes bring link 6 within millimetres of the table while the tool is
+  horizontal (IK solutions at 0.056 m clear it by 11 mm, and the joint-space
+  launch segment dips below it); the Panda also reaches more poke directions
+  higher up (20/24 test pokes at 0.1 m against 15/24 at 0.056 m).
+  """
+  height = float(np.asarray(obj.size)[2])
+  return float(np.clip(height - 0.02, 0.04, 0.1))
 
 
 def tool_velocity_for_impulse(obj, point, impulse, normal, restitution: float) -> np.ndarray:
-    """Tool velocity (2,) [m/s], body frame, that delivers `impulse` at `point` (rigid object).
+  """Tool velocity (2,) [m/s], body frame, that delivers `impulse` at `point` (rigid object).
 
-    point (2,) [m] from the CoM, impulse (2,) [N s], normal (2,) the contour's
-    outward unit normal there, all in the body frame; restitution e_r.
-    A sticking impact with normal restitution e_r leaves the contact point at
-    the tool's tangential velocity and (1 + e_r) x its normal one, and the
-    contact point's velocity change is K J with K = I/m + r_perp r_perp^T / I_zz
-    (the object's inverse mass at the point). Driving the tool along J, as
-    eq. (15) does, is right only for J through the CoM: off-centre pokes then
-    turned the delivered impulse up to 20 deg away from the plan and the
-    object's rotation with it. The robot's own inverse mass (1/lambda, ~5% of
-    1/m for Box 1) is left to eq. (15) (see `_poke_motion`).
-    """
-    r = np.asarray(point, float)
-    j = np.asarray(impulse, float)
-    r_perp = np.array([-r[1], r[0]])
-    contact_dv = j / float(obj.mass) + r_perp * float(r_perp @ j) / float(obj.inertia)
-    inward = -np.asarray(normal, float) / np.linalg.norm(normal)
-    normal_part = float(contact_dv @ inward)
-    return normal_part / (1.0 + restitution) * inward + (contact_dv - normal_part * inward)
+  point (2,) [m] from the CoM, impulse (2,) [N s], normal (2,) the contour's
+  outward unit normal there, all in the body frame; restitution e_r.
+  A sticking impact with normal restitution e_r leaves the contact point at
+  the tool's tangential velocity and (1 + e_r) x its normal one, and the
+  contact point's velocity change is K J with K = I/m + r_perp r_perp^T / I_zz
+  (the object's inverse mass at the point). Driving the tool along J, as
+  eq. (15) does, is right only for J through the CoM: off-centre pokes then
+  turned the delivered impulse up to 20 deg away from the plan and the
+  object's rotation with it. The robot's own inverse mass (1/lambda, ~5% of
+  1/m for Box 1) is left to eq. (15) (see `_poke_motion`).
+  """
+  r = np.asarray(point, float)
+  j = np.asarray(impulse, float)
+  r_perp = np.array([-r[1], r[0]])
+  contact_dv = j / float(obj.mass) + r_perp * float(r_perp @ j) / float(obj.inertia)
+  inward = -np.asarray(normal, float) / np.linalg.norm(normal)
+  normal_part = float(contact_dv @ inward)
+  return normal_part / (1.0 + restitution) * inward + (contact_dv - normal_part * inward)
 
 
-def _poke_motion(sim, obj, p, j, pose_ref, height, diagonal, e_r, limits,
-                 scales=IMPULSE_RETRIES):
-    """IK + Ruckig for poke j of plan p at pose_ref; (motion or None, impulse scale, reasons).
+def _poke_motion(sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=IMPULSE_RETRIES):
+  """IK + Ruckig for poke j of plan p at pose_ref; (motion or None, impulse scale, reasons).
 
-    scales: impulse scales tried in turn while the impulse is what fails."""
-    from jaxpoke.contour import contour_point
-    from jaxpoke.robot import JointState, plan_poke_motion, tool_pose
+  scales: impulse scales tried in turn while the impulse is what fails."""
+  from jaxpoke.contour import contour_point
+  from jaxpoke.robot import JointState, plan_poke_motion, tool_pose
 
-    point_body = np.asarray(p.points[j], float)
-    impulse_body = np.asarray(p.impulses[j], float)
-    magnitude = float(np.linalg.norm(impulse_body))
-    _, normal_body = contour_point(obj, float(p.u[j]), 0.01)
-    rot = _rot(float(pose_ref[2]))
-    world_point = pose_ref[:2] + rot @ point_body
-    normal = rot @ np.asarray(normal_body, float)
-    direction = rot @ impulse_body / max(magnitude, 1e-12)
-    if sim.config.impact_model == "rigid":
-        # Tool direction from the rigid-body impact; eq. (15) (inside
-        # plan_poke_motion: V = magnitude (1/m + 1/lambda) / (1 + e_r)) then gives
-        # the speed from this equivalent point-mass impulse.
-        velocity = tool_velocity_for_impulse(obj, point_body, impulse_body,
-                                             np.asarray(normal_body, float), e_r)
-        speed = float(np.linalg.norm(velocity))
-        direction = rot @ velocity / max(speed, 1e-12)
-        magnitude = speed * (1.0 + e_r) * float(obj.mass)
-    q_now, _ = sim.robot_state()
-    tool_xy = tool_pose(q_now).position[:2]
-    # The tool leaves the object decelerating faster than friction stops it.
-    deceleration = IMPACT_DECELERATION * float(obj.mu_d) * GRAVITY
-    transit = float(np.asarray(obj.size)[2]) + TRANSIT_CLEARANCE
-    reasons = []
-    for z in (height, min(height + 0.015, float(np.asarray(obj.size)[2]) - 0.012)):
-        target = np.array([*(world_point + TOOL_TIP_RADIUS * normal), z])
-        for scale in scales:
-            # The retract and avoid waypoints pass above the object (transit
-            # height), so a shorter offset still clears it.
-            for diag in (diagonal, 0.7 * diagonal, 0.4 * diagonal):
-                try:
-                    motion = plan_poke_motion(JointState(q_now, np.zeros(7)), tool_xy, target,
-                                              np.array([*direction, 0.0]), scale * magnitude,
-                                              float(obj.mass), e_r, diag, limits=limits,
-                                              impact_deceleration=deceleration,
-                                              transit_height=transit)
-                    return motion, scale, reasons
-                except ValueError as error:
-                    reasons.append(str(error))
-                    if "retract" not in str(error) and "avoid" not in str(error):
-                        break  # a smaller transition only helps unreachable waypoints
-            if "impulse infeasible" not in reasons[-1] and "trajectory" not in reasons[-1]:
-                break  # unreachable: a smaller impulse does not help
-    return None, 1.0, reasons
+  point_body = np.asarray(p.points[j], float)
+  impulse_body = np.asarray(p.impulses[j], float)
+  magnitude = float(np.linalg.norm(impulse_body))
+  _, normal_body = contour_point(obj, float(p.u[j]), 0.01)
+  rot = _rot(float(pose_ref[2]))
+  world_point = pose_ref[:2] + rot @ point_body
+  normal = rot @ np.asarray(normal_body, float)
+  direction = rot @ impulse_body / max(magnitude, 1e-12)
+  if sim.config.impact_model == "rigid":
+    # Tool direction from the rigid-body impact; eq. (15) (inside
+    # plan_poke_motion: V = magnitude (1/m + 1/lambda) / (1 + e_r)) then gives
+    # the speed from this equivalent point-mass impulse.
+    velocity = tool_velocity_for_impulse(
+      obj, point_body, impulse_body, np.asarray(normal_body, float), e_r
+    )
+    speed = float(np.linalg.norm(velocity))
+    direction = rot @ velocity / max(speed, 1e-12)
+    magnitude = speed * (1.0 + e_r) * float(obj.mass)
+  q_now, _ = sim.robot_state()
+  tool_xy = tool_pose(q_now).position[:2]
+  # The tool leaves the object decelerating faster than friction stops it.
+  deceleration = IMPACT_DECELERATION * float(obj.mu_d) * GRAVITY
+  transit = float(np.asarray(obj.size)[2]) + TRANSIT_CLEARANCE
+  reasons = []
+  for z in (height, min(height + 0.015, float(np.asarray(obj.size)[2]) - 0.012)):
+    target = np.array([*(world_point + TOOL_TIP_RADIUS * normal), z])
+    for scale in scales:
+      # The retract and avoid waypoints pass above the object (transit
+      # height), so a shorter offset still clears it.
+      for diag in (diagonal, 0.7 * diagonal, 0.4 * diagonal):
+        try:
+          motion = plan_poke_motion(
+            JointState(q_now, np.zeros(7)),
+            tool_xy,
+            target,
+            np.array([*direction, 0.0]),
+            scale * magnitude,
+            float(obj.mass),
+            e_r,
+            diag,
+            limits=limits,
+            impact_deceleration=deceleration,
+            transit_height=transit,
+          )
+          return motion, scale, reasons
+        except ValueError as error:
+          reasons.append(str(error))
+          if "retract" not in str(error) and "avoid" not in str(error):
+            break  # a smaller transition only helps unreachable waypoints
+      if "impulse infeasible" not in reasons[-1] and "trajectory" not in reasons[-1]:
+        break  # unreachable: a smaller impulse does not help
+  return None, 1.0, reasons
 
 
 def _restitution_eq33(object_speed, tool_speed, object_mass, lam) -> float:
-    """Eq. (33): e_r = (m + lambda) / lambda * v_obj / V^- - 1."""
-    return (object_mass + lam) / lam * object_speed / tool_speed - 1.0
+  """Eq. (33): e_r = (m + lambda) / lambda * v_obj / V^- - 1."""
+  return (object_mass + lam) / lam * object_speed / tool_speed - 1.0
 
 
 def _restitution_rigid(obj, point, impulse, normal, lam, tool_normal_speed) -> float:
-    """e_r from a measured impulse (2,) [N s] at point (2,) [m] (body frame, outward normal):
-    the contact's normal velocity change (object's K J plus the tool's J / lambda)
-    over the tool's normal speed [m/s], minus 1 (eq. 33 for a poke through the CoM)."""
-    inward = -np.asarray(normal, float) / np.linalg.norm(normal)
-    j = np.asarray(impulse, float)
-    r = np.asarray(point, float)
-    r_perp = np.array([-r[1], r[0]])
-    dv = j / float(obj.mass) + r_perp * float(r_perp @ j) / float(obj.inertia) + j / lam
-    return float(dv @ inward) / max(float(tool_normal_speed), 1e-9) - 1.0
+  """e_r from a measured impulse (2,) [N s] at point (2,) [m] (body frame, outward normal):
+  the contact's normal velocity change (object's K J plus the tool's J / lambda)
+  over the tool's normal speed [m/s], minus 1 (eq. 33 for a poke through the CoM)."""
+  inward = -np.asarray(normal, float) / np.linalg.norm(normal)
+  j = np.asarray(impulse, float)
+  r = np.asarray(point, float)
+  r_perp = np.array([-r[1], r[0]])
+  dv = j / float(obj.mass) + r_perp * float(r_perp @ j) / float(obj.inertia) + j / lam
+  return float(dv @ inward) / max(float(tool_normal_speed), 1e-9) - 1.0
 
 
-def run_episode(obj, start, goal, config: EpisodeConfig = EpisodeConfig(), *, seed: int = 0,
-                object_id: str = "object", progress: Callable | None = None,
-                frame_hook: Callable | None = None) -> EpisodeResult:
-    """Runs one poking episode in MuJoCo; see the module docstring.
+def run_episode(
+  obj,
+  start,
+  goal,
+  config: EpisodeConfig = EpisodeConfig(),
+  *,
+  seed: int = 0,
+  object_id: str = "object",
+  progress: Callable | None = None,
+  frame_hook: Callable | None = None,
+) -> EpisodeResult:
+  """Runs one poking episode in MuJoCo; see the module docstring.
 
-    obj: PlanarObject; start, goal: (3,) [m, m, rad] world poses of the CoM.
-    progress(stage: str, fraction: float, message: str): optional callback,
-      stage in {"observe", "plan", "motion", "execute", "done"}, fraction of the
-      poke budget done in [0, 1].
-    frame_hook(sim: EpisodeSim): called at every camera frame (rendering).
-    Raises ValueError for bad input; an infeasible poke is skipped and noted.
-    """
-    import jax
+  obj: PlanarObject; start, goal: (3,) [m, m, rad] world poses of the CoM.
+  progress(stage: str, fraction: float, message: str): optional callback,
+    stage in {"observe", "plan", "motion", "execute", "done"}, fraction of the
+    poke budget done in [0, 1].
+  frame_hook(sim: EpisodeSim): called at every camera frame (rendering).
+  Raises ValueError for bad input; an infeasible poke is skipped and noted.
+  """
+  import jax
 
-    from jaxpoke.contour import contour_point
-    from jaxpoke.control import Reference, tracking_planning_limits
-    from jaxpoke.planning import plan as plan_pokes
-    from jaxpoke.planning import trace_count
-    from jaxpoke.robot.dynamics import translational_jacobian
+  from jaxpoke.contour import contour_point
+  from jaxpoke.control import Reference, tracking_planning_limits
+  from jaxpoke.planning import plan as plan_pokes
+  from jaxpoke.planning import trace_count
+  from jaxpoke.robot.dynamics import translational_jacobian
 
-    wall0 = time.perf_counter()
-    start = np.asarray(start, float)
-    goal = np.asarray(goal, float)
-    if start.shape != (3,) or goal.shape != (3,) or not (np.all(np.isfinite(start))
-                                                          and np.all(np.isfinite(goal))):
-        raise ValueError(f"start and goal must be finite (3,) poses, got {start}, {goal}")
-    report = progress if progress is not None else (lambda *a: None)
-    rng = np.random.default_rng(seed)
-    sim = EpisodeSim(obj, start, config, rng)
-    sim.frame_hook = frame_hook
-    notes: list[str] = []
-    mass = float(obj.mass)
-    height = config.poke_height or default_poke_height(obj)
-    diagonal = 2 * sim.geometry.bound + 0.04
-    limits = tracking_planning_limits()
-    key = jax.random.key(config.key_seed)
-    tol_t, tol_r = config.tolerance
-    from jaxpoke.planning import default_max_impulse
-    max_impulse = float(default_max_impulse(obj, config.tool_speed, config.planning_mass,
-                                            config.restitution))
+  wall0 = time.perf_counter()
+  start = np.asarray(start, float)
+  goal = np.asarray(goal, float)
+  if (
+    start.shape != (3,)
+    or goal.shape != (3,)
+    or not (np.all(np.isfinite(start)) and np.all(np.isfinite(goal)))
+  ):
+    raise ValueError(f"start and goal must be finite (3,) poses, got {start}, {goal}")
+  report = progress if progress is not None else (lambda *a: None)
+  rng = np.random.default_rng(seed)
+  sim = EpisodeSim(obj, start, config, rng)
+  sim.frame_hook = frame_hook
+  notes: list[str] = []
+  mass = float(obj.mass)
+  height = config.poke_height or default_poke_height(obj)
+  diagonal = 2 * sim.geometry.bound + 0.04
+  limits = tracking_planning_limits()
+  key = jax.random.key(config.key_seed)
+  tol_t, tol_r = config.tolerance
+  from jaxpoke.planning import default_max_impulse
 
-    identifier, id_state, estimate = None, None, None
-    if config.identify:
-        try:
-            from jaxpoke.identify import online_identifier
-            identifier = online_identifier(obj, fit=("mu_d", "support"))
-            id_state = identifier.init()
-        except Exception as error:  # the identifier is another team's work in progress
-            notes.append(f"online identification unavailable: {error!r}")
+  max_impulse = float(
+    default_max_impulse(obj, config.tool_speed, config.planning_mass, config.restitution)
+  )
 
-    report("observe", 0.0, "observing the object")
-    q_now, _ = sim.robot_state()
-    observed, _ = sim.observe(q_now)
-    initial_observed = observed.copy()
-    e_r_estimates: list[float] = []
-    e_r = float(config.restitution)
+  identifier, id_state, estimate = None, None, None
+  if config.identify:
+    try:
+      from jaxpoke.identify import online_identifier
 
-    if config.workspace is None:
-        regions = [("default", 1.0)]
+      identifier = online_identifier(obj, fit=("mu_d", "support"))
+      id_state = identifier.init()
+    except Exception as error:  # the identifier is another team's work in progress
+      notes.append(f"online identification unavailable: {error!r}")
+
+  report("observe", 0.0, "observing the object")
+  q_now, _ = sim.robot_state()
+  observed, _ = sim.observe(q_now)
+  initial_observed = observed.copy()
+  e_r_estimates: list[float] = []
+  e_r = float(config.restitution)
+
+  if config.workspace is None:
+    regions = [("default", 1.0)]
+  else:
+    regions = [(poking_workspace(*config.workspace), 1.0)]
+    regions += [(poking_workspace(*row[:3]), row[3]) for row in REPLAN_SCHEDULE[1:]]
+
+  def plan_call(pose, workspace, bound, plan_key):
+    return jax.tree.map(
+      np.asarray,
+      plan_pokes(
+        obj,
+        pose,
+        goal,
+        max_pokes=config.max_pokes,
+        method=config.plan_method,
+        model=config.plan_model,
+        key=plan_key,
+        symmetry=config.symmetry,
+        max_impulse=bound,
+        cone_fraction=config.cone_fraction,
+        workspace=workspace,
+      ),
+    )
+
+  plans, plan_times, records = [], [], []
+  first_plan = None
+  traces_before = None
+  for i in range(config.poke_budget):
+    fraction = i / config.poke_budget
+    if config.closed_loop:
+      err = pose_error(observed, goal, config.symmetry)
+      if err[0] <= tol_t and err[1] <= tol_r:
+        break
+    report("plan", fraction, f"planning poke {i + 1}")
+    t_plan = time.perf_counter()
+    if config.closed_loop or first_plan is None:
+      if traces_before is None and plans:
+        traces_before = trace_count()
+      p = plan_call(observed, regions[0][0], max_impulse, jax.random.fold_in(key, i))
+      plans.append(p)
+      plan_times.append(time.perf_counter() - t_plan)
+      if first_plan is None:
+        first_plan = p
+    if config.closed_loop:
+      p, j, pose_ref = plans[-1], 0, observed
+      if int(p.k) == 0 or np.linalg.norm(p.impulses[0]) < 1e-6:
+        # The model puts the object at the goal already: no poke to execute
+        # (a zero impulse would still drive the tool at 0.1 m/s into it).
+        notes.append(
+          f"poke {i + 1}: the plan has no poke (k = 0: at the goal for the "
+          "model, or nothing feasible in the region)"
+        )
+        break
     else:
-        regions = [(poking_workspace(*config.workspace), 1.0)]
-        regions += [(poking_workspace(*row[:3]), row[3]) for row in REPLAN_SCHEDULE[1:]]
+      p, j = first_plan, i
+      if j >= int(p.k):
+        break
+      pose_ref = np.asarray(p.poses[j], float)
+    report("motion", fraction, f"IK and Ruckig for poke {i + 1}")
+    t_motion = time.perf_counter()
+    # At the planned impulse first: a scaled-down poke leaves the object short
+    # of the plan, so replanning (new key, narrower region, lower bound) comes
+    # before scaling.
+    motion, scale, reasons = _poke_motion(
+      sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=(1.0,)
+    )
+    candidates = [p]
+    for attempt in range(config.replans if config.closed_loop else 0):
+      if motion is not None:
+        break
+      t_plan = time.perf_counter()
+      # The first replan keeps the region (a new key), later ones narrow it.
+      workspace, factor = regions[min(attempt, len(regions) - 1)]
+      p = plan_call(
+        observed, workspace, factor * max_impulse, jax.random.fold_in(key, 1000 * (attempt + 1) + i)
+      )
+      plans.append(p)
+      candidates.append(p)
+      plan_times.append(time.perf_counter() - t_plan)
+      motion, scale, more = _poke_motion(
+        sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=(1.0,)
+      )
+      reasons += more
+    if motion is None:  # last resort: the first plan's poke, scaled down
+      for p in candidates[:1]:
+        motion, scale, more = _poke_motion(
+          sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=IMPULSE_RETRIES[1:]
+        )
+        reasons += more
+    if len(candidates) > 1 and motion is not None and scale == 1.0:
+      notes.append(f"poke {i + 1}: feasible after {len(candidates) - 1} replan(s)")
+    motion_time = time.perf_counter() - t_motion
+    if motion is None:
+      notes.append(f"poke {i + 1} infeasible for the robot: {reasons[-1][:200]}")
+      if config.closed_loop:
+        continue
+      break
+    if scale != 1.0:
+      notes.append(f"poke {i + 1}: impulse scaled by {scale} to be feasible")
+    point_body = np.asarray(p.points[j], float)
+    impulse_body = np.asarray(p.impulses[j], float)
+    direction = _rot(float(pose_ref[2])) @ impulse_body / max(np.linalg.norm(impulse_body), 1e-12)
+    # The tool moves along launch -> poke (not along the impulse, impact_model "rigid").
+    tool_direction = motion.waypoints["poke"][:2] - motion.waypoints["launch"][:2]
+    tool_direction = tool_direction / max(np.linalg.norm(tool_direction), 1e-12)
+    normal_body = np.asarray(contour_point(obj, float(p.u[j]), 0.01)[1], float)
+    lam = float(motion.solution.directional_mass)
 
-    def plan_call(pose, workspace, bound, plan_key):
-        return jax.tree.map(np.asarray, plan_pokes(
-            obj, pose, goal, max_pokes=config.max_pokes, method=config.plan_method,
-            model=config.plan_model, key=plan_key, symmetry=config.symmetry,
-            max_impulse=bound, cone_fraction=config.cone_fraction, workspace=workspace))
+    report("execute", fraction, f"executing poke {i + 1}")
+    traj = motion.trajectory
+    labels = [s.label for s in motion.segments]
+    exempt_mask = np.array([labels[k] in POKE_WINDOW_SEGMENTS for k in traj.segment])
+    t_start = sim.data.time
+    sim.contact_times = []
+    sim.table_impulse = np.zeros(3)
+    k_impact = int(round(motion.impact_time / DT))
+    impact_error = math.nan
+    buffer = {}  # tick -> (q, dq, object velocity) around the impact
+    pose_before_obs = observed.copy()
+    for k in range(len(traj.t)):
+      ref = Reference(traj.q[k], traj.dq[k], traj.ddq[k])
+      if abs(k - k_impact) < 60 or sim.contact_times:
+        q, dq = sim.robot_state()
+        buffer[k] = (
+          q,
+          dq,
+          sim.data.qvel[sim.object_qvel : sim.object_qvel + 2].copy(),
+          sim.data.time,
+        )
+      sim.tick(ref, TOOL_EXEMPT if exempt_mask[k] else frozenset())
+      if k + 1 == k_impact:  # state after this tick is at the planned impact time
+        impact_error = float(
+          np.linalg.norm(sim.data.site("tool_tip").xpos - motion.waypoints["poke"])
+        )
+    observed, t_rest = sim.observe(traj.q[-1])
+    true_pose = sim.object_pose()
 
-    plans, plan_times, records = [], [], []
-    first_plan = None
-    traces_before = None
-    for i in range(config.poke_budget):
-        fraction = i / config.poke_budget
-        if config.closed_loop:
-            err = pose_error(observed, goal, config.symmetry)
-            if err[0] <= tol_t and err[1] <= tol_r:
-                break
-        report("plan", fraction, f"planning poke {i + 1}")
-        t_plan = time.perf_counter()
-        if config.closed_loop or first_plan is None:
-            if traces_before is None and plans:
-                traces_before = trace_count()
-            p = plan_call(observed, regions[0][0], max_impulse, jax.random.fold_in(key, i))
-            plans.append(p)
-            plan_times.append(time.perf_counter() - t_plan)
-            if first_plan is None:
-                first_plan = p
-        if config.closed_loop:
-            p, j, pose_ref = plans[-1], 0, observed
-            if int(p.k) == 0 or np.linalg.norm(p.impulses[0]) < 1e-6:
-                # The model puts the object at the goal already: no poke to execute
-                # (a zero impulse would still drive the tool at 0.1 m/s into it).
-                notes.append(f"poke {i + 1}: the plan has no poke (k = 0: at the goal for the "
-                             "model, or nothing feasible in the region)")
-                break
+    # Tactile reconstruction of the impulse over the contact window.
+    contact = bool(sim.contact_times)
+    recon_world = np.zeros(2)
+    momentum_world = np.zeros(2)
+    friction_world = np.zeros(2)
+    tool_speed_measured = math.nan
+    t_impact = t_start + motion.impact_time
+    if contact:
+      t0, t1 = sim.contact_times[0], sim.contact_times[-1]
+      t_impact = t0
+      recon_world = sim.tactile.impulse(t0 - 2 * DT, t1 + DT)[:2]
+      ticks = sorted(buffer)
+      before = [k for k in ticks if buffer[k][3] < t0 - 0.5 * DT]
+      after = [k for k in ticks if buffer[k][3] > t1 + 0.5 * DT]
+      if before:
+        qb, dqb, vb, _ = buffer[before[-1]]
+        tool_v = translational_jacobian(qb) @ dqb
+        tool_speed_measured = float(tool_v[:2] @ tool_direction)
+      else:
+        vb = np.zeros(2)
+      va = buffer[after[0]][2] if after else sim.data.qvel[sim.object_qvel : sim.object_qvel + 2]
+      momentum_world = mass * (np.asarray(va) - np.asarray(vb))
+      friction_world = sim.table_impulse[:2].copy()
+      object_speed = float(recon_world @ direction) / mass
+      if tool_speed_measured and tool_speed_measured > 0.05:
+        if config.impact_model == "rigid":
+          e_hat = _restitution_rigid(
+            obj,
+            point_body,
+            _rot(float(pose_ref[2])).T @ recon_world,
+            normal_body,
+            lam,
+            tool_speed_measured * tool_direction @ (-_rot(float(pose_ref[2])) @ normal_body),
+          )
         else:
-            p, j = first_plan, i
-            if j >= int(p.k):
-                break
-            pose_ref = np.asarray(p.poses[j], float)
-        report("motion", fraction, f"IK and Ruckig for poke {i + 1}")
-        t_motion = time.perf_counter()
-        # At the planned impulse first: a scaled-down poke leaves the object short
-        # of the plan, so replanning (new key, narrower region, lower bound) comes
-        # before scaling.
-        motion, scale, reasons = _poke_motion(sim, obj, p, j, pose_ref, height, diagonal, e_r,
-                                              limits, scales=(1.0,))
-        candidates = [p]
-        for attempt in range(config.replans if config.closed_loop else 0):
-            if motion is not None:
-                break
-            t_plan = time.perf_counter()
-            # The first replan keeps the region (a new key), later ones narrow it.
-            workspace, factor = regions[min(attempt, len(regions) - 1)]
-            p = plan_call(observed, workspace, factor * max_impulse,
-                          jax.random.fold_in(key, 1000 * (attempt + 1) + i))
-            plans.append(p)
-            candidates.append(p)
-            plan_times.append(time.perf_counter() - t_plan)
-            motion, scale, more = _poke_motion(sim, obj, p, j, pose_ref, height, diagonal, e_r,
-                                               limits, scales=(1.0,))
-            reasons += more
-        if motion is None:  # last resort: the first plan's poke, scaled down
-            for p in candidates[:1]:
-                motion, scale, more = _poke_motion(sim, obj, p, j, pose_ref, height, diagonal,
-                                                   e_r, limits, scales=IMPULSE_RETRIES[1:])
-                reasons += more
-        if len(candidates) > 1 and motion is not None and scale == 1.0:
-            notes.append(f"poke {i + 1}: feasible after {len(candidates) - 1} replan(s)")
-        motion_time = time.perf_counter() - t_motion
-        if motion is None:
-            notes.append(f"poke {i + 1} infeasible for the robot: {reasons[-1][:200]}")
-            if config.closed_loop:
-                continue
-            break
-        if scale != 1.0:
-            notes.append(f"poke {i + 1}: impulse scaled by {scale} to be feasible")
-        point_body = np.asarray(p.points[j], float)
-        impulse_body = np.asarray(p.impulses[j], float)
-        direction = _rot(float(pose_ref[2])) @ impulse_body / max(np.linalg.norm(impulse_body),
-                                                                  1e-12)
-        # The tool moves along launch -> poke (not along the impulse, impact_model "rigid").
-        tool_direction = motion.waypoints["poke"][:2] - motion.waypoints["launch"][:2]
-        tool_direction = tool_direction / max(np.linalg.norm(tool_direction), 1e-12)
-        normal_body = np.asarray(contour_point(obj, float(p.u[j]), 0.01)[1], float)
-        lam = float(motion.solution.directional_mass)
+          e_hat = _restitution_eq33(object_speed, tool_speed_measured, mass, lam)
+        e_r_estimates.append(float(np.clip(e_hat, 0.0, 1.0)))
+        # Running mean with the prior as one pseudo-observation.
+        e_r = float(np.mean([config.restitution] + e_r_estimates))
+    else:
+      notes.append(f"poke {i + 1}: the tool never touched the object")
+    rot_before = _rot(float(pose_before_obs[2]))
+    to_body = lambda v: rot_before.T @ v
+    force = sim.tactile.trace(t_start, sim.data.time)
+    force_body = (
+      np.column_stack([force[:, 0], force[:, 1:3] @ rot_before]) if len(force) else np.zeros((0, 3))
+    )
+    track = sim.camera.track(t_start + motion.impact_time - 0.1, sim.data.time)
+    predicted = np.asarray(p.poses[j + 1], float)
+    err_true = pose_error(true_pose, goal, config.symmetry)
+    records.append(
+      PokeRecord(
+        index=len(records),
+        planned_point=point_body,
+        planned_impulse=impulse_body,
+        reconstructed_impulse=to_body(recon_world),
+        momentum_change=to_body(momentum_world),
+        table_impulse=to_body(friction_world),
+        predicted_pose=predicted,
+        observed_pose=observed.copy(),
+        true_pose=true_pose,
+        pose_before=pose_before_obs,
+        error=err_true,
+        tool_speed=float(motion.solution.speed),
+        measured_tool_speed=tool_speed_measured,
+        directional_mass=lam,
+        restitution_used=float(motion.solution.speed and e_r),
+        restitution_estimate=e_r,
+        impact_error=impact_error,
+        plan_time=plan_times[-1] if config.closed_loop or i == 0 else 0.0,
+        motion_time=motion_time,
+        impulse_scale=scale,
+        contact=contact,
+        t_start=t_start,
+        t_impact=t_impact,
+        t_rest=t_rest,
+        force_trace=force_body,
+        pose_track=track,
+      )
+    )
+    if identifier is not None and contact:
+      try:
+        from jaxpoke.identification.online import Poke
 
-        report("execute", fraction, f"executing poke {i + 1}")
-        traj = motion.trajectory
-        labels = [s.label for s in motion.segments]
-        exempt_mask = np.array([labels[k] in POKE_WINDOW_SEGMENTS for k in traj.segment])
-        t_start = sim.data.time
-        sim.contact_times = []
-        sim.table_impulse = np.zeros(3)
-        k_impact = int(round(motion.impact_time / DT))
-        impact_error = math.nan
-        buffer = {}  # tick -> (q, dq, object velocity) around the impact
-        pose_before_obs = observed.copy()
-        for k in range(len(traj.t)):
-            ref = Reference(traj.q[k], traj.dq[k], traj.ddq[k])
-            if abs(k - k_impact) < 60 or sim.contact_times:
-                q, dq = sim.robot_state()
-                buffer[k] = (q, dq, sim.data.qvel[sim.object_qvel:sim.object_qvel + 2].copy(),
-                             sim.data.time)
-            sim.tick(ref, TOOL_EXEMPT if exempt_mask[k] else frozenset())
-            if k + 1 == k_impact:  # state after this tick is at the planned impact time
-                impact_error = float(np.linalg.norm(sim.data.site("tool_tip").xpos
-                                                    - motion.waypoints["poke"]))
-        observed, t_rest = sim.observe(traj.q[-1])
-        true_pose = sim.object_pose()
+        disp = np.array(
+          [*(rot_before.T @ (observed[:2] - pose_before_obs[:2])), observed[2] - pose_before_obs[2]]
+        )
+        tool_v_body = to_body(tool_speed_measured * tool_direction)
+        id_state = identifier.update(
+          id_state,
+          Poke(
+            point=point_body,
+            impulse=to_body(recon_world),
+            tool_velocity=tool_v_body,
+            directional_mass=np.asarray(lam),
+            displacement=disp,
+          ),
+        )
+        estimate = {
+          k: (v.tolist() if isinstance(v, np.ndarray) else v)
+          for k, v in identifier.estimate(id_state).items()
+        }
+      except Exception as error:
+        notes.append(f"online identification failed: {error!r}")
+        identifier = None
 
-        # Tactile reconstruction of the impulse over the contact window.
-        contact = bool(sim.contact_times)
-        recon_world = np.zeros(2)
-        momentum_world = np.zeros(2)
-        friction_world = np.zeros(2)
-        tool_speed_measured = math.nan
-        t_impact = t_start + motion.impact_time
-        if contact:
-            t0, t1 = sim.contact_times[0], sim.contact_times[-1]
-            t_impact = t0
-            recon_world = sim.tactile.impulse(t0 - 2 * DT, t1 + DT)[:2]
-            ticks = sorted(buffer)
-            before = [k for k in ticks if buffer[k][3] < t0 - 0.5 * DT]
-            after = [k for k in ticks if buffer[k][3] > t1 + 0.5 * DT]
-            if before:
-                qb, dqb, vb, _ = buffer[before[-1]]
-                tool_v = translational_jacobian(qb) @ dqb
-                tool_speed_measured = float(tool_v[:2] @ tool_direction)
-            else:
-                vb = np.zeros(2)
-            va = buffer[after[0]][2] if after else sim.data.qvel[sim.object_qvel:
-                                                                 sim.object_qvel + 2]
-            momentum_world = mass * (np.asarray(va) - np.asarray(vb))
-            friction_world = sim.table_impulse[:2].copy()
-            object_speed = float(recon_world @ direction) / mass
-            if tool_speed_measured and tool_speed_measured > 0.05:
-                if config.impact_model == "rigid":
-                    e_hat = _restitution_rigid(obj, point_body, _rot(float(pose_ref[2])).T
-                                               @ recon_world, normal_body, lam,
-                                               tool_speed_measured * tool_direction
-                                               @ (-_rot(float(pose_ref[2])) @ normal_body))
-                else:
-                    e_hat = _restitution_eq33(object_speed, tool_speed_measured, mass, lam)
-                e_r_estimates.append(float(np.clip(e_hat, 0.0, 1.0)))
-                # Running mean with the prior as one pseudo-observation.
-                e_r = float(np.mean([config.restitution] + e_r_estimates))
-        else:
-            notes.append(f"poke {i + 1}: the tool never touched the object")
-        rot_before = _rot(float(pose_before_obs[2]))
-        to_body = lambda v: rot_before.T @ v
-        force = sim.tactile.trace(t_start, sim.data.time)
-        force_body = (np.column_stack([force[:, 0], force[:, 1:3] @ rot_before])
-                      if len(force) else np.zeros((0, 3)))
-        track = sim.camera.track(t_start + motion.impact_time - 0.1, sim.data.time)
-        predicted = np.asarray(p.poses[j + 1], float)
-        err_true = pose_error(true_pose, goal, config.symmetry)
-        records.append(PokeRecord(
-            index=len(records), planned_point=point_body, planned_impulse=impulse_body,
-            reconstructed_impulse=to_body(recon_world), momentum_change=to_body(momentum_world),
-            table_impulse=to_body(friction_world),
-            predicted_pose=predicted, observed_pose=observed.copy(), true_pose=true_pose,
-            pose_before=pose_before_obs, error=err_true,
-            tool_speed=float(motion.solution.speed), measured_tool_speed=tool_speed_measured,
-            directional_mass=lam, restitution_used=float(motion.solution.speed and e_r),
-            restitution_estimate=e_r, impact_error=impact_error,
-            plan_time=plan_times[-1] if config.closed_loop or i == 0 else 0.0,
-            motion_time=motion_time, impulse_scale=scale, contact=contact,
-            t_start=t_start, t_impact=t_impact, t_rest=t_rest, force_trace=force_body,
-            pose_track=track))
-        if identifier is not None and contact:
-            try:
-                from jaxpoke.identification.online import Poke
-                disp = np.array([*(rot_before.T @ (observed[:2] - pose_before_obs[:2])),
-                                 observed[2] - pose_before_obs[2]])
-                tool_v_body = to_body(tool_speed_measured * tool_direction)
-                id_state = identifier.update(id_state, Poke(
-                    point=point_body, impulse=to_body(recon_world), tool_velocity=tool_v_body,
-                    directional_mass=np.asarray(lam), displacement=disp))
-                estimate = {k: (v.tolist() if isinstance(v, np.ndarray) else v)
-                            for k, v in identifier.estimate(id_state).items()}
-            except Exception as error:
-                notes.append(f"online identification failed: {error!r}")
-                identifier = None
-
-    final_pose = sim.object_pose()
-    final_error = pose_error(final_pose, goal, config.symmetry)
-    success = bool(final_error[0] <= tol_t and final_error[1] <= tol_r)
-    if traces_before is not None and trace_count() != traces_before:
-        notes.append(f"replanning recompiled the planner ({trace_count() - traces_before} traces)")
-    report("done", 1.0, f"{len(records)} poke(s), final error {final_error[0] * 1e3:.1f} mm, "
-           f"{final_error[1]:.3f} rad")
-    log = None
-    if records:
-        try:
-            log = _poke_log(records, object_id, obj, config, e_r, estimate)
-        except ValueError as error:  # logs.LogError
-            notes.append(f"poke log rejected: {error}")
-    timings = (np.array(sim.timings, float) if sim.timings else np.zeros((0, 3)))
-    return EpisodeResult(
-        pokes=records, plans=plans, start=start, goal=goal, initial_observed=initial_observed,
-        final_pose=final_pose, final_error=final_error, success=success,
-        violations=sim.violations, qp_timings=timings, sim_time=float(sim.data.time),
-        wall_time=time.perf_counter() - wall0, loop_wall_time=sim.loop_wall,
-        plan_times=plan_times, log=log, identification=estimate, notes=notes)
+  final_pose = sim.object_pose()
+  final_error = pose_error(final_pose, goal, config.symmetry)
+  success = bool(final_error[0] <= tol_t and final_error[1] <= tol_r)
+  if traces_before is not None and trace_count() != traces_before:
+    notes.append(f"replanning recompiled the planner ({trace_count() - traces_before} traces)")
+  report(
+    "done",
+    1.0,
+    f"{len(records)} poke(s), final error {final_error[0] * 1e3:.1f} mm, {final_error[1]:.3f} rad",
+  )
+  log = None
+  if records:
+    try:
+      log = _poke_log(records, object_id, obj, config, e_r, estimate)
+    except ValueError as error:  # logs.LogError
+      notes.append(f"poke log rejected: {error}")
+  timings = np.array(sim.timings, float) if sim.timings else np.zeros((0, 3))
+  return EpisodeResult(
+    pokes=records,
+    plans=plans,
+    start=start,
+    goal=goal,
+    initial_observed=initial_observed,
+    final_pose=final_pose,
+    final_error=final_error,
+    success=success,
+    violations=sim.violations,
+    qp_timings=timings,
+    sim_time=float(sim.data.time),
+    wall_time=time.perf_counter() - wall0,
+    loop_wall_time=sim.loop_wall,
+    plan_times=plan_times,
+    log=log,
+    identification=estimate,
+    notes=notes,
+  )
 
 
 def _poke_log(records, object_id, obj, config, e_r, estimate):
-    from jaxpoke.logs import PokeLog
+  from jaxpoke.logs import PokeLog
 
-    n = len(records)
-    tool_velocity = np.array([
-        (r.measured_tool_speed if np.isfinite(r.measured_tool_speed) else r.tool_speed)
-        * r.planned_impulse / max(np.linalg.norm(r.planned_impulse), 1e-12) for r in records])
-    meta = dict(source="jaxpoke.sim.episode", engine=f"mujoco {mujoco.__version__}",
-                object=obj.to_dict(), closed_loop=config.closed_loop,
-                tolerance=list(config.tolerance), restitution_estimate=e_r,
-                identification=estimate,
-                impulse_source="tool-tip contact force, 100 Hz boxcar samples, integrated",
-                planned_impulse=[r.planned_impulse.tolist() for r in records],
-                predicted_pose=[r.predicted_pose.tolist() for r in records])
-    return PokeLog.from_arrays(
-        object_id=[object_id] * n,
-        pose_before=np.array([r.pose_before for r in records]),
-        contact_point=np.array([r.planned_point for r in records]),
-        pose_after=np.array([r.observed_pose for r in records]),
-        # No contact: no impulse measured; the row keeps the tool velocity.
-        impulse=np.array([r.reconstructed_impulse if r.contact else np.full(2, np.nan)
-                          for r in records]),
-        tool_velocity=tool_velocity,
-        directional_mass=np.array([r.directional_mass for r in records]),
-        timestamp=np.array([r.t_impact for r in records]),
-        force_trace=[r.force_trace for r in records],
-        pose_track=[r.pose_track for r in records],
-        meta=_json_ready(meta))
+  n = len(records)
+  tool_velocity = np.array(
+    [
+      (r.measured_tool_speed if np.isfinite(r.measured_tool_speed) else r.tool_speed)
+      * r.planned_impulse
+      / max(np.linalg.norm(r.planned_impulse), 1e-12)
+      for r in records
+    ]
+  )
+  meta = dict(
+    source="jaxpoke.sim.episode",
+    engine=f"mujoco {mujoco.__version__}",
+    object=obj.to_dict(),
+    closed_loop=config.closed_loop,
+    tolerance=list(config.tolerance),
+    restitution_estimate=e_r,
+    identification=estimate,
+    impulse_source="tool-tip contact force, 100 Hz boxcar samples, integrated",
+    planned_impulse=[r.planned_impulse.tolist() for r in records],
+    predicted_pose=[r.predicted_pose.tolist() for r in records],
+  )
+  return PokeLog.from_arrays(
+    object_id=[object_id] * n,
+    pose_before=np.array([r.pose_before for r in records]),
+    contact_point=np.array([r.planned_point for r in records]),
+    pose_after=np.array([r.observed_pose for r in records]),
+    # No contact: no impulse measured; the row keeps the tool velocity.
+    impulse=np.array(
+      [r.reconstructed_impulse if r.contact else np.full(2, np.nan) for r in records]
+    ),
+    tool_velocity=tool_velocity,
+    directional_mass=np.array([r.directional_mass for r in records]),
+    timestamp=np.array([r.t_impact for r in records]),
+    force_trace=[r.force_trace for r in records],
+    pose_track=[r.pose_track for r in records],
+    meta=_json_ready(meta),
+  )
 
 
 def _json_ready(value):
-    if isinstance(value, dict):
-        return {str(k): _json_ready(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_ready(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _json_ready(value.tolist())
-    if isinstance(value, (np.floating, float)):
-        return float(value) if math.isfinite(float(value)) else None
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    return value
+  if isinstance(value, dict):
+    return {str(k): _json_ready(v) for k, v in value.items()}
+  if isinstance(value, (list, tuple)):
+    return [_json_ready(v) for v in value]
+  if isinstance(value, np.ndarray):
+    return _json_ready(value.tolist())
+  if isinstance(value, (np.floating, float)):
+    return float(value) if math.isfinite(float(value)) else None
+  if isinstance(value, (np.integer,)):
+    return int(value)
+  return value
