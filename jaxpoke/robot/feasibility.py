@@ -20,6 +20,7 @@ from jaxpoke.robot.trajectory import (
   JointState,
   SampledTrajectory,
   Segment,
+  check_joint_range,
   launch_distance_for,
   plan_brake,
   plan_segment,
@@ -296,15 +297,7 @@ def plan_poke_motion(
     )
   )
   trajectory = sample(segments, dt)
-  # Ruckig (community) does not enforce min/max_position: a segment between
-  # states near a range end can overshoot it, and the tracker then stalls
-  # that joint at the limit and arrives late and slow.
-  low, high = trajectory.q.min(0), trajectory.q.max(0)
-  bad = np.flatnonzero((low < limits.q_min) | (high > limits.q_max))
-  if bad.size:
-    j = bad[0]
-    raise ValueError(
-      f"trajectory leaves joint {j + 1}'s range ([{low[j]:.3f}, {high[j]:.3f}] "
-      f"vs [{limits.q_min[j]:.3f}, {limits.q_max[j]:.3f}])"
-    )
+  # A segment between states near a range end can overshoot it, and the
+  # tracker then stalls that joint at the limit and arrives late and slow.
+  check_joint_range(trajectory.q, limits, "trajectory")
   return PokeMotion(segments, trajectory, waypoints, impact_time, sol)

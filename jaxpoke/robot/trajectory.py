@@ -141,6 +141,22 @@ def plan_segment(
   return Segment(label, float(trajectory.duration), start, target, trajectory)
 
 
+def check_joint_range(positions: np.ndarray, limits, what: str) -> None:
+  """Raises ValueError if sampled joint positions (T, 7) [rad] leave the range.
+
+  Ruckig (community) does not enforce min/max_position, so sampled motions
+  are checked here.
+  """
+  low, high = positions.min(axis=0), positions.max(axis=0)
+  bad = np.flatnonzero((low < limits.q_min) | (high > limits.q_max))
+  if bad.size:
+    j = bad[0]
+    raise ValueError(
+      f"{what} leaves joint {j + 1}'s range "
+      f"([{low[j]:.3f}, {high[j]:.3f}] vs [{limits.q_min[j]:.3f}, {limits.q_max[j]:.3f}])"
+    )
+
+
 def plan_brake(
   start: JointState,
   limits: JointLimits | None = None,
@@ -182,14 +198,7 @@ def plan_brake(
   # reports 0 as a bound), so check the positions sampled at 1 kHz.
   times = np.append(np.arange(0.0, trajectory.duration, CONTROL_PERIOD), trajectory.duration)
   positions = np.array([trajectory.at_time(float(t))[0] for t in times])
-  low, high = positions.min(axis=0), positions.max(axis=0)
-  bad = np.flatnonzero((low < limits.q_min) | (high > limits.q_max))
-  if bad.size:
-    j = bad[0]
-    raise ValueError(
-      f"{label}: braking leaves joint {j + 1}'s range "
-      f"([{low[j]:.3f}, {high[j]:.3f}] vs [{limits.q_min[j]:.3f}, {limits.q_max[j]:.3f}])"
-    )
+  check_joint_range(positions, limits, f"{label}: braking")
   end_q, _, _ = trajectory.at_time(trajectory.duration)
   return Segment(
     label,

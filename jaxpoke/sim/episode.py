@@ -242,7 +242,8 @@ class PokeRecord:
   true_pose (3,): MuJoCo; pose_before (3,) observed; error: (translation [m],
   rotation [rad]) of the true pose from the goal after this poke;
   tool_speed [m/s] planned V^-; measured_tool_speed [m/s] along u just before contact;
-  directional_mass [kg]; restitution_used, restitution_estimate;
+  directional_mass [kg]; restitution_used: the e_r the tool speed was planned
+  with; restitution_estimate: e_r after this poke;
   impact_error [m] |tool tip - planned| at the planned impact time;
   plan_time [s] planning call; motion_time [s] IK + Ruckig; impulse_scale: 1 unless retried;
   contact: whether the tool touched the object.
@@ -807,6 +808,7 @@ def run_episode(
     tool_direction = tool_direction / max(np.linalg.norm(tool_direction), 1e-12)
     normal_body = np.asarray(contour_point(obj, float(p.u[j]), 0.01)[1], float)
     lam = float(motion.solution.directional_mass)
+    e_r_used = e_r  # the estimate this poke's tool speed was planned with
 
     report("execute", fraction, f"executing poke {i + 1}")
     traj = motion.trajectory
@@ -903,7 +905,7 @@ def run_episode(
         tool_speed=float(motion.solution.speed),
         measured_tool_speed=tool_speed_measured,
         directional_mass=lam,
-        restitution_used=float(motion.solution.speed and e_r),
+        restitution_used=e_r_used,
         restitution_estimate=e_r,
         impact_error=impact_error,
         plan_time=plan_times[-1] if config.closed_loop or i == 0 else 0.0,
