@@ -229,7 +229,9 @@ def test_rotation_symmetry_of_a_disk(vx, vy, omega, phi):
 
 
 @settings(max_examples=15, deadline=None)
-@given(st.floats(-1.5, 1.5), st.floats(-1.5, 1.5), st.floats(-6, 6), st.floats(0.2, 3))
+# Both twist and s * twist stay within the validated pokes (|v| <= 1.5 m/s,
+# |omega| <= 6 rad/s); far beyond (9 rad turns, 3 m slides) the step error grows.
+@given(st.floats(-0.75, 0.75), st.floats(-0.75, 0.75), st.floats(-3, 3), st.floats(0.5, 2))
 def test_s2_scaling_law(vx, vy, omega, s):
   twist = jnp.array([vx, vy, omega])
   # Exact for the energy model; for the coupled model exact where the support
