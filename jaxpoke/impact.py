@@ -58,3 +58,26 @@ def restitution_from_speeds(object_speed: jax.Array, tool_speed: jax.Array,
                             object_mass: jax.Array, directional_mass: jax.Array) -> jax.Array:
   """e_r from the object's speed after and the tool's before impact, eq. (33)."""
   return (object_mass + directional_mass) / directional_mass * object_speed / tool_speed - 1
+
+
+def tool_velocity_for_impulse(obj: PlanarObject, point: jax.Array, normal: jax.Array,
+                              impulse: jax.Array, restitution: jax.Array,
+                              directional_mass: jax.Array = jnp.inf) -> jax.Array:
+  """Tool velocity (..., 2) [m/s], body frame, whose impact delivers `impulse` at `point`.
+
+  point (..., 2) [m] from the CoM, normal (..., 2) the contour's outward unit
+  normal there, impulse (..., 2) [N s]; restitution e_r; directional_mass
+  lambda [kg] of the robot (inf: a tool that does not slow down).
+  A sticking impact with normal restitution e_r changes the contact's relative
+  velocity by W J, W = I/m + r_perp r_perp^T / I_zz + I/lambda (the object's
+  inverse mass at the point and the robot's): the tool's tangential velocity
+  and (1 + e_r) x its normal one. Eq. (15) is the case r x J = 0: a tool along
+  J off the CoM line meets a lighter effective mass (44% of Box 1's at its
+  end) and the object leaves slower and turns less than planned.
+  """
+  r_perp = jnp.stack([-point[..., 1], point[..., 0]], -1)
+  along = jnp.sum(r_perp * impulse, -1, keepdims=True)
+  w = impulse * (1.0 / obj.mass + 1.0 / directional_mass) + r_perp * along / obj.inertia
+  inward = -normal
+  w_n = jnp.sum(w * inward, -1, keepdims=True)
+  return w_n / (1.0 + restitution) * inward + (w - w_n * inward)

@@ -33,6 +33,13 @@ def world_to_body(pose: jax.Array, points: jax.Array) -> jax.Array:
   return jnp.stack([c * dx + s * dy, -s * dx + c * dy], -1)
 
 
+def body_vectors_to_world(pose: jax.Array, vectors: jax.Array) -> jax.Array:
+  """Body-frame vectors (..., 2) (velocities, impulses) of an object at `pose` (..., 3) in the world."""
+  c, s = jnp.cos(pose[..., 2]), jnp.sin(pose[..., 2])
+  return jnp.stack([c * vectors[..., 0] - s * vectors[..., 1],
+                    s * vectors[..., 0] + c * vectors[..., 1]], -1)
+
+
 def body_points_to_world(pose: jax.Array, points: jax.Array) -> jax.Array:
   """Body-frame points (..., 2) of an object at `pose` (..., 3) in the world."""
   c, s = jnp.cos(pose[..., 2]), jnp.sin(pose[..., 2])

@@ -17,6 +17,7 @@ from jaxpoke.planning import (Weights, cem, gradient, hybrid, make_problem, plan
 from jaxpoke.planning import problem as P
 from jaxpoke.planning.gradient import residuals_and_jacobian
 from jaxpoke.rollout import body_points_to_world, wrap_angle
+from jaxpoke.impulse_space import ImpulseSpace
 from jaxpoke.workspace import AnnulusSector
 
 # Model-predicted accuracy on reachable goals (goals within 0.6 m, 1.5 rad).
@@ -86,7 +87,7 @@ def test_violations_of_workspace_and_table():
                     table_bounds=(0.0, -0.5, 1.0, 0.5), max_pokes=2)
   poses = jnp.array([[0.5, 0.0, 0.0], [0.5, 0.7, 0.0], [0.5, 0.7, 0.0]])
   world = jnp.array([[0.5, 0.0], [0.5, 0.9]])  # the second poke point is outside W
-  sim = P.Rollout(jnp.ones((2, 2)), jnp.ones((2, 2)), poses, world)
+  sim = P.Rollout(jnp.ones((2, 2)), jnp.ones((2, 2)), poses, world, jnp.ones((2, 2)))
   v = P.violations(pr, sim, jnp.array([1.0, 1.0]))
   sd = float(pr.workspace.signed_distance(world[1]))
   assert float(v[0]) == pytest.approx(0.2)  # rest pose 1 is 0.2 m off the table
@@ -106,6 +107,79 @@ def test_structured_jacobian_matches_the_full_one():
       pr, z.reshape(12))
   scale = float(jnp.max(jnp.abs(full)))
   np.testing.assert_allclose(jac, full, atol=JACOBIAN_TOLERANCE * scale)
+
+
+def _synthetic_space(seed=0):
+  """An ImpulseSpace with random tool speeds [m/s], some zero (not pokable)."""
+  rng = np.random.default_rng(seed)
+  values = np.clip(rng.normal(0.8, 0.5, size=(20, 12, 12)), 0.0, None)
+  return ImpulseSpace(np.zeros(2), 0.2, 0.04, values, restitution=0.2, directional_mass=3.0)
+
+
+def test_impulse_space_violation_matches_its_definition():
+  space = _synthetic_space()
+  pr = make_problem(OBJ, np.array([0.5, 0.0, 0.3]), np.zeros(3), model="energy", max_pokes=2,
+                    impulse_space=space, workspace=None)
+  m, lam = float(OBJ.mass), 3.0
+  assert float(pr.max_impulse) == pytest.approx(space.peak() * 1.2 * lam * m / (m + lam), rel=1e-6)
+  pokes = P.Pokes(jnp.array([0.1, 0.6]), jnp.array([0.2, 0.05]), jnp.array([0.1, -0.2]))
+  sim = P.simulate(pr, pokes, jnp.ones(2))
+  velocity = np.asarray(P.tool_velocity(pr, sim))
+  # The rigid impact with that tool velocity (and the robot's lambda) gives back the impulse.
+  for j in range(2):
+    theta = float(sim.poses[j, 2])
+    rot = np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
+    v_body = rot.T @ velocity[j]
+    r, n = np.asarray(sim.points[j]), np.asarray(sim.normals[j])
+    r_perp = np.array([-r[1], r[0]])
+    w_matrix = np.eye(2) * (1 / m + 1 / lam) + np.outer(r_perp, r_perp) / float(OBJ.inertia)
+    inward = -n
+    change = v_body + 0.2 * (v_body @ inward) * inward  # tangential, and (1 + e) x normal
+    np.testing.assert_allclose(np.linalg.solve(w_matrix, change), sim.impulses[j], atol=1e-6)
+  speed = np.linalg.norm(velocity, axis=1)
+  limit = space.max_speed(sim.world_points, np.arctan2(velocity[:, 1], velocity[:, 0]))
+  expected = P.IMPULSE_VIOLATION_SCALE * np.maximum(speed - limit, 0.0) / space.peak()
+  np.testing.assert_allclose(P.violations(pr, sim, jnp.ones(2)), expected, atol=1e-6)
+  with pytest.raises(ValueError, match="ImpulseSpace"):
+    make_problem(OBJ, np.zeros(3), np.zeros(3), impulse_space="robot")
+
+
+def test_structured_jacobian_with_an_impulse_space():
+  pr = make_problem(OBJ, np.array([0.5, 0.0, 0.2]), np.array([0.7, 0.2, 1.0]), model="energy",
+                    impulse_space=_synthetic_space(1))
+  z = P.bounded_to_unbounded(P.sample_bounded(jax.random.key(4), (4,)) * jnp.array(
+      [1.0, 0.6, 0.6]) + jnp.array([0.0, 0.3, 0.0]))
+  mask = jnp.array([1.0, 1.0, 0.0, 0.0])
+  r, jac = jax.jit(residuals_and_jacobian)(pr, z, mask)
+  np.testing.assert_allclose(r, jax.jit(P.residuals)(pr, z, mask), atol=1e-6)
+  full = jax.jit(jax.jacfwd(lambda p, zz: P.residuals(p, zz.reshape(4, 3), mask), argnums=1))(
+      pr, z.reshape(12))
+  assert np.all(np.isfinite(jac))
+  np.testing.assert_allclose(jac, full, atol=JACOBIAN_TOLERANCE * float(jnp.max(jnp.abs(full))))
+
+
+def test_plans_keep_within_the_impulse_space():
+  """A space whose tool moves only about +x (world): every planned poke is deliverable."""
+  values = np.zeros((30, 36, 36))
+  directions = 2 * np.pi * np.arange(36) / 36
+  azimuths = -np.pi + 2 * np.pi * np.arange(36) / 36
+  world = azimuths[:, None] + directions[None, :]
+  values[:] = np.where(np.cos(world) > np.cos(np.radians(35)), 1.5, 0.0)[None]
+  space = ImpulseSpace(np.zeros(2), 0.2, 0.025, values, restitution=0.1, directional_mass=3.5)
+  start, goal = np.array([0.45, 0.0, 0.0]), np.array([0.6, 0.03, 0.3])
+  p = plan(OBJ, start, goal, key=jax.random.key(0), workspace=None, impulse_space=space,
+           budget=dict(num_samples=256, num_elites=16, iterations=8))
+  assert int(p.k) >= 1 and float(p.translation_error) < 0.01
+  pr = make_problem(OBJ, start, goal, workspace=None, impulse_space=space)
+  k = int(p.k)
+  mask = (np.arange(4) < k).astype(np.float32)
+  sim = P.simulate(pr, P.Pokes(p.u, p.magnitude, p.alpha), jnp.asarray(mask))
+  velocity = np.asarray(P.tool_velocity(pr, sim))[:k]
+  angle = np.arctan2(velocity[:, 1], velocity[:, 0])
+  assert np.all(np.cos(angle) > np.cos(np.radians(40)))  # the tool moves only about +x
+  limit = np.asarray(space.max_speed(sim.world_points[:k], angle))
+  assert np.all(np.linalg.norm(velocity, axis=1) <= limit + 1e-5)
+  assert float(p.violation) == pytest.approx(0.0, abs=1e-9)
 
 
 # --------------------------------------------------------------------------
@@ -295,7 +369,8 @@ def test_grid_workspace_in_the_problem():
   pr = make_problem(OBJ, np.array([0.5, 0.0, 0.0]), np.zeros(3), model="energy",
                     workspace=grid, workspace_margin=0.0, max_pokes=1)
   poses = jnp.array([[0.5, 0.0, 0.0], [0.5, 0.0, 0.0]])
-  sim_in = P.Rollout(jnp.ones((1, 2)), jnp.ones((1, 2)), poses, jnp.array([[0.45, -0.05]]))
+  sim_in = P.Rollout(jnp.ones((1, 2)), jnp.ones((1, 2)), poses, jnp.array([[0.45, -0.05]]),
+                     jnp.ones((1, 2)))
   sim_out = sim_in._replace(world_points=jnp.array([[0.9, -0.05]]))
   assert float(P.violations(pr, sim_in, jnp.ones(1))[0]) == 0.0
   assert float(P.violations(pr, sim_out, jnp.ones(1))[0]) > 0.1

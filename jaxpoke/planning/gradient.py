@@ -80,25 +80,32 @@ def gradient(num_starts: int = 32, steps: int = 150, learning_rate: float = 0.3,
 
 
 def _poke_parts(problem: Problem, z: jax.Array, mask: jax.Array) -> jax.Array:
-  """One poke from rest: z (3,) -> (body displacement (3,), body poke point (2,))."""
+  """One poke from rest: z (3,) -> body displacement (3), body poke point (2) and,
+  with an impulse space, the body impulse (2) [N s] and the outward normal (2)."""
   obj = problem.obj
   pokes = from_bounded(problem, unbounded_to_bounded(z))
   point, normal = contour_point(obj, pokes.u, problem.corner_margin)
   impulse = impulse_from_angle(normal, pokes.magnitude * mask, pokes.alpha)
   model = problem.table if problem.model == "fast" else problem.model
   delta = slide(obj, impulse_to_twist(obj, point, impulse), model)
-  return jnp.concatenate([delta, point])
+  if problem.impulse_space is None:  # static: fewer tangents for the chain
+    return jnp.concatenate([delta, point])
+  return jnp.concatenate([delta, point, impulse, normal])
 
 
 def _chain_residuals(problem: Problem, parts: jax.Array, mask: jax.Array) -> jax.Array:
-  """`residuals` from the per-poke parts (K, 5) of `_poke_parts`."""
+  """`residuals` from the per-poke parts (K, 5 or 9) of `_poke_parts`."""
   poses = [problem.start]
   for j in range(parts.shape[0]):
     poses.append(body_to_world(poses[-1], parts[j, :3]))
   poses = jnp.stack(poses)
-  points = parts[:, 3:]
-  sim = Rollout(points * mask[:, None], jnp.zeros_like(points), poses,
-                body_points_to_world(poses[:-1], points))
+  points = parts[:, 3:5]
+  if problem.impulse_space is None:  # only the poke points enter the constraints
+    impulses = normals = jnp.zeros_like(points)
+  else:
+    impulses, normals = parts[:, 5:7], parts[:, 7:9]
+  sim = Rollout(points * mask[:, None], impulses, poses,
+                body_points_to_world(poses[:-1], points), normals)
   final = poses[-1]
   w = problem.weights
   goal = jnp.concatenate([w[0] * (problem.goal[:2] - final[:2]),
@@ -115,12 +122,12 @@ def residuals_and_jacobian(problem: Problem, z: jax.Array, mask: jax.Array):
   n = 3 * K
   # Each poke starts from rest, so its body-frame displacement depends on
   # its own 3 variables only: differentiate the K slides with 3 tangents
-  # each, and the cheap SE(2) chain and constraints with 5K tangents,
-  # instead of the whole rollout with 3K tangents.
+  # each, and the cheap SE(2) chain and constraints with 5K tangents (9K
+  # with an impulse space), instead of the whole rollout with 3K tangents.
   jac_parts, parts = jax.vmap(jax.jacfwd(lambda zj, mj: (lambda p: (p, p))(
-      _poke_parts(problem, zj, mj)), has_aux=True))(z, mask)  # (K, 5, 3), (K, 5)
+      _poke_parts(problem, zj, mj)), has_aux=True))(z, mask)  # (K, P, 3), (K, P)
   chain = lambda p: (lambda r: (r, r))(_chain_residuals(problem, p, mask))  # noqa: E731
-  jac_chain, r = jax.jacfwd(chain, has_aux=True)(parts)  # (R, K, 5), (R,)
+  jac_chain, r = jax.jacfwd(chain, has_aux=True)(parts)  # (R, K, P), (R,)
   jac = jnp.einsum("rkp,kpc->rkc", jac_chain, jac_parts).reshape(r.shape[0], n)
   ok = jnp.all(jnp.isfinite(r)) & jnp.all(jnp.isfinite(jac))
   return jnp.where(ok, r, 1e3), jnp.where(ok, jac, 0.0)

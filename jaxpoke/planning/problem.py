@@ -36,9 +36,10 @@ import numpy as np
 
 from jaxpoke.contour import contour_point, impulse_from_angle
 from jaxpoke.friction import MODELS, SlideTable, slide_table_for
-from jaxpoke.impact import delivered_impulse
+from jaxpoke.impact import delivered_impulse, tool_velocity_for_impulse
+from jaxpoke.impulse_space import ImpulseSpace
 from jaxpoke.objects import PlanarObject
-from jaxpoke.rollout import body_points_to_world, rollout
+from jaxpoke.rollout import body_points_to_world, body_vectors_to_world, rollout
 from jaxpoke.workspace import AnnulusSector, GridWorkspace
 
 # Impulse space (eq. 28) until the robot module supplies the real one: the
@@ -57,6 +58,7 @@ DEFAULT_WORKSPACE_MARGIN = 0.005  # [m] poke points this far inside W
 # [1/m] constraint violation weight: 1 cm outside W costs as much as 1 m of
 # translation error, so no feasible plan ever loses to an infeasible one.
 DEFAULT_PENALTY = 100.0
+IMPULSE_VIOLATION_SCALE = 0.1  # [m] per peak tool speed of excess tool speed
 # [m, rad] |.| is smoothed as sqrt(x^2 + eps^2) - eps in gradient solvers;
 # eps far below the accuracy targets (1 mm, 0.01 rad).
 SMOOTHING = 1e-5
@@ -101,6 +103,10 @@ class Problem:
       CoM, or None.
     penalty: () [1/m] weight of constraint violations.
     table: the `SlideTable` when model is "fast", else None.
+    impulse_space: the robot's `ImpulseSpace` (each poke's impulse needs a
+      tool velocity, jaxpoke.impact.tool_velocity_for_impulse, within the
+      largest tool speed at that point along that world direction: eq. 16
+      and 28), or None (only max_impulse).
     max_pokes: K, static.
     model: "energy", "coupled" or "fast", static.
   """
@@ -118,6 +124,7 @@ class Problem:
   table_bounds: Any
   penalty: jax.Array
   table: Any
+  impulse_space: Any = None
   max_pokes: int = dataclasses.field(default=4, metadata=dict(static=True))
   model: str = dataclasses.field(default="fast", metadata=dict(static=True))
 
@@ -163,7 +170,8 @@ def make_problem(obj: PlanarObject, start, goal, max_pokes: int = 4, model="fast
                  cone_fraction: float = DEFAULT_CONE_FRACTION,
                  corner_margin: float = DEFAULT_CORNER_MARGIN,
                  workspace_margin: float = DEFAULT_WORKSPACE_MARGIN,
-                 penalty: float = DEFAULT_PENALTY, validate: bool = True) -> Problem:
+                 penalty: float = DEFAULT_PENALTY, validate: bool = True,
+                 impulse_space: ImpulseSpace | None = None) -> Problem:
   """Builds a `Problem`, validating the input on the host.
 
   Args:
@@ -181,6 +189,11 @@ def make_problem(obj: PlanarObject, start, goal, max_pokes: int = 4, model="fast
     cone_fraction: in (0, 1]: |alpha| < cone_fraction * atan(mu_s).
     corner_margin, workspace_margin: [m] >= 0.
     penalty: [1/m] > 0, weight of constraint violations.
+    impulse_space: None or the robot's `ImpulseSpace`
+      (jaxpoke.robot.workspace_map.impulse_space): each poke's tool velocity
+      within the tool speed the robot reaches at that point along that
+      direction; max_impulse (default: what the space's peak speed delivers
+      through the CoM, eq. 15) still bounds every magnitude.
 
   Raises:
     ValueError: naming the bad argument and what is allowed.
@@ -222,6 +235,14 @@ def make_problem(obj: PlanarObject, start, goal, max_pokes: int = 4, model="fast
     table_bounds = np.asarray(tb, dtype)
   if isinstance(symmetry, bool) or not isinstance(symmetry, (int, np.integer)) or symmetry < 1:
     raise ValueError(f"symmetry must be an integer >= 1 (1: none, 2: modulo pi), got {symmetry!r}")
+  if impulse_space is not None and not isinstance(impulse_space, ImpulseSpace):
+    raise ValueError(f"impulse_space must be an ImpulseSpace or None, got "
+                     f"{type(impulse_space).__name__}")
+  if max_impulse is None and impulse_space is not None:
+    if not impulse_space.peak() > 0:
+      raise ValueError("impulse_space is zero everywhere: the robot cannot poke anywhere")
+    m, lam = float(obj.mass), float(impulse_space.directional_mass)
+    max_impulse = impulse_space.peak() * (1 + float(impulse_space.restitution)) * lam * m / (m + lam)
   if max_impulse is None:
     max_impulse = _default_max_impulse_host(obj)
   elif not (math.isfinite(float(max_impulse)) and float(max_impulse) > 0):
@@ -240,7 +261,8 @@ def make_problem(obj: PlanarObject, start, goal, max_pokes: int = 4, model="fast
       cone=f(cone_fraction * np.arctan(float(obj.mu_s))), corner_margin=f(corner_margin),
       symmetry=f(symmetry), workspace=None if workspace is None else _leaves_as(workspace, dtype),
       workspace_margin=f(workspace_margin), table_bounds=table_bounds, penalty=f(penalty),
-      table=table, max_pokes=int(max_pokes), model=model)
+      table=table, max_pokes=int(max_pokes), model=model,
+      impulse_space=None if impulse_space is None else _leaves_as(impulse_space, dtype))
 
 
 # --------------------------------------------------------------------------
@@ -300,6 +322,7 @@ class Rollout(NamedTuple):
   impulses: jax.Array  # (..., K, 2) [N s] body frame, zero where inactive
   poses: jax.Array  # (..., K + 1, 3) world poses before each poke and at rest
   world_points: jax.Array  # (..., K, 2) [m] poke points in the world
+  normals: jax.Array  # (..., K, 2) outward unit contour normals, body frame
 
 
 class Terms(NamedTuple):
@@ -319,7 +342,7 @@ def simulate(problem: Problem, pokes: Pokes, mask: jax.Array) -> Rollout:
   model = problem.table if problem.model == "fast" else problem.model
   poses = rollout(obj, problem.start, points, impulses, model)
   world = body_points_to_world(poses[..., :-1, :], points)
-  return Rollout(points * mask[..., None], impulses, poses, world)
+  return Rollout(points * mask[..., None], impulses, poses, world, normals)
 
 
 def rotation_error(problem: Problem, theta: jax.Array) -> jax.Array:
@@ -339,7 +362,35 @@ def violations(problem: Problem, sim: Rollout, mask: jax.Array) -> jax.Array:
     rest = sim.poses[..., 1:, :2]
     lo, hi = problem.table_bounds[:2], problem.table_bounds[2:]
     v = v + mask * jnp.sum(jax.nn.relu(lo - rest) + jax.nn.relu(rest - hi), -1)
+  if problem.impulse_space is not None:
+    v = v + mask * tool_speed_excess(problem, sim)
   return v
+
+
+def tool_velocity(problem: Problem, sim: Rollout) -> jax.Array:
+  """(..., K, 2) [m/s] world tool velocity each poke needs (rigid impact, the space's e_r, lambda)."""
+  space = problem.impulse_space
+  body = tool_velocity_for_impulse(problem.obj, sim.points, sim.normals, sim.impulses,
+                                   space.restitution, space.directional_mass)
+  return body_vectors_to_world(sim.poses[..., :-1, :], body)
+
+
+def tool_speed_excess(problem: Problem, sim: Rollout) -> jax.Array:
+  """(..., K) [m] how far each poke's tool speed exceeds the space's, as a violation.
+
+  A tool speed 10% of the space's peak beyond it counts as a poke point 1 cm
+  outside W (IMPULSE_VIOLATION_SCALE)."""
+  space = problem.impulse_space
+  velocity = tool_velocity(problem, sim)
+  squared = jnp.sum(velocity * velocity, -1)
+  moving = squared > 0
+  speed = jnp.where(moving, jnp.sqrt(jnp.where(moving, squared, 1.0)), 0.0)
+  # atan2 has no gradient at a zero velocity (an inactive poke): a dummy there.
+  angle = jnp.arctan2(jnp.where(moving, velocity[..., 1], 0.0),
+                      jnp.where(moving, velocity[..., 0], 1.0))
+  limit = space.max_speed(sim.world_points, angle)
+  peak = jnp.max(space.values)
+  return IMPULSE_VIOLATION_SCALE * jax.nn.relu(speed - limit) / peak
 
 
 def cost_terms(problem: Problem, sim: Rollout, mask: jax.Array, smoothing: float = 0.0) -> Terms:

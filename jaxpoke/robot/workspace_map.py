@@ -286,3 +286,100 @@ def workspace_maps(
     origin,
     resolution,
   )
+
+
+def impulse_space(
+  restitution: float,
+  directional_mass: float = 3.5,
+  *,
+  z: float = 0.1,
+  num_azimuths: int = 36,
+  erode: bool = True,
+  solutions: RadialSolutions | None = None,
+  velocity_scale: float = LIMIT_SAFETY,
+):
+  """The robot's impulse space (jaxpoke.impulse_space.ImpulseSpace) at tool height z [m].
+
+  For each radius, azimuth and relative direction of the radial solutions,
+  the largest tool speed V^- within `velocity_scale` x the joint and
+  Cartesian speed limits over the IK solutions that keep joint 1 in range
+  when turned to that azimuth, times the largest fraction of it whose launch
+  point (robot.trajectory.launch_distance_for behind the poke point) is
+  reachable along the same direction. restitution e_r and directional_mass
+  lambda [kg] are the impact model's (stored in the space).
+  erode: replace every sample by the minimum over its neighbours (radius,
+  azimuth, direction), so interpolation never credits a direction between
+  a feasible sample and an infeasible one with half the speed.
+  Default solutions: `radial_solutions(z, num_directions=36, radial_step=0.02)`.
+  """
+  from jaxpoke.impulse_space import ImpulseSpace
+
+  if not (0 <= restitution <= 1 and directional_mass > 0):
+    raise ValueError(
+      f"need restitution in [0, 1] and directional_mass > 0 kg, got {restitution}, "
+      f"{directional_mass}"
+    )
+  if solutions is None:
+    solutions = radial_solutions(
+      z, num_directions=36, radial_step=0.02, velocity_scale=velocity_scale
+    )
+  sol = solutions
+  speed = np.where(sol.valid, sol.max_speed, 0.0)  # (R, P, K)
+  azimuths = -np.pi + 2 * np.pi * np.arange(num_azimuths) / num_azimuths
+  turned = sol.q[..., 0][:, None] + azimuths[None, :, None, None]  # (R, A, P, K)
+  in_range = (turned >= Q_MIN[0]) & (turned <= Q_MAX[0])
+  usable = np.where(in_range, speed[:, None], 0.0)
+  values = usable.max(axis=-1)  # (R, A, P)
+  reach = np.any(usable > 0, axis=-1)
+  values = values * _launch_fraction(sol, azimuths, reach, values)
+  if erode:
+    # Min over the 3 x 3 x 3 neighbourhood (periodic in azimuth and direction).
+    padded = np.pad(values, ((1, 1), (0, 0), (0, 0)), mode="edge")
+    eroded = values.copy()
+    for di in (0, 1, 2):
+      for da in (-1, 0, 1):
+        for dp in (-1, 0, 1):
+          shifted = np.roll(padded[di : di + len(sol.radii)], (da, dp), axis=(1, 2))
+          eroded = np.minimum(eroded, shifted)
+    values = eroded
+  return ImpulseSpace(
+    center=np.zeros(2),
+    radius0=float(sol.radii[0]),
+    radius_step=float(sol.radii[1] - sol.radii[0]),
+    values=values,
+    restitution=float(restitution),
+    directional_mass=float(directional_mass),
+  )
+
+
+def _launch_fraction(sol: RadialSolutions, azimuths, reach, speed, levels: int = 10):
+  """(R, A, P) largest fraction f in {1, 0.9, .., 0} of each sample's impulse whose
+  launch point, launch_distance_for(f V) behind the poke point, is reachable
+  along the same direction (nearest sample of `reach`, (R, A, P) bool)."""
+  from jaxpoke.robot.trajectory import launch_distance_for
+
+  radii, directions = sol.radii, sol.directions
+  rr, aa, pp = np.meshgrid(radii, azimuths, directions, indexing="ij")
+  world = aa + pp
+  point = np.stack([rr * np.cos(aa), rr * np.sin(aa)], -1)
+  u = np.stack([np.cos(world), np.sin(world)], -1)
+  fraction = np.zeros(reach.shape)
+  na, npsi = len(azimuths), len(directions)
+  for f in np.linspace(0.1, 1.0, levels):  # increasing: the last reachable f wins
+    distance = np.vectorize(launch_distance_for)(f * speed)
+    launch = point - distance[..., None] * u
+    r = np.hypot(launch[..., 0], launch[..., 1])
+    a = np.arctan2(launch[..., 1], launch[..., 0])
+    ri = np.round((r - radii[0]) / (radii[1] - radii[0])).astype(int)
+    aj = np.round((a + np.pi) / (2 * np.pi) * na).astype(int) % na
+    pk = np.round(np.mod(world - a, 2 * np.pi) / (2 * np.pi) * npsi).astype(int) % npsi
+    inside = (ri >= 0) & (ri < len(radii))
+    ok = inside & reach[np.clip(ri, 0, len(radii) - 1), aj, pk]
+    fraction = np.where(ok & reach, f, fraction)
+  return fraction
+
+
+@functools.lru_cache(maxsize=8)
+def cached_impulse_space(restitution: float, directional_mass: float, z_mm: int):
+  """`impulse_space` at height z_mm / 1000 m, computed once per process and setting."""
+  return impulse_space(restitution, directional_mass, z=z_mm / 1000.0)

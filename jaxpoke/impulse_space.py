@@ -1,0 +1,101 @@
+"""The robot's impulse space on the table (eq. 16, 28) as a frozen JAX pytree.
+
+The impulses a robot delivers follow from the tool velocities it reaches and
+the impact model (jaxpoke.impact.tool_velocity_for_impulse, with the space's
+restitution and directional mass). `ImpulseSpace.max_speed(xy, direction)`:
+the largest tool speed [m/s] at the world table point xy (..., 2) [m] moving
+along the world direction angle (...,) [rad], with the launch point behind it
+reachable; 0 where the arm cannot poke that way at all. A Panda pokes
+diagonally outward almost everywhere, towards its base only close in (radius
+< 0.45 m at a 0.08 m tool height) and hardly straight outward near its base,
+so a planner that knows only a region of poke points plans pokes the arm
+cannot make.
+
+The table is sampled in the base's polar frame: radius r, azimuth a of the
+point, and the direction relative to the radial ray, psi = direction - a
+(joint 1 turns the arm about the base axis, so the arm's ability depends on
+r and psi, and on a only through joint 1's range). Trilinear interpolation,
+periodic in a and psi; zero beyond the sampled radii. Pure jnp: jit, vmap and
+grad (the gradient is finite everywhere, the value piecewise linear).
+
+Built on the host from the robot model by
+`jaxpoke.robot.workspace_map.impulse_space`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class ImpulseSpace:
+  """Largest tool speed on an (r, a, psi) grid, and the impact model's parameters.
+
+  center: (2,) [m] the base axis on the table.
+  radius0, radius_step: [m] radius of values[0] and the radial spacing.
+  values: (R, A, P) [m/s]; values[i, j, k] at radius0 + i radius_step,
+    azimuth -pi + 2 pi j / A, relative direction 2 pi k / P; >= 0.
+  restitution: e_r of the impact model [-].
+  directional_mass: lambda [kg] of the impact model (the Panda's is 2-10 kg
+    over its poking configurations; the paper measured about 3.5 kg).
+  """
+
+  center: jax.Array
+  radius0: float | jax.Array
+  radius_step: float | jax.Array
+  values: jax.Array
+  restitution: float | jax.Array = 0.0
+  directional_mass: float | jax.Array = 3.5
+
+  def __post_init__(self):
+    values = self.values
+    if isinstance(values, np.ndarray) and (values.ndim != 3 or np.any(~np.isfinite(values))):
+      raise ValueError(f"values must be a finite (R, A, P) array, got shape {values.shape}")
+
+  @property
+  def shape(self):
+    return self.values.shape
+
+  def max_speed(self, xy, direction):
+    """xy (..., 2) [m], direction (...,) [rad] world angle -> (...,) [m/s] >= 0."""
+    xy = jnp.asarray(xy)
+    rel = xy - jnp.asarray(self.center)
+    squared = jnp.sum(rel * rel, -1)
+    positive = squared > 0
+    r = jnp.where(positive, jnp.sqrt(jnp.where(positive, squared, 1.0)), 0.0)
+    # atan2 has no gradient at the origin: evaluate it at a dummy point there.
+    azimuth = jnp.arctan2(
+      jnp.where(positive, rel[..., 1], 0.0), jnp.where(positive, rel[..., 0], 1.0)
+    )
+    psi = jnp.asarray(direction) - azimuth
+    nr, na, npsi = self.values.shape
+    # Radial index with one zero sample padded on either side: outside the
+    # sampled radii the arm delivers nothing.
+    grid = jnp.pad(jnp.asarray(self.values), ((1, 1), (0, 0), (0, 0)))
+    fr = jnp.clip((r - self.radius0) / self.radius_step + 1.0, 0.0, nr + 1.0)
+    fa = jnp.mod(azimuth + jnp.pi, 2 * jnp.pi) * (na / (2 * jnp.pi))
+    fp = jnp.mod(psi, 2 * jnp.pi) * (npsi / (2 * jnp.pi))
+    i0 = jnp.clip(jnp.floor(fr), 0, nr).astype(jnp.int32)
+    j0 = jnp.floor(fa).astype(jnp.int32)
+    k0 = jnp.floor(fp).astype(jnp.int32)
+    tr, ta, tp = fr - i0, fa - j0, fp - k0
+    j0, k0 = j0 % na, k0 % npsi
+    j1, k1 = (j0 + 1) % na, (k0 + 1) % npsi
+    i1 = i0 + 1
+
+    def lerp_psi(i, j):
+      return (1 - tp) * grid[i, j, k0] + tp * grid[i, j, k1]
+
+    def lerp_a(i):
+      return (1 - ta) * lerp_psi(i, j0) + ta * lerp_psi(i, j1)
+
+    return (1 - tr) * lerp_a(i0) + tr * lerp_a(i1)
+
+  def peak(self) -> float:
+    """The largest tool speed anywhere [m/s] (host-side)."""
+    return float(np.max(np.asarray(self.values)))
