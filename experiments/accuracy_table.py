@@ -8,9 +8,14 @@ jaxpoke.sim.episode.run_episode, and records the true final error, the pokes
 used, planning time and limit violations. Reported beside the paper's
 0.05 m / 0.2 rad and the closed-loop target 5 mm / 0.02 rad.
 
-The planner keeps the poke points in jaxpoke.sim.episode.POKING_REGION (0.33-0.65 m
-from the base, within 0.45 rad of +x, |y| < 0.28 m); starts and goals are drawn
-well inside it (start x 0.45-0.55 m, y -0.15-0.05 m; goal 0.35-0.7 m from the base).
+Starts are drawn at x 0.45-0.55 m, y -0.15-0.05 m; goals 0.35-0.7 m from the
+base. The Panda pokes only some directions at each table point (the impulse
+space, jaxpoke.robot.workspace_map.impulse_space: never towards its base beyond
+0.45 m, hardly straight outward near it), so many such goals cannot be reached
+by any poke sequence it can make. With --reachable (the default) a problem is
+kept only when the episode's own planner, knowing the impulse space, plans it
+within 1 mm / 0.01 rad from the true start; the JSON records how many draws
+that took per object ("draws").
 """
 
 import argparse
@@ -36,6 +41,21 @@ def draw_problem(rng):
   return start, goal
 
 
+def draw_reachable_problem(rng, obj, config, tries: int = 50):
+  """(start, goal, draws) of the first drawn problem the episode's planner reaches."""
+  import jax
+
+  from jaxpoke.planning import plan
+  from jaxpoke.sim.episode import planner_options
+
+  options = planner_options(obj, config)
+  for n in range(1, tries + 1):
+    start, goal = draw_problem(rng)
+    if bool(plan(obj, start, goal, key=jax.random.key(n), **options).reachable):
+      return start, goal, n
+  return start, goal, tries
+
+
 def summarise(rows):
   t = np.array([r["error_m"] for r in rows])
   a = np.array([r["error_rad"] for r in rows])
@@ -50,6 +70,7 @@ def summarise(rows):
     success_target=float(np.mean((t <= TARGET[0]) & (a <= TARGET[1]))),
     success_paper=float(np.mean((t <= PAPER[0]) & (a <= PAPER[1]))),
     violations=int(sum(r["violations"] for r in rows)),
+    draws_per_problem=float(np.mean([r.get("draws", 1) for r in rows])),
     velocity_violation_ticks=int(sum(r["velocity_ticks"] for r in rows)),
   )
 
@@ -73,6 +94,12 @@ def main():
     help="tool velocity from eq. (15) along the impulse, or from the "
     "object's inverse mass at the poke point (EpisodeConfig)",
   )
+  parser.add_argument(
+    "--reachable",
+    action=argparse.BooleanOptionalAction,
+    default=True,
+    help="keep only problems the planner reaches under the robot's impulse space",
+  )
   args = parser.parse_args()
   from jaxpoke import TABLE_I
   from jaxpoke.sim.episode import EpisodeConfig, run_episode
@@ -84,23 +111,23 @@ def main():
     for mode in args.modes:
       rng = np.random.default_rng(args.seed)
       rows = []
+      config = EpisodeConfig(closed_loop=mode == "closed", impact_model=args.impact_model)
       for e in range(args.episodes):
         if args.time_budget and time.perf_counter() - t0 > args.time_budget:
           break
-        start, goal = draw_problem(rng)
-        res = run_episode(
-          TABLE_I[name],
-          start,
-          goal,
-          EpisodeConfig(closed_loop=mode == "closed", impact_model=args.impact_model),
-          seed=args.seed + e,
-        )
+        draws = 1
+        if args.reachable:
+          start, goal, draws = draw_reachable_problem(rng, TABLE_I[name], config)
+        else:
+          start, goal = draw_problem(rng)
+        res = run_episode(TABLE_I[name], start, goal, config, seed=args.seed + e)
         v = res.violations
         rows.append(
           dict(
             episode=e,
             start=start.tolist(),
             goal=goal.tolist(),
+            draws=draws,
             error_m=float(res.final_error[0]),
             error_rad=float(res.final_error[1]),
             pokes=len(res.pokes),

@@ -1,5 +1,6 @@
 """One short closed-loop episode in MuJoCo: impulse reconstruction, log, limits."""
 
+import jax.numpy as jnp
 import numpy as np
 
 from jaxpoke import TABLE_I
@@ -22,7 +23,7 @@ def test_short_closed_loop_episode(tmp_path):
     seed=0,
     progress=lambda stage, fraction, message: stages.append(stage),
   )
-  assert stages[0] == "observe" and stages[-1] == "done"
+  assert stages[0] == "setup" and stages[1] == "observe" and stages[-1] == "done"
   assert len(result.pokes) == 1, result.notes
   rec = result.pokes[0]
   assert rec.contact
@@ -42,20 +43,27 @@ def test_short_closed_loop_episode(tmp_path):
 
 
 def test_tool_velocity_for_impulse_rigid_impact():
-  from jaxpoke.sim.episode import _restitution_rigid, tool_velocity_for_impulse
+  from jaxpoke.impact import tool_velocity_for_impulse
+  from jaxpoke.sim.episode import _restitution_rigid
 
   obj = TABLE_I["box1"]
   m, izz, e = float(obj.mass), float(obj.inertia), 0.1
   normal = np.array([-1.0, 0.0])  # poking the -x face towards +x
+  velocity = lambda r, j, lam=np.inf: np.asarray(  # noqa: E731
+    tool_velocity_for_impulse(obj, jnp.asarray(r), jnp.asarray(normal), jnp.asarray(j), e, lam)
+  )
   # Through the CoM and along the normal: eq. (15)'s point mass, V = J / (m (1 + e)).
-  v = tool_velocity_for_impulse(obj, np.array([-0.1, 0.0]), np.array([0.2, 0.0]), normal, e)
-  np.testing.assert_allclose(v, [0.2 / (m * (1 + e)), 0.0], rtol=1e-12)
+  v = velocity([-0.1, 0.0], [0.2, 0.0])
+  np.testing.assert_allclose(v, [0.2 / (m * (1 + e)), 0.0], rtol=1e-6)
+  # With the robot's lambda it is eq. (15) itself: V = J (m + lambda) / (m lambda (1 + e)).
+  v = velocity([-0.1, 0.0], [0.2, 0.0], 3.5)
+  np.testing.assert_allclose(v[0], 0.2 * (m + 3.5) / (m * 3.5 * (1 + e)), rtol=1e-6)
   # Off centre: the contact point also turns, so the tool must move sideways
   # with it (tangential velocity r_perp (r_perp . J) / I_zz, no restitution).
   r, j = np.array([-0.1, 0.05]), np.array([0.2, 0.0])
-  v = tool_velocity_for_impulse(obj, r, j, normal, e)
+  v = velocity(r, j)
   expected_t = -0.1 * -0.01 / izz  # r_perp = (-0.05, -0.1); r_perp . J = -0.01
-  np.testing.assert_allclose(v[1], expected_t, rtol=1e-12)
+  np.testing.assert_allclose(v[1], expected_t, rtol=1e-5)
   # The restitution estimate inverts it (lambda -> infinity).
   e_hat = _restitution_rigid(obj, r, j, normal, 1e12, v[0])
-  np.testing.assert_allclose(e_hat, e, rtol=1e-9)
+  np.testing.assert_allclose(e_hat, e, rtol=1e-5)

@@ -143,6 +143,25 @@ GRAVITY = 9.81  # [m/s^2]
 IMPACT_DECELERATION = 2.5
 # [m] the retract and avoid waypoints are this far above the object's top.
 TRANSIT_CLEARANCE = 0.05
+# The planner's impulse space is this fraction of the computed one: its
+# samples are 2 cm and 10 degrees apart, it assumes the prior e_r, and the
+# retract and avoid waypoints (which depend on where the tool is) are not in
+# it; at 0.8 of the eroded space 121 of 129 sampled pokes were feasible.
+IMPULSE_SPACE_MARGIN = 0.85
+# Before APPROACH_GUARD [s] ahead of the planned impact, the tool tip keeps
+# APPROACH_CLEARANCE [m] from the object (`approach_clearance`).
+APPROACH_GUARD = 0.02
+APPROACH_CLEARANCE = 0.002
+TOOL_ROD_RADIUS = 0.01  # [m] models/panda.xml tool_rod_col
+ROD_SAMPLES = (0.025, 0.06, 0.1, 0.14)  # [m] behind the tip along the tool axis
+# The hybrid planner's budget in episodes (EpisodeConfig.plan_budget).
+EPISODE_BUDGET = (
+  ("num_samples", 512),
+  ("num_elites", 24),
+  ("iterations", 12),
+  ("num_polished", 8),
+  ("polish_steps", 20),
+)
 
 # Where the Panda pokes a Table I object well with the tool at 0.04-0.1 m: the
 # poke points of the plan are kept in the ring sector (r_min [m], r_max [m],
@@ -190,12 +209,19 @@ class EpisodeConfig:
     soft tool contact slips before the cone's edge (the planner's default 0.95
     lost most of the tangential impulse).
   workspace: (r_min [m], r_max [m], half_angle [rad]) of the poke points'
-    region (`POKING_REGION`, `poking_workspace`); None: the planner's default.
-  impact_model: "point" (the tool along the impulse at eq. (15)'s speed, the
-    paper's) or "rigid" (the tool velocity from the object's inverse mass at
-    the poke point, `tool_velocity_for_impulse`: in 5 Box 1 episodes the
-    first poke landed 11-26 mm from the plan against 22-77 mm, but faster
-    tilted approaches touched the object early more often; not the default yet).
+    region (`poking_workspace`, e.g. `POKING_REGION`); None: the planner's
+    default AnnulusSector (0.30-0.75 m, 81 deg), enough with the impulse space,
+    which knows where and along which directions the arm pokes.
+  impact_model: "rigid" (the tool velocity from the object's inverse mass at
+    the poke point, jaxpoke.impact.tool_velocity_for_impulse, the same model
+    the planner's impulse space checks) or "point" (the tool along the
+    impulse at eq. (15)'s speed, the paper's: off the CoM line the object
+    meets the tool with a lighter effective mass, and in 3 Box 1 episodes
+    it took 35-70% of the planned momentum).
+  impulse_space: plan with the robot's impulse space at the poke height
+    (jaxpoke.robot.workspace_map.impulse_space: the largest tool speed along
+    each direction at each table point, launch point reachable), its speeds
+    scaled by IMPULSE_SPACE_MARGIN; else only the region and the tool-speed bound.
   replans: extra planning calls when a plan's first poke is infeasible for
     the robot at the planned impulse (closed loop): new keys, narrower
     regions and lower impulse bounds from REPLAN_SCHEDULE; only when all
@@ -203,6 +229,10 @@ class EpisodeConfig:
   rest_frames: camera frames averaged for one observation.
   camera_latency [s], camera_noise ([m], [rad]).
   plan_method, plan_model, key_seed: passed to jaxpoke.planning.plan.
+  plan_budget: ((option, value), ...) solver budget for plan_method (None:
+    the planner's default, tuned for latency; the impulse space leaves a
+    small feasible set, which 24 x 3 CEM samples mostly miss: on 64 random
+    Box 1 problems 23% were planned reachable against 80% with EPISODE_BUDGET).
   record_timings: keep every QP tick's timings.
   """
 
@@ -220,11 +250,13 @@ class EpisodeConfig:
   cone_fraction: float = 0.6
   tool_speed: float = 1.0
   planning_mass: float = 2.0
-  workspace: tuple | None = POKING_REGION
-  impact_model: str = "point"
+  workspace: tuple | None = None
+  impact_model: str = "rigid"
+  impulse_space: bool = True
   replans: int = 3
   plan_method: str = "hybrid"
   plan_model: str = "fast"
+  plan_budget: tuple | None = None
   key_seed: int = 0
   record_timings: bool = True
 
@@ -529,34 +561,14 @@ def default_poke_height(obj) -> float:
   return float(np.clip(height - 0.02, 0.04, 0.1))
 
 
-def tool_velocity_for_impulse(obj, point, impulse, normal, restitution: float) -> np.ndarray:
-  """Tool velocity (2,) [m/s], body frame, that delivers `impulse` at `point` (rigid object).
-
-  point (2,) [m] from the CoM, impulse (2,) [N s], normal (2,) the contour's
-  outward unit normal there, all in the body frame; restitution e_r.
-  A sticking impact with normal restitution e_r leaves the contact point at
-  the tool's tangential velocity and (1 + e_r) x its normal one, and the
-  contact point's velocity change is K J with K = I/m + r_perp r_perp^T / I_zz
-  (the object's inverse mass at the point). Driving the tool along J, as
-  eq. (15) does, is right only for J through the CoM: off-centre pokes then
-  turned the delivered impulse up to 20 deg away from the plan and the
-  object's rotation with it. The robot's own inverse mass (1/lambda, ~5% of
-  1/m for Box 1) is left to eq. (15) (see `_poke_motion`).
-  """
-  r = np.asarray(point, float)
-  j = np.asarray(impulse, float)
-  r_perp = np.array([-r[1], r[0]])
-  contact_dv = j / float(obj.mass) + r_perp * float(r_perp @ j) / float(obj.inertia)
-  inward = -np.asarray(normal, float) / np.linalg.norm(normal)
-  normal_part = float(contact_dv @ inward)
-  return normal_part / (1.0 + restitution) * inward + (contact_dv - normal_part * inward)
-
-
 def _poke_motion(sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=IMPULSE_RETRIES):
   """IK + Ruckig for poke j of plan p at pose_ref; (motion or None, impulse scale, reasons).
 
   scales: impulse scales tried in turn while the impulse is what fails."""
+  import jax.numpy as jnp
+
   from jaxpoke.contour import contour_point
+  from jaxpoke.impact import tool_velocity_for_impulse
   from jaxpoke.robot import JointState, plan_poke_motion, tool_pose
 
   point_body = np.asarray(p.points[j], float)
@@ -571,8 +583,13 @@ def _poke_motion(sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales
     # Tool direction from the rigid-body impact; eq. (15) (inside
     # plan_poke_motion: V = magnitude (1/m + 1/lambda) / (1 + e_r)) then gives
     # the speed from this equivalent point-mass impulse.
-    velocity = tool_velocity_for_impulse(
-      obj, point_body, impulse_body, np.asarray(normal_body, float), e_r
+    # The object's inverse mass only (lambda = inf): eq. (15) in
+    # plan_poke_motion adds the robot's 1 / lambda to the speed.
+    velocity = np.asarray(
+      tool_velocity_for_impulse(
+        obj, jnp.asarray(point_body), jnp.asarray(normal_body), jnp.asarray(impulse_body), e_r
+      ),
+      float,
     )
     speed = float(np.linalg.norm(velocity))
     direction = rot @ velocity / max(speed, 1e-12)
@@ -603,6 +620,12 @@ def _poke_motion(sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales
             impact_deceleration=deceleration,
             transit_height=transit,
           )
+          clearance = approach_clearance(obj, pose_ref, motion)
+          if clearance < APPROACH_CLEARANCE:
+            raise ValueError(
+              f"avoid: the approach passes {clearance * 1e3:.1f} mm from the object "
+              f"before the impact (needs {APPROACH_CLEARANCE * 1e3:.0f} mm)"
+            )
           return motion, scale, reasons
         except ValueError as error:
           reasons.append(str(error))
@@ -611,6 +634,36 @@ def _poke_motion(sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales
       if "impulse infeasible" not in reasons[-1] and "trajectory" not in reasons[-1]:
         break  # unreachable: a smaller impulse does not help
   return None, 1.0, reasons
+
+
+def approach_clearance(obj, pose, motion) -> float:
+  """Smallest gap [m] between the tool tip and the object (at `pose`) before the impact.
+
+  Over the samples of motion.trajectory up to APPROACH_GUARD before the
+  planned impact, with the tip low enough to touch the object's sides: the
+  joint-space segments between waypoints do not move the tip along straight
+  lines, and a tilted approach near a corner can meet the object early
+  (then the object is pushed, not poked). Negative: the path goes through it.
+  """
+  from jaxpoke.contour import distance_to_contour
+  from jaxpoke.robot.kinematics import tool_kinematics
+
+  traj = motion.trajectory
+  before = traj.t <= motion.impact_time - APPROACH_GUARD
+  if not before.any():
+    return math.inf
+  tip, axis = tool_kinematics(traj.q[before])[:2]
+  # The tip sphere and points of the rod behind it (both horizontal at impact).
+  spheres = [(tip, TOOL_TIP_RADIUS)] + [(tip - d * axis, TOOL_ROD_RADIUS) for d in ROD_SAMPLES]
+  top = float(np.asarray(obj.size)[2])
+  rot = _rot(float(pose[2]))
+  gap = math.inf
+  for centre, radius in spheres:
+    low = centre[:, 2] < top + radius
+    if low.any():
+      body = (centre[low, :2] - np.asarray(pose[:2], float)) @ rot  # world -> body (rows)
+      gap = min(gap, float(np.min(np.asarray(distance_to_contour(obj, body)) - radius)))
+  return gap
 
 
 def _restitution_eq33(object_speed, tool_speed, object_mass, lam) -> float:
@@ -630,6 +683,45 @@ def _restitution_rigid(obj, point, impulse, normal, lam, tool_normal_speed) -> f
   return float(dv @ inward) / max(float(tool_normal_speed), 1e-9) - 1.0
 
 
+def _first_poke(p):
+  """Index of the plan's first poke with an impulse, or None."""
+  for j in range(int(p.k)):
+    if np.linalg.norm(p.impulses[j]) >= 1e-6:
+      return j
+  return None
+
+
+def planner_options(obj, config: EpisodeConfig) -> dict:
+  """The keyword arguments of jaxpoke.planning.plan an episode plans with (but key)."""
+  from jaxpoke.planning import default_max_impulse
+
+  height = config.poke_height or default_poke_height(obj)
+  space = None
+  if config.impulse_space:
+    from jaxpoke.robot.workspace_map import cached_impulse_space
+
+    space = cached_impulse_space(
+      float(config.restitution), float(config.planning_mass), int(round(1000 * height))
+    )
+    space = dataclasses.replace(space, values=IMPULSE_SPACE_MARGIN * np.asarray(space.values))
+  budget = dict(config.plan_budget) if config.plan_budget is not None else None
+  if budget is None and config.plan_method == "hybrid":
+    budget = dict(EPISODE_BUDGET)
+  return dict(
+    max_pokes=config.max_pokes,
+    method=config.plan_method,
+    model=config.plan_model,
+    symmetry=config.symmetry,
+    max_impulse=float(
+      default_max_impulse(obj, config.tool_speed, config.planning_mass, config.restitution)
+    ),
+    cone_fraction=config.cone_fraction,
+    workspace="default" if config.workspace is None else poking_workspace(*config.workspace),
+    impulse_space=space,
+    budget=budget,
+  )
+
+
 def run_episode(
   obj,
   start,
@@ -645,7 +737,7 @@ def run_episode(
 
   obj: PlanarObject; start, goal: (3,) [m, m, rad] world poses of the CoM.
   progress(stage: str, fraction: float, message: str): optional callback,
-    stage in {"observe", "plan", "motion", "execute", "done"}, fraction of the
+    stage in {"setup", "observe", "plan", "motion", "execute", "done"}, fraction of the
     poke budget done in [0, 1].
   frame_hook(sim: EpisodeSim): called at every camera frame (rendering).
   Raises ValueError for bad input; an infeasible poke is skipped and noted.
@@ -678,11 +770,9 @@ def run_episode(
   limits = tracking_planning_limits()
   key = jax.random.key(config.key_seed)
   tol_t, tol_r = config.tolerance
-  from jaxpoke.planning import default_max_impulse
-
-  max_impulse = float(
-    default_max_impulse(obj, config.tool_speed, config.planning_mass, config.restitution)
-  )
+  report("setup", 0.0, "the robot's impulse space and the planner's options")
+  options = planner_options(obj, config)
+  max_impulse = options.pop("max_impulse")
 
   identifier, id_state, estimate = None, None, None
   if config.identify:
@@ -707,22 +797,12 @@ def run_episode(
     regions = [(poking_workspace(*config.workspace), 1.0)]
     regions += [(poking_workspace(*row[:3]), row[3]) for row in REPLAN_SCHEDULE[1:]]
 
+  options.pop("workspace")  # per call: replans may narrow the region
+
   def plan_call(pose, workspace, bound, plan_key):
     return jax.tree.map(
       np.asarray,
-      plan_pokes(
-        obj,
-        pose,
-        goal,
-        max_pokes=config.max_pokes,
-        method=config.plan_method,
-        model=config.plan_model,
-        key=plan_key,
-        symmetry=config.symmetry,
-        max_impulse=bound,
-        cone_fraction=config.cone_fraction,
-        workspace=workspace,
-      ),
+      plan_pokes(obj, pose, goal, key=plan_key, max_impulse=bound, workspace=workspace, **options),
     )
 
   plans, plan_times, records = [], [], []
@@ -746,7 +826,17 @@ def run_episode(
         first_plan = p
     if config.closed_loop:
       p, j, pose_ref = plans[-1], 0, observed
-      if int(p.k) == 0 or np.linalg.norm(p.impulses[0]) < 1e-6:
+      for attempt in range(config.replans):
+        if _first_poke(p) is not None:
+          break
+        # No poke found from here: other CEM samples (new keys) often find one.
+        p = plan_call(
+          observed, regions[0][0], max_impulse, jax.random.fold_in(key, 500 + 1000 * attempt + i)
+        )
+        plans.append(p)
+        plan_times.append(time.perf_counter() - t_plan)
+      j = _first_poke(p) or 0  # a plan may lead with zero impulses (poses unchanged)
+      if _first_poke(p) is None:
         # The model puts the object at the goal already: no poke to execute
         # (a zero impulse would still drive the tool at 0.1 m/s into it).
         notes.append(
@@ -767,7 +857,7 @@ def run_episode(
     motion, scale, reasons = _poke_motion(
       sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=(1.0,)
     )
-    candidates = [p]
+    candidates, first_j = [p], j
     for attempt in range(config.replans if config.closed_loop else 0):
       if motion is not None:
         break
@@ -780,16 +870,21 @@ def run_episode(
       plans.append(p)
       candidates.append(p)
       plan_times.append(time.perf_counter() - t_plan)
+      jp = _first_poke(p)
+      if jp is None:
+        continue
       motion, scale, more = _poke_motion(
-        sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=(1.0,)
+        sim, obj, p, jp, pose_ref, height, diagonal, e_r, limits, scales=(1.0,)
       )
       reasons += more
+      if motion is not None:
+        j = jp
     if motion is None:  # last resort: the first plan's poke, scaled down
-      for p in candidates[:1]:
-        motion, scale, more = _poke_motion(
-          sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=IMPULSE_RETRIES[1:]
-        )
-        reasons += more
+      p, j = candidates[0], first_j
+      motion, scale, more = _poke_motion(
+        sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=IMPULSE_RETRIES[1:]
+      )
+      reasons += more
     if len(candidates) > 1 and motion is not None and scale == 1.0:
       notes.append(f"poke {i + 1}: feasible after {len(candidates) - 1} replan(s)")
     motion_time = time.perf_counter() - t_motion
