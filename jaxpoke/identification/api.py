@@ -14,8 +14,17 @@ import numpy as np
 
 from jaxpoke import friction
 from jaxpoke.identification.closed_form import IdentificationError, mu_d_closed_form
-from jaxpoke.identification.data import (DEFAULT_POSE_NOISE, NUM_THETA, FitData, _check_guess,
-                                         _free_mask, _pad, _parse_fit, _prepare, _Rows)
+from jaxpoke.identification.data import (
+  DEFAULT_POSE_NOISE,
+  NUM_THETA,
+  FitData,
+  _check_guess,
+  _free_mask,
+  _pad,
+  _parse_fit,
+  _prepare,
+  _Rows,
+)
 from jaxpoke.identification.model import LOSSES, FitConfig, fitted_object
 from jaxpoke.identification.solver import FitResult, _robust_rho, fit_theta
 from jaxpoke.identification.model import _residuals_and_jacobian
@@ -79,17 +88,25 @@ class Identification:
 def _make_config(free, model, loss, jacobian, iterations, outlier_k, step, span) -> FitConfig:
   if model not in ("coupled", "energy"):
     raise IdentificationError(
-        f"model must be 'coupled' or 'energy', got {model!r} (the fast table is built for one "
-        "support layout, so it cannot fit the support spread)")
+      f"model must be 'coupled' or 'energy', got {model!r} (the fast table is built for one "
+      "support layout, so it cannot fit the support spread)"
+    )
   if loss not in LOSSES:
     raise IdentificationError(f"loss must be one of {LOSSES}, got {loss!r}")
   if jacobian not in ("autodiff", "fd"):
     raise IdentificationError(f"jacobian must be 'autodiff' or 'fd', got {jacobian!r}")
   robust, refit = iterations
-  return FitConfig(model=model, free=tuple(bool(f) for f in free), loss=loss,
-                   robust_iterations=int(robust), refit_iterations=int(refit),
-                   outlier_k=float(outlier_k), jacobian=jacobian, step=float(step),
-                   span=float(span))
+  return FitConfig(
+    model=model,
+    free=tuple(bool(f) for f in free),
+    loss=loss,
+    robust_iterations=int(robust),
+    refit_iterations=int(refit),
+    outlier_k=float(outlier_k),
+    jacobian=jacobian,
+    step=float(step),
+    span=float(span),
+  )
 
 
 def _theta0(obj: PlanarObject, rows: _Rows, free, e_r) -> np.ndarray:
@@ -108,8 +125,13 @@ def _theta0(obj: PlanarObject, rows: _Rows, free, e_r) -> np.ndarray:
   return theta
 
 
-def _summarise(objs: PlanarObject, rows_list: Sequence[_Rows], result: FitResult,
-               free: np.ndarray, wants_e_r: bool) -> Identification:
+def _summarise(
+  objs: PlanarObject,
+  rows_list: Sequence[_Rows],
+  result: FitResult,
+  free: np.ndarray,
+  wants_e_r: bool,
+) -> Identification:
   """Batched host-side Identification; objs and result have a leading (B,) axis."""
   theta = np.asarray(result.theta, float)
   cov = np.asarray(result.covariance, float)
@@ -135,21 +157,34 @@ def _summarise(objs: PlanarObject, rows_list: Sequence[_Rows], result: FitResult
     ok = bool(step[b] < CONVERGED_STEP and damping[b] < 1e4 and np.all(np.isfinite(theta[b])))
     converged.append(ok)
     flagged = np.flatnonzero(outlier_all[b, :k])
-    text = (f"{'converged' if ok else 'not converged'} (last step {step[b]:.2g}); "
-            f"{n_in[b]} rows fitted; outliers {flagged.tolist()}; "
-            f"missed {np.flatnonzero(rows.missed).tolist()}; "
-            f"unusable {np.flatnonzero(rows.unusable).tolist()}")
+    text = (
+      f"{'converged' if ok else 'not converged'} (last step {step[b]:.2g}); "
+      f"{n_in[b]} rows fitted; outliers {flagged.tolist()}; "
+      f"missed {np.flatnonzero(rows.missed).tolist()}; "
+      f"unusable {np.flatnonzero(rows.unusable).tolist()}"
+    )
     if wants_e_r and not free[b, 2]:
       text += "; e_r not identifiable (no tool-velocity rows)"
     messages.append(text)
   fitted = jax.vmap(fitted_object)(objs, jnp.asarray(theta, objs.mass.dtype))
   return Identification(
-      mu_d=mu, support_spread=s, e_r=np.where(free[:, 2], a - 1, np.nan),
-      com_offset=np.where(free[:, 3:5], theta[:, 3:5], np.nan), mu_d_se=mu * se[:, 0],
-      support_spread_se=s * se[:, 1], e_r_se=a * se[:, 2], com_offset_se=se[:, 3:5],
-      residuals=np.stack(residuals), outlier=np.stack(outlier), missed=np.stack(missed),
-      unusable=np.stack(unusable), obj=fitted, n_used=n_in, converged=np.array(converged),
-      message=tuple(messages))
+    mu_d=mu,
+    support_spread=s,
+    e_r=np.where(free[:, 2], a - 1, np.nan),
+    com_offset=np.where(free[:, 3:5], theta[:, 3:5], np.nan),
+    mu_d_se=mu * se[:, 0],
+    support_spread_se=s * se[:, 1],
+    e_r_se=a * se[:, 2],
+    com_offset_se=se[:, 3:5],
+    residuals=np.stack(residuals),
+    outlier=np.stack(outlier),
+    missed=np.stack(missed),
+    unusable=np.stack(unusable),
+    obj=fitted,
+    n_used=n_in,
+    converged=np.array(converged),
+    message=tuple(messages),
+  )
 
 
 def _as_list(obj_guesses) -> list[PlanarObject]:
@@ -165,8 +200,9 @@ def _stack(items: Sequence[PlanarObject]) -> PlanarObject:
     return jax.tree.map(lambda *xs: jnp.asarray(np.stack([np.asarray(x) for x in xs])), *items)
   except ValueError as e:
     raise IdentificationError(
-        "obj_guesses must share one structure (shape, support kind, number of support points "
-        f"and contour vertices) to be stacked; group them first ({e})") from None
+      "obj_guesses must share one structure (shape, support kind, number of support points "
+      f"and contour vertices) to be stacked; group them first ({e})"
+    ) from None
 
 
 @functools.lru_cache(maxsize=32)
@@ -185,14 +221,25 @@ def _batch_fn(config: FitConfig, chunk: int):
   return run
 
 
-def identify_batch(obj_guesses: Sequence[PlanarObject] | PlanarObject, logs: Sequence[PokeLog],
-                   model: str = "coupled", fit: Sequence[str] = ("mu_d", "support", "e_r"), *,
-                   e_r: float | None = None,
-                   pose_noise: tuple[float, float] = DEFAULT_POSE_NOISE, loss: str = "huber",
-                   iterations: tuple[int, int] = (4, 2), outlier_k: float = 4.0,
-                   jacobian: str = "fd", step: float = friction.LOG_TIME_STEP,
-                   span: float = friction.LOG_TIME_SPAN, flag_options: dict | None = None,
-                   chunk: int = 64, return_timing: bool = False):
+def identify_batch(
+  obj_guesses: Sequence[PlanarObject] | PlanarObject,
+  logs: Sequence[PokeLog],
+  model: str = "coupled",
+  fit: Sequence[str] = ("mu_d", "support", "e_r"),
+  *,
+  e_r: float | None = None,
+  pose_noise: tuple[float, float] = DEFAULT_POSE_NOISE,
+  loss: str = "huber",
+  iterations: tuple[int, int] = (4, 2),
+  outlier_k: float = 4.0,
+  jacobian: str = "fd",
+  step: float = friction.LOG_TIME_STEP,
+  span: float = friction.LOG_TIME_SPAN,
+  flag_options: dict | None = None,
+  contact_delay=None,
+  chunk: int = 64,
+  return_timing: bool = False,
+):
   """`identify` for B objects in one jit-compiled, vmapped fit.
 
   Args:
@@ -205,6 +252,8 @@ def identify_batch(obj_guesses: Sequence[PlanarObject] | PlanarObject, logs: Seq
       forward mode's ~8-slide cost, same optimum (see FitConfig).
     return_timing: also return {"prepare_s", "compile_s", "run_s",
       "summarise_s"} (compile is lowering + XLA compile of the whole fit).
+    contact_delay: as in `identify`: one number for all rows, or one entry
+      (a number or an (N_i,) array) per log.
     Others as in `identify`; one configuration for all objects, with e_r left
     out per object where its log has no tool-velocity row.
 
@@ -216,18 +265,34 @@ def identify_batch(obj_guesses: Sequence[PlanarObject] | PlanarObject, logs: Seq
   singles = _as_list(obj_guesses)
   logs = list(logs)
   if not logs or len(singles) != len(logs):
-    raise IdentificationError(f"identify_batch needs one log per object, got {len(singles)} "
-                              f"objects and {len(logs)} logs")
+    raise IdentificationError(
+      f"identify_batch needs one log per object, got {len(singles)} objects and {len(logs)} logs"
+    )
   fit = _parse_fit(fit)
-  stacked = obj_guesses if (isinstance(obj_guesses, PlanarObject)
-                            and np.ndim(obj_guesses.mass)) else _stack(singles)
-  bad = [name for name, x in vars(stacked).items()
-         if name not in ("shape", "support") and not np.all(np.isfinite(np.asarray(x)))]
+  stacked = (
+    obj_guesses
+    if (isinstance(obj_guesses, PlanarObject) and np.ndim(obj_guesses.mass))
+    else _stack(singles)
+  )
+  bad = [
+    name
+    for name, x in vars(stacked).items()
+    if name not in ("shape", "support") and not np.all(np.isfinite(np.asarray(x)))
+  ]
   if bad:
     raise IdentificationError(f"obj_guesses have non-finite fields {bad}: give finite guesses")
   rows_list, free_list, theta0 = [], [], []
+  delays = (
+    [contact_delay] * len(logs)
+    if contact_delay is None or np.ndim(contact_delay) == 0
+    else list(contact_delay)
+  )
+  if len(delays) != len(logs):
+    raise IdentificationError(
+      f"contact_delay needs one entry per log ({len(logs)}), got {len(delays)}"
+    )
   for i, (o, lg) in enumerate(zip(singles, logs)):
-    rows = _prepare(o, lg, pose_noise, flag_options, f"logs[{i}]")
+    rows = _prepare(o, lg, pose_noise, flag_options, f"logs[{i}]", delays[i])
     free = _free_mask(fit, rows, e_r is not None, f"logs[{i}]")
     rows_list.append(rows)
     free_list.append(free)
@@ -245,18 +310,33 @@ def identify_batch(obj_guesses: Sequence[PlanarObject] | PlanarObject, logs: Seq
   result = jax.block_until_ready(compiled(*args))
   t3 = time.perf_counter()
   out = _summarise(stacked, rows_list, result, free, "e_r" in fit)
-  timing = {"prepare_s": t1 - t0, "compile_s": t2 - t1, "run_s": t3 - t2,
-            "summarise_s": time.perf_counter() - t3}
+  timing = {
+    "prepare_s": t1 - t0,
+    "compile_s": t2 - t1,
+    "run_s": t3 - t2,
+    "summarise_s": time.perf_counter() - t3,
+  }
   return (out, timing) if return_timing else out
 
 
-def identify(obj_guess: PlanarObject, log: PokeLog, model: str = "coupled",
-             fit: Sequence[str] = ("mu_d", "support", "e_r"), *, e_r: float | None = None,
-             pose_noise: tuple[float, float] = DEFAULT_POSE_NOISE, loss: str = "huber",
-             iterations: tuple[int, int] = (5, 3), outlier_k: float = 4.0,
-             jacobian: str = "autodiff", step: float = friction.LOG_TIME_STEP,
-             span: float = friction.LOG_TIME_SPAN, flag_options: dict | None = None,
-             solver: str = "lm") -> Identification:
+def identify(
+  obj_guess: PlanarObject,
+  log: PokeLog,
+  model: str = "coupled",
+  fit: Sequence[str] = ("mu_d", "support", "e_r"),
+  *,
+  e_r: float | None = None,
+  pose_noise: tuple[float, float] = DEFAULT_POSE_NOISE,
+  loss: str = "huber",
+  iterations: tuple[int, int] = (5, 3),
+  outlier_k: float = 4.0,
+  jacobian: str = "fd",
+  step: float = friction.LOG_TIME_STEP,
+  span: float = friction.LOG_TIME_SPAN,
+  flag_options: dict | None = None,
+  contact_delay=None,
+  solver: str = "lm",
+) -> Identification:
   """Identifies one object's friction parameters from its poke log.
 
   Args:
@@ -276,9 +356,24 @@ def identify(obj_guess: PlanarObject, log: PokeLog, model: str = "coupled",
       are flagged and dropped.
     outlier_k: rows with a residual component beyond outlier_k robust scales
       (1.4826 MAD, at least the nominal noise) are outliers.
-    jacobian: "autodiff" (forward mode) or "fd" (finite differences).
+    jacobian: "fd" (finite differences, the default) or "autodiff" (forward
+      mode). Forward mode differentiates the coupled integrator's steps
+      exactly, and at the default step that tangent is unreliable for fast
+      spins: on one MuJoCo-made Box 1 poke at 10.5 rad/s it gave d turn /
+      d log s = 12.1 against -4.2 by central differences, and the fit
+      stalled at a support spread 29% off (experiments/identify_mujoco.py).
     step, span: coupled integrator settings (coarser is faster, less exact).
     flag_options: keyword arguments of `logs.flag_rows` (missed tolerances).
+    contact_delay: [s] per row ((N,)) or for all rows: time from contact
+      onset to the centroid of the contact force (half the duration of a
+      constant push; a robot strike's from its force trace). None (0): an
+      instantaneous impact, the paper's model. Friction acts during a long
+      contact, so that the rest pose falls short of the impulsive one by
+      about twist * delay (`model._delayed`). Measured in
+      experiments/identify_mujoco.py: the 2 ms MuJoCo pushes bias mu_d by
+      +0.6% without it (+0.02% with it); 30-40 ms Panda strikes bias e_r
+      by -51% (-18% with it: friction during those strikes exceeds
+      mu_d m g, which the first-order term does not know).
     solver: "lm" (Levenberg-Marquardt, default) or "lbfgs" (optax.lbfgs on
       the robust loss, then one LM refit pass for outliers and errors).
 
@@ -292,13 +387,14 @@ def identify(obj_guess: PlanarObject, log: PokeLog, model: str = "coupled",
   """
   _check_guess(obj_guess)
   fit = _parse_fit(fit)
-  rows = _prepare(obj_guess, log, pose_noise, flag_options)
+  rows = _prepare(obj_guess, log, pose_noise, flag_options, contact_delay=contact_delay)
   free = _free_mask(fit, rows, e_r is not None)
   config = _make_config(free, model, loss, jacobian, iterations, outlier_k, step, span)
   dtype = obj_guess.mass.dtype
   theta0 = jnp.asarray(_theta0(obj_guess, rows, free, e_r), dtype)
-  data = jax.tree.map(lambda x: jnp.asarray(x, dtype if x.dtype.kind == "f" else x.dtype),
-                      rows.data)
+  data = jax.tree.map(
+    lambda x: jnp.asarray(x, dtype if x.dtype.kind == "f" else x.dtype), rows.data
+  )
   if solver == "lbfgs":
     theta0 = _lbfgs(obj_guess, data, theta0, config)
     config = dataclasses.replace(config, robust_iterations=0, refit_iterations=1)

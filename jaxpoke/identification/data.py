@@ -34,6 +34,8 @@ class FitData(NamedTuple):
   observed: (N, 3) [m, m, rad] relative displacement; 0 where not observed.
   sigma: (N, 3) [m, m, rad] residual scale of each component.
   used: (N,) bool, rows that enter the fit.
+  contact_delay: (N,) [s] from contact onset to the centroid of the contact
+    force (0 for an instantaneous impact; see `model._delayed`).
   """
 
   points: jax.Array
@@ -42,6 +44,7 @@ class FitData(NamedTuple):
   observed: jax.Array
   sigma: jax.Array
   used: jax.Array
+  contact_delay: jax.Array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,7 +58,21 @@ class _Rows:
   has_impulse: bool
 
 
-def _prepare(obj: PlanarObject, log: PokeLog, pose_noise, flag_options, name="log") -> _Rows:
+def _contact_delays(contact_delay, n: int, name: str) -> np.ndarray:
+  """(n,) [s] per-row contact delays from None (0), a number or an (n,) array."""
+  delay = np.zeros(n) if contact_delay is None else np.asarray(contact_delay, float)
+  delay = np.broadcast_to(delay, (n,)) if delay.ndim == 0 else delay
+  if delay.shape != (n,) or not np.all(np.isfinite(delay)) or np.any(delay < 0):
+    raise IdentificationError(
+      f"{name}: contact_delay must be a finite number >= 0 [s] or one per row ({n},), got "
+      f"shape {delay.shape}"
+    )
+  return np.array(delay, float)
+
+
+def _prepare(
+  obj: PlanarObject, log: PokeLog, pose_noise, flag_options, name="log", contact_delay=None
+) -> _Rows:
   if not isinstance(log, PokeLog):
     raise IdentificationError(f"{name} must be a jaxpoke.logs.PokeLog, got {type(log).__name__}")
   if len(log) == 0:
@@ -63,8 +80,9 @@ def _prepare(obj: PlanarObject, log: PokeLog, pose_noise, flag_options, name="lo
   ids = dict.fromkeys(log.object_id.tolist())
   if len(ids) > 1:
     raise IdentificationError(
-        f"{name} holds {len(ids)} objects ({', '.join(list(ids)[:4])}...); identify one "
-        "object at a time, e.g. log.by_object()[object_id], or use identify_batch")
+      f"{name} holds {len(ids)} objects ({', '.join(list(ids)[:4])}...); identify one "
+      "object at a time, e.g. log.by_object()[object_id], or use identify_batch"
+    )
   flags = flag_rows(log, **(flag_options or {}))
   used = flags.usable
   if not used.any():
@@ -73,8 +91,10 @@ def _prepare(obj: PlanarObject, log: PokeLog, pose_noise, flag_options, name="lo
   has_impulse = np.isfinite(log.impulse).all(axis=1)
   speed = np.linalg.norm(np.nan_to_num(log.tool_velocity), axis=1)
   direction = np.nan_to_num(log.tool_velocity) / np.maximum(speed, 1e-12)[:, None]
-  base = direction * delivered_impulse(speed, m, np.nan_to_num(log.directional_mass, nan=1.0),
-                                       0.0)[:, None]
+  base = (
+    direction
+    * delivered_impulse(speed, m, np.nan_to_num(log.directional_mass, nan=1.0), 0.0)[:, None]
+  )
   impulse = np.where(has_impulse[:, None], np.nan_to_num(log.impulse), base)
   velocity_row = (~has_impulse).astype(float)
   observed = relative_displacement(log)
@@ -84,28 +104,49 @@ def _prepare(obj: PlanarObject, log: PokeLog, pose_noise, flag_options, name="lo
   dist2 = np.sum(np.nan_to_num(observed[:, :2]) ** 2, axis=1)
   sig_xy = np.sqrt(2 * sxy**2 + dist2 * sth**2)
   sigma = np.stack([sig_xy, sig_xy, np.full_like(sig_xy, math.sqrt(2) * sth)], 1)
-  data = FitData(points=np.asarray(log.contact_point, float), impulse=impulse,
-                 velocity_row=velocity_row, observed=np.nan_to_num(observed),
-                 sigma=sigma, used=used)
-  return _Rows(data=data, observed=observed, missed=np.asarray(flags.missed),
-               unusable=np.asarray(flags.non_finite), n_used=int(used.sum()),
-               has_velocity=bool((used & ~has_impulse).any()),
-               has_impulse=bool((used & has_impulse).any()))
+  data = FitData(
+    points=np.asarray(log.contact_point, float),
+    impulse=impulse,
+    velocity_row=velocity_row,
+    observed=np.nan_to_num(observed),
+    sigma=sigma,
+    used=used,
+    contact_delay=_contact_delays(contact_delay, len(log), name),
+  )
+  return _Rows(
+    data=data,
+    observed=observed,
+    missed=np.asarray(flags.missed),
+    unusable=np.asarray(flags.non_finite),
+    n_used=int(used.sum()),
+    has_velocity=bool((used & ~has_impulse).any()),
+    has_impulse=bool((used & has_impulse).any()),
+  )
 
 
 def _pad(data: FitData, n: int) -> FitData:
   extra = n - data.used.shape[0]
   pad = lambda x, v: np.concatenate([x, np.full((extra,) + x.shape[1:], v, x.dtype)])
-  return FitData(points=pad(data.points, 0.0), impulse=pad(data.impulse, 1.0),
-                 velocity_row=pad(data.velocity_row, 0.0), observed=pad(data.observed, 0.0),
-                 sigma=pad(data.sigma, 1.0), used=pad(data.used, False))
+  return FitData(
+    points=pad(data.points, 0.0),
+    impulse=pad(data.impulse, 1.0),
+    velocity_row=pad(data.velocity_row, 0.0),
+    observed=pad(data.observed, 0.0),
+    sigma=pad(data.sigma, 1.0),
+    used=pad(data.used, False),
+    contact_delay=pad(data.contact_delay, 0.0),
+  )
 
 
 def _check_guess(obj: PlanarObject, name="obj_guess"):
   if not isinstance(obj, PlanarObject):
     raise IdentificationError(f"{name} must be a PlanarObject, got {type(obj).__name__}")
-  bad = [f.name for f in dataclasses.fields(obj) if f.name not in ("shape", "support")
-         and not np.all(np.isfinite(np.asarray(getattr(obj, f.name))))]
+  bad = [
+    f.name
+    for f in dataclasses.fields(obj)
+    if f.name not in ("shape", "support")
+    and not np.all(np.isfinite(np.asarray(getattr(obj, f.name))))
+  ]
   if bad:
     raise IdentificationError(f"{name} has non-finite fields {bad}: give a finite initial guess")
 
@@ -126,16 +167,19 @@ def _free_mask(fit, rows: _Rows, e_r_given: bool, name="log") -> np.ndarray:
     free[2] = False  # no tool-velocity row: e_r does not enter, reported NaN
   if free[0] and free[2] and not rows.has_impulse:
     raise IdentificationError(
-        f"{name}: with tool velocities only, rest poses identify (1 + e_r)^2 / mu_d but not "
-        "mu_d and e_r apart (slide(mu, a v) = slide(mu / a^2, v)); fit one of them with the "
-        "other known, or add rows with a measured impulse")
+      f"{name}: with tool velocities only, rest poses identify (1 + e_r)^2 / mu_d but not "
+      "mu_d and e_r apart (slide(mu, a v) = slide(mu / a^2, v)); fit one of them with the "
+      "other known, or add rows with a measured impulse"
+    )
   if rows.has_velocity and not free[2] and not e_r_given:
     raise IdentificationError(
-        f"{name} has tool-velocity rows: pass e_r= (restitution) or fit 'e_r'")
+      f"{name} has tool-velocity rows: pass e_r= (restitution) or fit 'e_r'"
+    )
   n_free = int(free.sum())
   if rows.n_used < n_free:
     raise IdentificationError(
-        f"{name}: {rows.n_used} usable pokes for {n_free} parameters; log more pokes")
+      f"{name}: {rows.n_used} usable pokes for {n_free} parameters; log more pokes"
+    )
   return free
 
 

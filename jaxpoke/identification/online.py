@@ -18,7 +18,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxpoke import friction
-from jaxpoke.identification.data import DEFAULT_POSE_NOISE, NUM_THETA, FitData, _check_guess, _parse_fit
+from jaxpoke.identification.data import (
+  DEFAULT_POSE_NOISE,
+  NUM_THETA,
+  FitData,
+  _check_guess,
+  _parse_fit,
+)
 from jaxpoke.identification.model import INDEX, FitConfig
 from jaxpoke.identification.solver import fit_theta
 from jaxpoke.impact import delivered_impulse
@@ -49,9 +55,13 @@ class Poke(NamedTuple):
 
 def poke_from_log(log: PokeLog, i: int) -> Poke:
   """Row i of a log as a `Poke`."""
-  return Poke(point=log.contact_point[i], impulse=log.impulse[i],
-              tool_velocity=log.tool_velocity[i], directional_mass=log.directional_mass[i],
-              displacement=relative_displacement(log)[i])
+  return Poke(
+    point=log.contact_point[i],
+    impulse=log.impulse[i],
+    tool_velocity=log.tool_velocity[i],
+    directional_mass=log.directional_mass[i],
+    displacement=relative_displacement(log)[i],
+  )
 
 
 class OnlineState(NamedTuple):
@@ -70,12 +80,20 @@ class OnlineIdentifier(NamedTuple):
   estimate: Callable[[OnlineState], dict]
 
 
-def online_identifier(obj_guess, fit: Sequence[str] = ("mu_d", "support"), *,
-                      e_r: float | None = None, capacity: int = 32, steps: int = 2,
-                      prior_sd: Sequence[float] = DEFAULT_PRIOR_SD,
-                      pose_noise: tuple[float, float] = DEFAULT_POSE_NOISE,
-                      loss: str = "huber", model: str = "coupled", jacobian: str = "fd",
-                      missed_tolerance: tuple[float, float] = (1e-3, 5e-3)) -> OnlineIdentifier:
+def online_identifier(
+  obj_guess,
+  fit: Sequence[str] = ("mu_d", "support"),
+  *,
+  e_r: float | None = None,
+  capacity: int = 32,
+  steps: int = 2,
+  prior_sd: Sequence[float] = DEFAULT_PRIOR_SD,
+  pose_noise: tuple[float, float] = DEFAULT_POSE_NOISE,
+  loss: str = "huber",
+  model: str = "coupled",
+  jacobian: str = "fd",
+  missed_tolerance: tuple[float, float] = (1e-3, 5e-3),
+) -> OnlineIdentifier:
   """An online identifier for one object.
 
   Args:
@@ -104,9 +122,16 @@ def online_identifier(obj_guess, fit: Sequence[str] = ("mu_d", "support"), *,
   free = np.zeros(NUM_THETA, bool)
   for p in fit:
     free[list(INDEX[p])] = True
-  config = FitConfig(model=model, free=tuple(bool(f) for f in free), loss=loss,
-                     robust_iterations=int(steps), refit_iterations=0, jacobian=jacobian,
-                     step=friction.LOG_TIME_STEP, span=friction.LOG_TIME_SPAN)
+  config = FitConfig(
+    model=model,
+    free=tuple(bool(f) for f in free),
+    loss=loss,
+    robust_iterations=int(steps),
+    refit_iterations=0,
+    jacobian=jacobian,
+    step=friction.LOG_TIME_STEP,
+    span=friction.LOG_TIME_SPAN,
+  )
   dtype = obj_guess.mass.dtype
   theta_prior = np.zeros(NUM_THETA)
   theta_prior[0] = math.log(float(obj_guess.mu_d))
@@ -118,12 +143,17 @@ def online_identifier(obj_guess, fit: Sequence[str] = ("mu_d", "support"), *,
 
   def init() -> OnlineState:
     z = lambda *s: jnp.zeros((capacity,) + s, dtype)
-    data = FitData(points=z(2), impulse=z(2).at[:, 0].set(1.0), velocity_row=z(),
-                   observed=z(3), sigma=jnp.ones((capacity, 3), dtype),
-                   used=jnp.zeros(capacity, bool))
+    data = FitData(
+      points=z(2),
+      impulse=z(2).at[:, 0].set(1.0),
+      velocity_row=z(),
+      observed=z(3),
+      sigma=jnp.ones((capacity, 3), dtype),
+      used=jnp.zeros(capacity, bool),
+      contact_delay=z(),
+    )
     cov = jnp.diag(jnp.where(jnp.asarray(free), prior_sd**2, 0.0))
-    return OnlineState(theta=theta_prior, covariance=cov, data=data,
-                       count=jnp.zeros((), jnp.int32))
+    return OnlineState(theta=theta_prior, covariance=cov, data=data, count=jnp.zeros((), jnp.int32))
 
   @jax.jit
   def update(state: OnlineState, poke: Poke) -> OnlineState:
@@ -132,42 +162,55 @@ def online_identifier(obj_guess, fit: Sequence[str] = ("mu_d", "support"), *,
     speed = jnp.linalg.norm(jnp.nan_to_num(poke.tool_velocity))
     lam = jnp.nan_to_num(poke.directional_mass, nan=0.0)
     has_velocity = jnp.all(jnp.isfinite(poke.tool_velocity)) & (lam > 0) & (speed > 0)
-    base = (jnp.nan_to_num(poke.tool_velocity) / jnp.maximum(speed, 1e-12)
-            * delivered_impulse(speed, mass, jnp.maximum(lam, 1e-6), 0.0))
+    base = (
+      jnp.nan_to_num(poke.tool_velocity)
+      / jnp.maximum(speed, 1e-12)
+      * delivered_impulse(speed, mass, jnp.maximum(lam, 1e-6), 0.0)
+    )
     velocity_row = ~has_impulse & has_velocity
     impulse = jnp.where(has_impulse, jnp.nan_to_num(poke.impulse), base)
     disp = poke.displacement
     finite = jnp.all(jnp.isfinite(disp)) & jnp.all(jnp.isfinite(poke.point))
     moved = (jnp.linalg.norm(jnp.nan_to_num(disp[:2])) > missed_tolerance[0]) | (
-        jnp.abs(jnp.nan_to_num(disp[2])) > missed_tolerance[1])
+      jnp.abs(jnp.nan_to_num(disp[2])) > missed_tolerance[1]
+    )
     usable_e_r = has_impulse | jnp.asarray("e_r" in fit or math.isfinite(e_r_value))
     used = finite & moved & (has_impulse | has_velocity) & usable_e_r
     disp = jnp.nan_to_num(disp)
     sig_xy = jnp.sqrt(2 * sxy**2 + jnp.sum(disp[:2] ** 2) * sth**2)
     k = state.count % capacity
     d = state.data
-    data = FitData(points=d.points.at[k].set(jnp.nan_to_num(poke.point)),
-                   impulse=d.impulse.at[k].set(jnp.where(used, impulse, jnp.array([1.0, 0.0], dtype))),
-                   velocity_row=d.velocity_row.at[k].set(velocity_row.astype(dtype)),
-                   observed=d.observed.at[k].set(jnp.where(used, disp, 0.0)),
-                   sigma=d.sigma.at[k].set(jnp.stack([sig_xy, sig_xy, math.sqrt(2) * sth])),
-                   used=d.used.at[k].set(used))
+    data = FitData(
+      points=d.points.at[k].set(jnp.nan_to_num(poke.point)),
+      impulse=d.impulse.at[k].set(jnp.where(used, impulse, jnp.array([1.0, 0.0], dtype))),
+      velocity_row=d.velocity_row.at[k].set(velocity_row.astype(dtype)),
+      observed=d.observed.at[k].set(jnp.where(used, disp, 0.0)),
+      sigma=d.sigma.at[k].set(jnp.stack([sig_xy, sig_xy, math.sqrt(2) * sth])),
+      used=d.used.at[k].set(used),
+      contact_delay=d.contact_delay,
+    )
     # e_r enters only through tool-velocity pokes; before one, it stays put.
     free_now = jnp.asarray(free).at[2].set(free[2] & jnp.any(data.used & (data.velocity_row > 0)))
-    result = fit_theta(obj_guess, data, state.theta, config, free=free_now,
-                       prior_mean=theta_prior, prior_sd=prior_sd)
-    return OnlineState(theta=result.theta, covariance=result.covariance, data=data,
-                       count=state.count + 1)
+    result = fit_theta(
+      obj_guess, data, state.theta, config, free=free_now, prior_mean=theta_prior, prior_sd=prior_sd
+    )
+    return OnlineState(
+      theta=result.theta, covariance=result.covariance, data=data, count=state.count + 1
+    )
 
   def estimate(state: OnlineState) -> dict:
     """mu_d, support_spread, e_r, com_offset and standard errors (host floats)."""
     theta = np.asarray(state.theta, float)
     se = np.sqrt(np.maximum(np.diag(np.asarray(state.covariance, float)), 0.0))
-    return {"mu_d": math.exp(theta[0]), "mu_d_se": math.exp(theta[0]) * se[0],
-            "support_spread": math.exp(theta[1]), "support_spread_se": math.exp(theta[1]) * se[1],
-            "e_r": math.expm1(theta[2]) if free[2] else math.nan,
-            "e_r_se": math.exp(theta[2]) * se[2] if free[2] else math.nan,
-            "com_offset": theta[3:5] if free[3] else np.full(2, np.nan),
-            "n_pokes": int(state.count)}
+    return {
+      "mu_d": math.exp(theta[0]),
+      "mu_d_se": math.exp(theta[0]) * se[0],
+      "support_spread": math.exp(theta[1]),
+      "support_spread_se": math.exp(theta[1]) * se[1],
+      "e_r": math.expm1(theta[2]) if free[2] else math.nan,
+      "e_r_se": math.exp(theta[2]) * se[2] if free[2] else math.nan,
+      "com_offset": theta[3:5] if free[3] else np.full(2, np.nan),
+      "n_pokes": int(state.count),
+    }
 
   return OnlineIdentifier(init=init, update=update, estimate=estimate)
