@@ -52,7 +52,10 @@ def main():
   p.add_argument("--sweep-objects", type=int, default=300, help="objects per sweep cell")
   p.add_argument("--default-objects", type=int, default=1000,
                  help="objects timed with the default (slower) settings")
-  p.add_argument("--mujoco-objects", type=int, default=8)
+  # MuJoCo-made logs: experiments/identify_mujoco.py (48 boxes, 6 support
+  # layouts). This subset keeps the box on its corners whatever the drawn
+  # spread, so its support error is not meaningful; off by default.
+  p.add_argument("--mujoco-objects", type=int, default=0)
   args = p.parse_args()
 
   from jaxpoke import TABLE_I
