@@ -10,11 +10,14 @@ import time
 def add_parser(sub) -> None:
   p = sub.add_parser("demo", help="plan pokes and execute them with a simulated Panda in MuJoCo")
   p.add_argument("--object", default="box1", help="preset (box1..box4, cylinder, prism) or JSON")
-  p.add_argument("--start", default=None, help="x,y,theta [m, m, rad]; default 0.45,-0.15,0")
+  p.add_argument("--start", default=None, help="x,y,theta [m, m, rad]; default 0.45,-0.1,0")
   p.add_argument("--goal", default=None, help="x,y,theta [m, m, rad]; default 0.6,0.1,0.8")
   p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
-  p.add_argument("--open-loop", action="store_true",
-                 help="execute the first plan without replanning from the camera")
+  p.add_argument(
+    "--open-loop",
+    action="store_true",
+    help="execute the first plan without replanning from the camera",
+  )
   p.add_argument("--pokes", type=int, default=4, help="poke budget")
   p.add_argument("--out", default="out/demo", help="output folder (PNG, poke log, frames)")
   p.add_argument("--video", action="store_true", help="render frames (needs a GL backend)")
@@ -52,35 +55,68 @@ def run(args) -> int:
   start = _floats(args.start, 3, "start") if args.start else list(DEFAULT_START)
   goal = _floats(args.goal, 3, "goal") if args.goal else list(DEFAULT_GOAL)
   try:
-    result = run_demo(object=args.object, start=start, goal=goal, seed=args.seed,
-                      closed_loop=not args.open_loop, out_dir=args.out,
-                      progress=_Progress(), video=args.video, poke_budget=args.pokes)
+    result = run_demo(
+      object=args.object,
+      start=start,
+      goal=goal,
+      seed=args.seed,
+      closed_loop=not args.open_loop,
+      out_dir=args.out,
+      progress=_Progress(),
+      video=args.video,
+      poke_budget=args.pokes,
+    )
   except ValueError as e:
     raise SystemExit(f"error: {e}")
   translation, rotation = result.final_error
   if args.json:
-    print(json.dumps(dict(
-        object=args.object, start=start, goal=goal, closed_loop=not args.open_loop,
-        pokes=result.rows, final_error_m=float(translation), final_error_rad=float(rotation),
-        success=bool(result.success), wall_time_s=result.wall_time, sim_time_s=result.sim_time,
-        plot=result.plot_path, log=result.log_path, video=result.video,
-        video_note=result.video_note, violations=result.violations, notes=result.notes),
-        indent=2, default=float))
+    print(
+      json.dumps(
+        dict(
+          object=args.object,
+          start=start,
+          goal=goal,
+          closed_loop=not args.open_loop,
+          pokes=result.rows,
+          final_error_m=float(translation),
+          final_error_rad=float(rotation),
+          success=bool(result.success),
+          wall_time_s=result.wall_time,
+          sim_time_s=result.sim_time,
+          plot=result.plot_path,
+          log=result.log_path,
+          video=result.video,
+          video_note=result.video_note,
+          violations=result.violations,
+          notes=result.notes,
+        ),
+        indent=2,
+        default=float,
+      )
+    )
     return 0
   mode = "open loop" if args.open_loop else "closed loop"
-  print(f"\n{args.object}, {mode}: start ({', '.join(f'{v:g}' for v in start)}) -> goal "
-        f"({', '.join(f'{v:g}' for v in goal)})")
-  print(f"{'poke':>4} {'planned impulse [N s]':>22} {'measured [N s]':>18} "
-        f"{'predicted x,y,th':>24} {'observed x,y,th':>24} {'error mm / rad':>16}")
+  print(
+    f"\n{args.object}, {mode}: start ({', '.join(f'{v:g}' for v in start)}) -> goal "
+    f"({', '.join(f'{v:g}' for v in goal)})"
+  )
+  print(
+    f"{'poke':>4} {'planned impulse [N s]':>22} {'measured [N s]':>18} "
+    f"{'predicted x,y,th':>24} {'observed x,y,th':>24} {'error mm / rad':>16}"
+  )
   for row in result.rows:
     imp, meas = row["impulse"], row["impulse_measured"]
     pred, obs = row["predicted"], row["observed"]
-    print(f"{row['poke']:>4} {imp[0]:10.4f},{imp[1]:10.4f} {meas[0]:8.4f},{meas[1]:8.4f} "
-          f"{pred[0]:7.3f},{pred[1]:7.3f},{pred[2]:7.3f} {obs[0]:7.3f},{obs[1]:7.3f},{obs[2]:7.3f}"
-          f" {row['error_m'] * 1e3:8.1f} / {row['error_rad']:.3f}")
+    print(
+      f"{row['poke']:>4} {imp[0]:10.4f},{imp[1]:10.4f} {meas[0]:8.4f},{meas[1]:8.4f} "
+      f"{pred[0]:7.3f},{pred[1]:7.3f},{pred[2]:7.3f} {obs[0]:7.3f},{obs[1]:7.3f},{obs[2]:7.3f}"
+      f" {row['error_m'] * 1e3:8.1f} / {row['error_rad']:.3f}"
+    )
   verdict = "within tolerance" if result.success else "NOT within tolerance"
-  print(f"final error {translation * 1e3:.1f} mm, {rotation:.3f} rad ({verdict}); "
-        f"wall {result.wall_time:.1f} s for {result.sim_time:.1f} s simulated")
+  print(
+    f"final error {translation * 1e3:.1f} mm, {rotation:.3f} rad ({verdict}); "
+    f"wall {result.wall_time:.1f} s for {result.sim_time:.1f} s simulated"
+  )
   limits = {k: v for k, v in result.violations.items() if v}
   print("limit violations: " + (", ".join(f"{k} {v}" for k, v in limits.items()) or "none"))
   print(f"figure: {result.plot_path}")

@@ -19,7 +19,9 @@ from typing import Callable
 
 import numpy as np
 
-DEFAULT_START = (0.45, -0.15, 0.0)  # [m, m, rad]
+# A problem the Panda can poke: from y = -0.15 m it cannot push Box 1 towards
+# +y at all (the impulse space), and the planner found no reachable plan.
+DEFAULT_START = (0.45, -0.1, 0.0)  # [m, m, rad]
 DEFAULT_GOAL = (0.6, 0.1, 0.8)  # [m, m, rad]
 DEFAULT_COMPILATION_CACHE = "~/.cache/jaxpoke/jax"
 

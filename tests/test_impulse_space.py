@@ -138,7 +138,7 @@ def test_table_is_the_best_ik_speed(box1_space):
 
   _, height, _ = box1_space
   sol = radial_solutions(height, num_directions=12, radial_step=0.05, num_seeds=3)
-  space = impulse_space(0.3, 2.0, solutions=sol, erode=False)
+  space = impulse_space(0.3, 2.0, solutions=sol, erode=None)
   assert space.shape == (len(sol.radii), 36, 12)
   assert (space.restitution, space.directional_mass) == (0.3, 2.0)
   best = np.where(sol.valid, sol.max_speed, 0.0).max(-1)  # (R, P), before joint 1's range
@@ -149,5 +149,11 @@ def test_table_is_the_best_ik_speed(box1_space):
   fraction = front[best > 0] / best[best > 0]
   assert np.all(np.isin(np.round(fraction, 6), np.round(np.append(np.linspace(0.1, 1, 10), 0), 6)))
   assert np.mean(fraction == 1.0) > 0.3
-  eroded = np.asarray(impulse_space(0.3, 2.0, solutions=sol).values)
-  assert np.all(eroded <= values + 1e-12)
+  along = np.asarray(impulse_space(0.3, 2.0, solutions=sol).values)
+  everywhere = np.asarray(impulse_space(0.3, 2.0, solutions=sol, erode="all").values)
+  np.testing.assert_array_equal(
+    along, np.minimum(values, np.minimum(np.roll(values, 1, 2), np.roll(values, -1, 2)))
+  )
+  assert np.all(everywhere <= along + 1e-12) and everywhere.sum() < along.sum()
+  with pytest.raises(ValueError, match="erode"):
+    impulse_space(0.3, 2.0, solutions=sol, erode=True)

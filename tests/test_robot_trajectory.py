@@ -113,3 +113,28 @@ def test_transition_points_geometry():
     np.linalg.norm(pts.avoid - [0.3, 0.2])
   )
   assert np.linalg.norm(pts.retract - [0.3, 0.2]) == pytest.approx(0.3)
+
+
+def test_low_tool_lifts_straight_up_before_the_transit():
+  from jaxpoke.robot.dynamics import tool_pose
+  from jaxpoke.robot.ik import poking_ik
+
+  low = poking_ik(np.array([0.5, 0.0, 0.08]), np.array([1.0, 0.0, 0.0]), num_random_seeds=8)[0].q
+  motion = plan_poke_motion(
+    JointState(low),
+    (0.5, 0.0),
+    np.array([0.58, -0.08, 0.08]),
+    (0.0, 1.0),
+    0.1,
+    0.3,
+    0.1,
+    box_diagonal=0.2,
+    transit_height=0.15,
+  )
+  labels = [s.label for s in motion.segments]
+  assert labels[:2] == ["lift", "retract"]
+  lift = motion.trajectory.segment == 0
+  tips = np.array([tool_pose(q).position for q in motion.trajectory.q[lift][::20]])
+  assert tips[-1, 2] == pytest.approx(0.15, abs=2e-3)
+  # Joint-space, so not exactly vertical, but it does not sweep sideways.
+  assert np.max(np.linalg.norm(tips[:, :2] - tips[0, :2], axis=1)) < 0.03

@@ -30,6 +30,9 @@ from jaxpoke.robot.trajectory import (
 )
 from jaxpoke.robot.workspace_map import cached_radial_solutions
 
+# [m] the tool lifts straight to the transit height first when it is more than this below it.
+LIFT_MIN = 0.02
+
 
 class PokeFeasibility(NamedTuple):
   """feasible: bool; reason: '' when feasible, else what failed (str).
@@ -231,7 +234,7 @@ def plan_poke_motion(
   impact_deceleration: float = 0.0,
   transit_height: float | None = None,
 ) -> PokeMotion:
-  """Plans current -> retract -> avoid -> launch -> poke -> brake (Sec. V-C).
+  """Plans current -> [lift ->] retract -> avoid -> launch -> poke -> brake (Sec. V-C).
 
   start_point: (2,) or (3,) [m] where the tool is now (previous poke point or
   rest position); point (3,) [m] poke point (its z is the tool height for
@@ -242,7 +245,8 @@ def plan_poke_motion(
   so that it leaves an object sliding at mu g instead of pushing it.
   transit_height [m]: tool height of the retract and avoid waypoints (None:
   the poke height); above the object, joint-space moves between them cannot
-  sweep the tool or hand through it.
+  sweep the tool or hand through it. A tool more than LIFT_MIN below it
+  first lifts straight up (waypoint "lift").
   Raises ValueError with the reason if any step is infeasible.
   """
   limits = planning_limits() if limits is None else limits
@@ -261,6 +265,21 @@ def plan_poke_motion(
   )
   segments, waypoints = [], {}
   state = current
+  if transit_height is not None:
+    # Straight up first when the tool is low: the joint-space move to the
+    # retract waypoint rises while it moves sideways and can sweep the tool
+    # rod through an object that stopped next to it.
+    now = dynamics.tool_pose(np.asarray(current.q, float))
+    if now.position[2] < transit_height - LIFT_MIN:
+      axis = now.axis[:2] if np.linalg.norm(now.axis[:2]) > 0.5 else u[:2]
+      target = np.array([now.position[0], now.position[1], transit_height])
+      try:
+        q = _nearest_rest_ik(target, np.array([*axis, 0.0]), np.asarray(state.q, float))
+        segments.append(plan_segment(state, JointState(q), limits, label="lift"))
+        waypoints["lift"] = target
+        state = JointState(q)
+      except ValueError:
+        pass  # no vertical lift here: go to the retract waypoint directly
   for label, xy in zip(("retract", "avoid", "launch"), points):
     z = point[2] if transit_height is None or label == "launch" else transit_height
     target = np.array([xy[0], xy[1], z])

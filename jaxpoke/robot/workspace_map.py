@@ -294,7 +294,7 @@ def impulse_space(
   *,
   z: float = 0.1,
   num_azimuths: int = 36,
-  erode: bool = True,
+  erode: str | None = "direction",
   solutions: RadialSolutions | None = None,
   velocity_scale: float = LIMIT_SAFETY,
 ):
@@ -307,9 +307,13 @@ def impulse_space(
   point (robot.trajectory.launch_distance_for behind the poke point) is
   reachable along the same direction. restitution e_r and directional_mass
   lambda [kg] are the impact model's (stored in the space).
-  erode: replace every sample by the minimum over its neighbours (radius,
-  azimuth, direction), so interpolation never credits a direction between
-  a feasible sample and an infeasible one with half the speed.
+  erode: replace every sample by the minimum over its neighbours along the
+    direction ("direction"), also over radius and azimuth ("all"), or not
+    (None), so interpolation credits a direction between a feasible sample
+    and an infeasible one with less. On 120 random Box 1 pokes at 0.85 of
+    the table's speed, plan_poke_motion found 86% feasible without erosion
+    and 97% with "all"; "all" left 35% of random problems reachable for the
+    planner, None 83%.
   Default solutions: `radial_solutions(z, num_directions=36, radial_step=0.02)`.
   """
   from jaxpoke.impulse_space import ImpulseSpace
@@ -332,12 +336,16 @@ def impulse_space(
   values = usable.max(axis=-1)  # (R, A, P)
   reach = np.any(usable > 0, axis=-1)
   values = values * _launch_fraction(sol, azimuths, reach, values)
-  if erode:
-    # Min over the 3 x 3 x 3 neighbourhood (periodic in azimuth and direction).
+  if erode not in ("direction", "all", None):
+    raise ValueError(f"erode must be 'direction', 'all' or None, got {erode!r}")
+  if erode is not None:
+    # Min over the neighbours: in direction (periodic) only, or also in
+    # radius and azimuth (periodic).
+    spread = (0, 1, 2) if erode == "all" else (1,)
     padded = np.pad(values, ((1, 1), (0, 0), (0, 0)), mode="edge")
     eroded = values.copy()
-    for di in (0, 1, 2):
-      for da in (-1, 0, 1):
+    for di in spread:
+      for da in (-1, 0, 1) if erode == "all" else (0,):
         for dp in (-1, 0, 1):
           shifted = np.roll(padded[di : di + len(sol.radii)], (da, dp), axis=(1, 2))
           eroded = np.minimum(eroded, shifted)
@@ -380,6 +388,8 @@ def _launch_fraction(sol: RadialSolutions, azimuths, reach, speed, levels: int =
 
 
 @functools.lru_cache(maxsize=8)
-def cached_impulse_space(restitution: float, directional_mass: float, z_mm: int):
+def cached_impulse_space(
+  restitution: float, directional_mass: float, z_mm: int, erode: str | None = "direction"
+):
   """`impulse_space` at height z_mm / 1000 m, computed once per process and setting."""
-  return impulse_space(restitution, directional_mass, z=z_mm / 1000.0)
+  return impulse_space(restitution, directional_mass, z=z_mm / 1000.0, erode=erode)

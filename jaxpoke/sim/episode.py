@@ -143,10 +143,13 @@ GRAVITY = 9.81  # [m/s^2]
 IMPACT_DECELERATION = 2.5
 # [m] the retract and avoid waypoints are this far above the object's top.
 TRANSIT_CLEARANCE = 0.05
-# The planner's impulse space is this fraction of the computed one: its
-# samples are 2 cm and 10 degrees apart, it assumes the prior e_r, and the
-# retract and avoid waypoints (which depend on where the tool is) are not in
-# it; at 0.8 of the eroded space 121 of 129 sampled pokes were feasible.
+# The planner's impulse space: its tool speeds scaled by IMPULSE_SPACE_MARGIN
+# (samples 2 cm and 10 degrees apart, the prior e_r, and no retract or avoid
+# waypoints, which depend on where the tool is), not eroded: the episode
+# replans when a poke is infeasible, and on 48 random Box 1 problems the
+# planner reached 83% without erosion, 50% eroded along the direction and
+# 35% eroded everywhere (with 86%, 93% and 97% of sampled pokes feasible).
+IMPULSE_SPACE_ERODE = None
 IMPULSE_SPACE_MARGIN = 0.85
 # Before APPROACH_GUARD [s] ahead of the planned impact, the tool tip keeps
 # APPROACH_CLEARANCE [m] from the object (`approach_clearance`).
@@ -650,6 +653,11 @@ def approach_clearance(obj, pose, motion) -> float:
 
   traj = motion.trajectory
   before = traj.t <= motion.impact_time - APPROACH_GUARD
+  # The lift starts where the last poke left the tool, often millimetres from
+  # the object, and moves it straight up: not an approach.
+  labels = [segment.label for segment in motion.segments]
+  if "lift" in labels:
+    before &= traj.segment != labels.index("lift")
   if not before.any():
     return math.inf
   tip, axis = tool_kinematics(traj.q[before])[:2]
@@ -701,7 +709,10 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
     from jaxpoke.robot.workspace_map import cached_impulse_space
 
     space = cached_impulse_space(
-      float(config.restitution), float(config.planning_mass), int(round(1000 * height))
+      float(config.restitution),
+      float(config.planning_mass),
+      int(round(1000 * height)),
+      IMPULSE_SPACE_ERODE,
     )
     space = dataclasses.replace(space, values=IMPULSE_SPACE_MARGIN * np.asarray(space.values))
   budget = dict(config.plan_budget) if config.plan_budget is not None else None
