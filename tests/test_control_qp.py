@@ -4,10 +4,12 @@ import numpy as np
 import pytest
 
 from jaxpoke.control import (
+  Gains,
   QPSolver,
   Reference,
   TrackerState,
   build_qp,
+  desired_acceleration,
   enforced_limits,
   row_slices,
   solve,
@@ -47,8 +49,9 @@ def _satisfied(qp, x, tol=_BOUND_TOL):
   return np.all(ax >= qp.l - tol) & np.all(ax <= qp.u + tol)
 
 
+@pytest.mark.parametrize("projection", [True, False])
 @pytest.mark.parametrize("case", ["position", "velocity", "acceleration", "torque"])
-def test_reference_breaking_a_limit_is_clipped(case):
+def test_reference_breaking_a_limit_is_clipped(case, projection):
   q = Q_HOME.copy()
   dq = np.zeros(7)
   ref_q, ref_dq, ref_ddq = q.copy(), np.zeros(7), np.zeros(7)
@@ -72,7 +75,7 @@ def test_reference_breaking_a_limit_is_clipped(case):
   assert not _satisfied(qp, x_des)
   # The box rows are consistent (l <= u) so the QP is feasible.
   assert np.all(qp.l <= qp.u + 1e-12)
-  sol = solve(qp)
+  sol = solve(qp, projection=projection)
   assert sol.solved, sol.status
   x = sol.x
   assert _satisfied(qp, x) or sol.relaxed
@@ -102,7 +105,8 @@ def test_jerk_rows_relative_to_previous_command():
   assert np.all(np.abs(x - prev) <= LIMITS.dddq_max * DT + _BOUND_TOL)
 
 
-def test_collision_damper_row():
+@pytest.mark.parametrize("projection", [True, False])
+def test_collision_damper_row(projection):
   q = Q_HOME.copy()
   jac = np.zeros((1, 7))
   jac[0, 1] = 0.5  # d_dot = 0.5 dq_2
@@ -112,7 +116,7 @@ def test_collision_damper_row():
   qp = build_qp(state, Reference(q, dq, np.zeros(7)), LIMITS)
   row = row_slices(1)["collision"]
   assert np.isfinite(qp.l[row]).all()  # active inside the influence distance
-  x = solve(qp).x
+  x = solve(qp, projection=projection).x
   d_dot_next = jac[0] @ (dq + x * DT)
   from jaxpoke.control import CollisionSettings
 
@@ -129,3 +133,54 @@ def test_fixed_pattern_warm_start_updates():
     ref = Reference(q + 0.01 * k, np.zeros(7), np.zeros(7))
     sol = solver.solve(build_qp(_state(q, np.zeros(7)), ref, LIMITS))
     assert sol.solved
+
+
+def _touch(lo, hi, ref_lo, ref_hi):
+  lo = np.where(lo > ref_hi, ref_hi, lo)
+  hi = np.where(hi < ref_lo, ref_lo, hi)
+  return np.minimum(lo, hi), np.maximum(lo, hi)
+
+
+def test_built_bounds_match_the_formulas():
+  """build_qp's fused arithmetic against the module docstring's rows, written out."""
+  rng = np.random.default_rng(0)
+  dt, brake = DT, 2 * 0.5 * LIMITS.ddq_max
+  for k in range(50):
+    q = rng.uniform(LIMITS.q_min, LIMITS.q_max)
+    j = k % 7  # near an end of its range
+    q[j] = LIMITS.q_min[j] + 0.002 if k % 2 else LIMITS.q_max[j] - 0.002
+    dq = rng.normal(0.0, 1.0, 7)
+    state = _state(q, dq, prev_ddq=rng.normal(0, 5, 7), prev_tau=rng.normal(0, 10, 7))
+    state = state._replace(bias=rng.normal(0, 10, 7))
+    ref = Reference(q + rng.normal(0, 0.01, 7), rng.normal(0, 1, 7), rng.normal(0, 10, 7))
+    qp = build_qp(state, ref, LIMITS)
+    q_pred = q + dq * dt
+    gap_lo, gap_hi = q_pred - LIMITS.q_min, LIMITS.q_max - q_pred
+    v_hi = np.minimum(LIMITS.dq_max, np.sqrt(brake * np.maximum(gap_hi, 0)))
+    v_lo = -np.minimum(LIMITS.dq_max, np.sqrt(brake * np.maximum(gap_lo, 0)))
+    acc = (-LIMITS.ddq_max, LIMITS.ddq_max)
+    pos = _touch(-gap_lo / dt**2, gap_hi / dt**2, *acc)
+    vel = _touch((v_lo - dq) / dt, (v_hi - dq) / dt, *acc)
+    safe_lo, safe_hi = (
+      np.maximum.reduce([acc[0], pos[0], vel[0]]),
+      np.minimum.reduce([acc[1], pos[1], vel[1]]),
+    )
+    jerk = _touch(
+      state.prev_ddq - LIMITS.dddq_max * dt,
+      state.prev_ddq + LIMITS.dddq_max * dt,
+      np.minimum(safe_lo, safe_hi),
+      np.maximum(safe_lo, safe_hi),
+    )
+    h, step = state.bias, LIMITS.dtau_max * dt
+    lower = np.concatenate(
+      [acc[0], jerk[0], pos[0], vel[0], -LIMITS.tau_max - h, state.prev_tau - step - h]
+    )
+    upper = np.concatenate(
+      [acc[1], jerk[1], pos[1], vel[1], LIMITS.tau_max - h, state.prev_tau + step - h]
+    )
+    # [rad/s^2] the position rows are ~q / dt^2 ~ 3e6: float rounding is ~1e-9.
+    np.testing.assert_allclose(qp.l, lower, rtol=1e-12, atol=1e-8)
+    np.testing.assert_allclose(qp.u, upper, rtol=1e-12, atol=1e-8)
+    x_des = ref.ddq - 1600.0 * (q - ref.q) - 80.0 * (dq - ref.dq)
+    np.testing.assert_allclose(-qp.q, x_des, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(-qp.q, desired_acceleration(state, ref, Gains()), atol=1e-9)

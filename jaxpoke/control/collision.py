@@ -11,6 +11,8 @@ unit normal pointing from the obstacle to the sphere; d_dot = n^T J_p q_dot.
 
 from __future__ import annotations
 
+import functools
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -70,33 +72,103 @@ def object_geometry(obj) -> ObjectGeometry:
   return ObjectGeometry(contour, radius, centre, float(np.asarray(obj.size)[2]), bound)
 
 
-def _planar_distance(geometry: ObjectGeometry, p: np.ndarray):
-  """Signed distance (n,) and outward gradient (n, 2) of body points p (n, 2) to the footprint."""
-  if geometry.radius > 0:
-    rel = p - geometry.centre
-    r = np.linalg.norm(rel, axis=1)
-    grad = rel / np.maximum(r, 1e-9)[:, None]
-    return r - geometry.radius, grad
-  a = geometry.contour
+class _Edges(NamedTuple):
+  """A convex polygon's edges: unit normals (V, 2) outward and tangents (V, 2)
+  (counter-clockwise), lengths (V,), and each edge's start a_v on them:
+  normal_offset (V,) = a_v . normal_v, tangent_offset (V,) = a_v . tangent_v."""
+
+  normal: np.ndarray
+  tangent: np.ndarray
+  length: np.ndarray
+  normal_offset: np.ndarray
+  tangent_offset: np.ndarray
+
+
+@functools.lru_cache(maxsize=32)
+def _edges_of(contour_bytes: bytes, n_vertices: int) -> _Edges:
+  a = np.frombuffer(contour_bytes, float).reshape(n_vertices, 2)
   e = np.roll(a, -1, axis=0) - a
   length = np.linalg.norm(e, axis=1)
   t = e / length[:, None]
   normal = np.stack([t[:, 1], -t[:, 0]], 1)
-  rel = p[:, None, :] - a[None]  # (n, V, 2)
-  plane = np.einsum("nvk,vk->nv", rel, normal)
-  inside = np.all(plane <= 0, axis=1)
-  along = np.clip(np.einsum("nvk,vk->nv", rel, t), 0.0, length)
-  nearest = a[None] + along[..., None] * t[None]
-  diff = p[:, None, :] - nearest
-  dist = np.linalg.norm(diff, axis=2)
-  j = np.argmin(dist, axis=1)
+  return _Edges(normal, t, length, (a * normal).sum(1), (a * t).sum(1))
+
+
+def _edges(contour: np.ndarray) -> _Edges:
+  """Edge data of a contour, computed once per contour (the tracker asks every tick)."""
+  contour = np.ascontiguousarray(contour, float)
+  return _edges_of(contour.tobytes(), len(contour))
+
+
+class _Footprint(NamedTuple):
+  """The footprint placed in the world: for a polygon, the edges' world normals
+  and tangents stacked (2 V, 2) with their offsets (2 V,) (so that one product
+  gives a point's across and along coordinates), the normals (V, 2), tangents
+  (V, 2) and lengths (V,); for a cylinder, the world centre (2,) (others None)."""
+
+  frames: np.ndarray | None
+  offsets: np.ndarray | None
+  normal: np.ndarray | None
+  tangent: np.ndarray | None
+  length: np.ndarray | None
+  centre: np.ndarray
+
+
+@functools.lru_cache(maxsize=8)
+def _footprint_at(contour_bytes: bytes, n_vertices: int, centre_bytes: bytes, pose_bytes: bytes):
+  pose = np.frombuffer(pose_bytes, float)
+  c, s = math.cos(pose[2]), math.sin(pose[2])
+  rotation_t = np.array([[c, s], [-s, c]])  # row vectors: v @ rotation_t = R v
+  centre = np.frombuffer(centre_bytes, float).dot(rotation_t) + pose[:2]
+  if n_vertices == 0:
+    return _Footprint(None, None, None, None, None, centre)
+  edges = _edges_of(contour_bytes, n_vertices)
+  normal, tangent = edges.normal.dot(rotation_t), edges.tangent.dot(rotation_t)
+  # a_w . n_w = a . n + t . n_w for a_w = R a + t.
+  frames = np.concatenate((normal, tangent))
+  offsets = np.concatenate((edges.normal_offset, edges.tangent_offset)) + frames.dot(pose[:2])
+  return _Footprint(frames, offsets, normal, tangent, edges.length, centre)
+
+
+def _footprint(geometry: ObjectGeometry, pose) -> _Footprint:
+  """The footprint at a pose, computed once per (contour, pose): the camera
+  changes the pose at its frame rate, the tracker asks at 1 kHz."""
+  pose = np.ascontiguousarray(pose, float)
+  if geometry.radius > 0:
+    contour, n_vertices = b"", 0
+  else:
+    contour = np.ascontiguousarray(geometry.contour, float)
+    contour, n_vertices = contour.tobytes(), len(contour)
+  centre = np.ascontiguousarray(geometry.centre, float).tobytes()
+  return _footprint_at(contour, n_vertices, centre, pose.tobytes())
+
+
+def _planar_distance(geometry: ObjectGeometry, pose, p: np.ndarray):
+  """Signed distance (n,) and outward gradient (n, 2) of world points p (n, 2) to the
+  footprint at `pose` (all in the world frame)."""
+  footprint = _footprint(geometry, pose)
+  if geometry.radius > 0:
+    rel = p - footprint.centre
+    r = np.hypot(rel[:, 0], rel[:, 1])
+    return r - geometry.radius, rel / np.maximum(r, 1e-9)[:, None]
+  # Coordinates of p in each edge's frame (origin at its start): across the
+  # edge (> 0 outside its line) and along it, (n, V) each, from one product.
+  coordinates = p.dot(footprint.frames.T) - footprint.offsets
+  n_edges = len(footprint.length)
+  across, along = coordinates[:, :n_edges], coordinates[:, n_edges:]
+  beyond = along - np.minimum(np.maximum(along, 0.0), footprint.length)  # past its ends
+  dist2 = across * across + beyond * beyond  # squared distance to each edge segment
   idx = np.arange(len(p))
-  out_d = dist[idx, j]
-  out_g = diff[idx, j] / np.maximum(out_d, 1e-9)[:, None]
-  jp = np.argmax(plane, axis=1)
-  in_d = plane[idx, jp]
+  nearest = np.argmin(dist2, axis=1)
+  out_d = np.sqrt(dist2[idx, nearest])
+  out_across, out_beyond = across[idx, nearest, None], beyond[idx, nearest, None]
+  out_g = out_across * footprint.normal[nearest] + out_beyond * footprint.tangent[nearest]
+  out_g /= np.maximum(out_d, 1e-9)[:, None]
+  deepest = np.argmax(across, axis=1)
+  in_d = across[idx, deepest]
+  inside = in_d <= 0  # behind every edge's line
   d = np.where(inside, in_d, out_d)
-  g = np.where(inside[:, None], normal[jp], out_g)
+  g = np.where(inside[:, None], footprint.normal[deepest], out_g)
   return d, g
 
 
@@ -106,26 +178,57 @@ def object_distances(geometry: ObjectGeometry, pose, centres: np.ndarray, radii:
   pose: (3,) [m, m, rad] object CoM pose; centres: (n, 3) [m] world sphere
   centres; radii: (n,) [m]. Returns (distance (n,) [m], normal (n, 3) world).
   """
-  c, s = np.cos(pose[2]), np.sin(pose[2])
-  rot = np.array([[c, -s], [s, c]])
-  body = (centres[:, :2] - np.asarray(pose[:2])) @ rot  # world -> body: R^T x
-  d_plane, g_plane = _planar_distance(geometry, body)
+  d_plane, g_plane = _planar_distance(geometry, pose, centres[:, :2])
   dz = centres[:, 2] - geometry.height
-  g_world = g_plane @ rot.T
-  out_plane, out_z = np.maximum(d_plane, 0.0), np.maximum(dz, 0.0)
-  outside = np.hypot(out_plane, out_z)
-  inside = (d_plane <= 0) & (dz <= 0)
-  dist = np.where(inside, np.maximum(d_plane, dz), outside)
-  normal = np.zeros((len(centres), 3))
-  top = inside & (dz > d_plane)
-  side = inside & ~top
-  normal[side, :2] = g_world[side]
-  normal[top, 2] = 1.0
-  out = ~inside
-  w = np.maximum(outside, 1e-9)
-  normal[out, :2] = g_world[out] * (out_plane[out] / w[out])[:, None]
-  normal[out, 2] = out_z[out] / w[out]
+  deepest = np.maximum(d_plane, dz)
+  inside = deepest <= 0
+  # Weights of the side normal g and of the top normal +z: outside, the
+  # parts of the offset from the nearest point (out of the footprint, above
+  # the top); inside, the nearest face alone (the side where d_plane >= dz).
+  side = np.where(inside, d_plane >= dz, np.maximum(d_plane, 0.0))
+  top = np.where(inside, d_plane < dz, np.maximum(dz, 0.0))
+  norm = np.hypot(side, top)  # 1 inside, the distance outside
+  dist = np.where(inside, deepest, norm)
+  norm = np.maximum(norm, 1e-9)
+  normal = np.empty((len(centres), 3))
+  np.multiply(g_plane, (side / norm)[:, None], out=normal[:, :2])
+  np.divide(top, norm, out=normal[:, 2])
   return dist - radii, normal
+
+
+# Tangent lines standing in for a cylinder's rim in clearance_planes (a
+# circumscribed 16-gon: the bound is short of the distance by < 2% of the
+# distance to the axis).
+_RIM_TANGENTS = 16
+
+
+def clearance_planes(geometry: ObjectGeometry, pose) -> np.ndarray:
+  """Planes (K, 4) [1, 1, 1, m] whose largest signed distance, max_k P_k . [p, 1],
+  is a lower bound of a world point p's distance to the object (exact inside a
+  polygon prism): the footprint's edge lines (tangent lines of a cylinder's
+  rim) and the top face. Depend on the pose only, so a caller may keep them."""
+  pose = np.asarray(pose, float)
+  if geometry.radius > 0:
+    angle = np.arange(_RIM_TANGENTS) * (2 * np.pi / _RIM_TANGENTS)
+    normal = np.stack([np.cos(angle), np.sin(angle)], 1)
+    offset = normal @ geometry.centre + geometry.radius
+  else:
+    edges = _edges(geometry.contour)
+    normal, offset = edges.normal, edges.normal_offset
+  c, s = math.cos(pose[2]), math.sin(pose[2])
+  world_normal = normal @ np.array([[c, s], [-s, c]])  # R n, body -> world
+  planes = np.zeros((len(normal) + 1, 4))
+  planes[:-1, :2] = world_normal
+  planes[:-1, 3] = -(offset + world_normal @ pose[:2])
+  planes[-1, 2:] = 1.0, -geometry.height  # the top face, z <= height
+  return planes
+
+
+def object_clearance_bound(geometry: ObjectGeometry, pose, centres: np.ndarray) -> np.ndarray:
+  """A lower bound (n,) [m] of each centre's (n, 3) distance to the object, from
+  clearance_planes: cheaper than object_distances, exact inside a polygon prism."""
+  planes = clearance_planes(geometry, pose)
+  return (centres @ planes[:, :3].T + planes[:, 3]).max(1)
 
 
 def table_distances(centres: np.ndarray, radii: np.ndarray, table_height: float = 0.0):

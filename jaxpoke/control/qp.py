@@ -25,19 +25,26 @@ q+ = q + q_dot+ dt):
 Priorities: the box rows are made consistent before the solver sees them
 (acceleration beats position and velocity, which beat jerk), so the box part
 is never infeasible; `QPSolver` relaxes the torque-rate rows, then the jerk
-rows, then the collision rows, if OSQP still reports the problem infeasible
-(counted in `Solution.relaxed`).
+rows, then the collision rows, if the problem is still infeasible (counted
+in `Solution.relaxed`).
+
+Solving: P = I makes the QP a projection of x_des. `QPSolver` first tries the
+exact solutions of jaxpoke.control.projection (clip to the box, or the box
+and one binding row: ~99% of an episode's ticks, no OSQP), and asks OSQP
+(warm-started, fixed sparsity pattern) only where those cannot decide.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from jaxpoke.control import projection
 from jaxpoke.control.limits import TrackerLimits
 
 NUM_JOINTS = 7
@@ -136,6 +143,115 @@ def desired_acceleration(state: TrackerState, reference: Reference, gains: Gains
   )
 
 
+# The inputs of a tick, stacked as s = [q, dq, prev_ddq, bias, prev_tau, q_ref,
+# dq_ref, ddq_ref, 1] (57,): every bound of the QP that is affine in them comes
+# out of one matrix product (_Constants.affine @ s), ~20 numpy calls fewer per
+# tick (each ~1-3 us on a 7-vector, whatever it computes).
+_INPUTS = ("q", "dq", "prev_ddq", "bias", "prev_tau", "q_ref", "dq_ref", "ddq_ref")
+# The affine outputs, 7 rows each, in this order. The box blocks' upper bounds
+# are carried negated ("-"), so that one np.minimum moves a lower and an upper
+# bound at once, and one np.maximum intersects two intervals.
+_AFFINE = (
+  "braking_lo",  # 2 a_brake (q_pred - q_min) / dt^2, q_pred = q + dq dt (semi-implicit Euler)
+  "braking_hi",  # 2 a_brake (q_max - q_pred) / dt^2
+  "jerk_lo",  # prev_ddq - dddq_max dt
+  "-jerk_hi",  # -(prev_ddq + dddq_max dt)
+  "position_lo",  # (q_min - q_pred) / dt^2
+  "-position_hi",  # -(q_max - q_pred) / dt^2
+  "velocity_lo",  # -dq / dt (and -v_max_lo / dt = -sqrt(braking_lo), not affine)
+  "-velocity_hi",  # dq / dt (and -v_max_hi / dt)
+  "torque_lo",  # -tau_max - bias
+  "torque_rate_lo",  # prev_tau - dtau_max dt - bias
+  "torque_hi",  # tau_max - bias
+  "torque_rate_hi",  # prev_tau + dtau_max dt - bias
+  "q_linear",  # -x_des = -(ddq_ref - Ks (q - q_ref) - Kd (dq - dq_ref))
+)
+
+
+class _Constants(NamedTuple):
+  """What build_qp needs of (limits, gains, box) besides the state."""
+
+  affine: np.ndarray  # (7 len(_AFFINE), 57) the affine bounds, as above
+  ddq_max: np.ndarray  # (7,) [rad/s^2]
+  neg_ddq_max: np.ndarray  # (7,)
+  ddq_max4: np.ndarray  # (4, 7) ddq_max in every row
+  neg_ddq_max2: np.ndarray  # (2, 7) -ddq_max in both rows
+  dq_max_rate: np.ndarray  # (2, 7) dq_max / dt in both rows [rad/s^2]
+
+
+_CONSTANTS: dict = {}
+_ONE = np.ones(1)
+_DEFAULT_GAINS = Gains()
+
+
+def _affine_map(limits: TrackerLimits, gains: Gains, box: BoxSettings) -> np.ndarray:
+  """The rows of _AFFINE as coefficients of s (see _INPUTS)."""
+  dt = limits.dt
+  eye = np.eye(NUM_JOINTS)
+  brake = 2 * box.brake_fraction * np.asarray(limits.ddq_max, float) / dt**2
+  terms = {  # output: ({input: coefficient (scalar or (7,), times the identity)}, constant (7,))
+    "braking_lo": ({"q": brake, "dq": brake * dt}, -brake * limits.q_min),
+    "braking_hi": ({"q": -brake, "dq": -brake * dt}, brake * limits.q_max),
+    "jerk_lo": ({"prev_ddq": 1.0}, -limits.dddq_max * dt),
+    "-jerk_hi": ({"prev_ddq": -1.0}, -limits.dddq_max * dt),
+    "position_lo": ({"q": -1 / dt**2, "dq": -1 / dt}, limits.q_min / dt**2),
+    "-position_hi": ({"q": 1 / dt**2, "dq": 1 / dt}, -limits.q_max / dt**2),
+    "velocity_lo": ({"dq": -1 / dt}, 0.0),
+    "-velocity_hi": ({"dq": 1 / dt}, 0.0),
+    "torque_lo": ({"bias": -1.0}, -limits.tau_max),
+    "torque_rate_lo": ({"prev_tau": 1.0, "bias": -1.0}, -limits.dtau_max * dt),
+    "torque_hi": ({"bias": -1.0}, limits.tau_max),
+    "torque_rate_hi": ({"prev_tau": 1.0, "bias": -1.0}, limits.dtau_max * dt),
+    "q_linear": (
+      {
+        "q": gains.stiffness,
+        "dq": gains.damping,
+        "q_ref": -gains.stiffness,
+        "dq_ref": -gains.damping,
+        "ddq_ref": -1.0,
+      },
+      0.0,
+    ),
+  }
+  out = np.zeros((NUM_JOINTS * len(_AFFINE), NUM_JOINTS * len(_INPUTS) + 1))
+  for k, name in enumerate(_AFFINE):
+    coefficients, constant = terms[name]
+    rows = slice(NUM_JOINTS * k, NUM_JOINTS * (k + 1))
+    for source, coefficient in coefficients.items():
+      j = _INPUTS.index(source)
+      out[rows, NUM_JOINTS * j : NUM_JOINTS * (j + 1)] = np.multiply(coefficient, eye)
+    out[rows, -1] = constant
+  return out
+
+
+def _constants(limits: TrackerLimits, gains: Gains, box: BoxSettings) -> _Constants:
+  """The constants of (limits, gains, box), computed once per triple of objects.
+
+  The tracker builds a QP every millisecond from the same settings, so they are
+  read once (treat them as immutable).
+  """
+  key = (id(limits), id(gains), id(box))
+  hit = _CONSTANTS.get(key)
+  if hit is not None and hit[0] is limits and hit[1] is gains and hit[2] is box:
+    return hit[3]
+  dt = limits.dt
+  ddq_max = np.asarray(limits.ddq_max, float)
+  constants = _Constants(
+    _affine_map(limits, gains, box),
+    ddq_max.copy(),
+    -ddq_max,
+    np.tile(ddq_max, (4, 1)),
+    np.tile(-ddq_max, (2, 1)),
+    np.tile(np.asarray(limits.dq_max, float) / dt, (2, 1)),
+  )
+  for array in constants:
+    array.flags.writeable = False
+  if len(_CONSTANTS) > 16:  # a few settings per process
+    _CONSTANTS.clear()
+  _CONSTANTS[key] = (limits, gains, box, constants)
+  return constants
+
+
 def box_bounds(state: TrackerState, limits: TrackerLimits, box: BoxSettings = BoxSettings()):
   """Lower and upper bounds (4, 7) of x from the box blocks, made consistent.
 
@@ -143,33 +259,34 @@ def box_bounds(state: TrackerState, limits: TrackerLimits, box: BoxSettings = Bo
   win over jerk: each lower-priority interval is moved to touch the
   higher-priority intersection when they do not overlap.
   """
-  dt = limits.dt
-  q, dq = state.q, state.dq
-  lo, hi = np.empty((4, NUM_JOINTS)), np.empty((4, NUM_JOINTS))
-  lo[0], hi[0] = -limits.ddq_max, limits.ddq_max
-  jerk = limits.dddq_max * dt
-  lo[1], hi[1] = state.prev_ddq - jerk, state.prev_ddq + jerk
-  q_pred = q + dq * dt
-  gap_hi, gap_lo = limits.q_max - q_pred, q_pred - limits.q_min
-  lo[2], hi[2] = -gap_lo / dt**2, gap_hi / dt**2
-  brake2 = 2 * box.brake_fraction * limits.ddq_max
-  v_hi = np.minimum(limits.dq_max, np.sqrt(brake2 * np.maximum(gap_hi, 0.0)))
-  v_lo = -np.minimum(limits.dq_max, np.sqrt(brake2 * np.maximum(gap_lo, 0.0)))
-  lo[3], hi[3] = (v_lo - dq) / dt, (v_hi - dq) / dt
-  # Position and velocity rows against the acceleration limit, then jerk
-  # against all three (rows 0, 2, 3 = the safety box).
-  lo[2:], hi[2:] = _touch(lo[2:], hi[2:], lo[0], hi[0])
-  safe_lo = np.maximum(np.maximum(lo[0], lo[2]), lo[3])
-  safe_hi = np.minimum(np.minimum(hi[0], hi[2]), hi[3])
-  lo[1], hi[1] = _touch(lo[1], hi[1], np.minimum(safe_lo, safe_hi), np.maximum(safe_lo, safe_hi))
-  return lo, hi
+  zero, none = np.zeros(NUM_JOINTS), np.zeros(0)
+  c = _constants(limits, _DEFAULT_GAINS, box)  # the gains only enter q
+  state = state._replace(bias=zero, prev_tau=zero)  # only the torque rows need them
+  lower, upper, _ = _bounds(state, Reference(zero, zero, zero), c, none, none)
+  n_box = len(BOX_BLOCKS) * NUM_JOINTS
+  return lower[:n_box].reshape(-1, NUM_JOINTS), upper[:n_box].reshape(-1, NUM_JOINTS)
 
 
-def _touch(lo, hi, ref_lo, ref_hi):
-  """Moves [lo, hi] to overlap [ref_lo, ref_hi] where they are disjoint (elementwise)."""
-  lo = np.where(lo > ref_hi, ref_hi, lo)
-  hi = np.where(hi < ref_lo, ref_lo, hi)
-  return np.minimum(lo, hi), np.maximum(lo, hi)
+def _bounds(state: TrackerState, reference: Reference, c: _Constants, collision_lo, collision_hi):
+  """The QP's bounds (lower, upper) in row_slices order, the collision rows' given,
+  and its linear term q (7,) = -x_des."""
+  inputs = np.concatenate(
+    (state.q, state.dq, state.prev_ddq, state.bias, state.prev_tau, *reference, _ONE)
+  )
+  y = c.affine.dot(inputs).reshape(len(_AFFINE), NUM_JOINTS)  # .dot: faster than @ here
+  # The velocity damper: q_dot + x dt within -+v_max, v_max = min(dq_max, sqrt(2 a gap)).
+  y[6:8] -= np.minimum(c.dq_max_rate, np.sqrt(np.maximum(y[0:2], 0.0)))  # v_max / dt
+  # Position and velocity rows [lo; -hi] against the acceleration limit, then
+  # jerk against all three (the safety box). Every row has lo <= hi by
+  # construction, so moving an interval to touch another is a min and a max.
+  np.minimum(y[4:8], c.ddq_max4, out=y[4:8])
+  safe = np.maximum(c.neg_ddq_max2, np.maximum(y[4:6], y[6:8]))  # [safe_lo; -safe_hi]
+  reach = np.maximum(safe, -safe[::-1])  # [max(safe_lo, safe_hi); -min(safe_lo, safe_hi)]
+  np.minimum(y[2:4], reach, out=y[2:4])
+  box_hi = -y[3:8:2]  # jerk, position, velocity
+  lower = np.concatenate((c.neg_ddq_max, y[2], y[4], y[6], y[8:10].ravel(), collision_lo))
+  upper = np.concatenate((c.ddq_max, box_hi.ravel(), y[10:12].ravel(), collision_hi))
+  return lower, upper, y[12]
 
 
 def build_qp(
@@ -180,39 +297,41 @@ def build_qp(
   collision: CollisionSettings = CollisionSettings(),
   box: BoxSettings = BoxSettings(),
 ) -> QP:
-  """The QP of one tick (see the module docstring for every row)."""
-  dt = limits.dt
-  n_c = len(state.collision_distance)
-  rows = row_slices(n_c)
-  n_rows = rows["collision"].stop
-  a = np.zeros((n_rows, NUM_JOINTS))
-  lower = np.empty(n_rows)
-  upper = np.empty(n_rows)
-  eye = np.eye(NUM_JOINTS)
-  box_lo, box_hi = box_bounds(state, limits, box)
-  n_box = len(BOX_BLOCKS) * NUM_JOINTS  # the box blocks come first, in order
-  a[:n_box] = np.tile(eye, (len(BOX_BLOCKS), 1))
-  lower[:n_box], upper[:n_box] = box_lo.ravel(), box_hi.ravel()
-  m, h = state.mass_matrix, state.bias
-  a[rows["torque"]] = m
-  lower[rows["torque"]], upper[rows["torque"]] = -limits.tau_max - h, limits.tau_max - h
-  a[rows["torque_rate"]] = m
-  step = limits.dtau_max * dt
-  lower[rows["torque_rate"]] = state.prev_tau - step - h
-  upper[rows["torque_rate"]] = state.prev_tau + step - h
-  if n_c:
-    jac = state.collision_jacobian
-    d = state.collision_distance
+  """The QP of one tick (see the module docstring for every row).
+
+  P is a shared read-only identity; A, l, u are new arrays each call.
+  `limits`, `gains` and `box` are read once per object (see _constants).
+  """
+  d = state.collision_distance
+  active = np.asarray(state.collision_active, bool) & (d < collision.d_influence)
+  if np.count_nonzero(active):
+    # Row scaled by 1/dt: J_n x >= (allowed - J_n dq) / dt, allowed [m/s] the slowest approach.
     span = collision.d_influence - collision.d_safe
-    allowed = -collision.xi * (d - collision.d_safe) / span  # [m/s] slowest approach
-    # Row scaled by 1/dt: J_n x >= (allowed - J_n dq) / dt.
-    bound = (allowed - jac @ state.dq) / dt
-    active = np.asarray(state.collision_active, bool) & (d < collision.d_influence)
-    a[rows["collision"]] = jac
-    lower[rows["collision"]] = np.where(active, bound, -INF)
-    upper[rows["collision"]] = INF
-  x_des = desired_acceleration(state, reference, gains)
-  return QP(P=eye.copy(), q=-x_des, A=a, l=lower, u=upper)
+    allowed = -collision.xi * (d - collision.d_safe) / span
+    bound = (allowed - state.collision_jacobian.dot(state.dq)) / limits.dt
+    collision_lo = np.where(active, bound, -INF)
+  else:
+    collision_lo = _filled(len(d), -INF)
+  c = _constants(limits, gains, box)
+  lower, upper, linear = _bounds(state, reference, c, collision_lo, _filled(len(d), INF))
+  # Blocks in row_slices order: the box blocks (identity rows) come first.
+  a = np.concatenate((_BOX_ROWS, state.mass_matrix, state.mass_matrix, state.collision_jacobian))
+  return QP(P=_IDENTITY, q=linear, A=a, l=lower, u=upper)
+
+
+@functools.lru_cache(maxsize=8)
+def _filled(n: int, value: float) -> np.ndarray:
+  """A read-only (n,) array of `value` (bounds of rows not enforced)."""
+  out = np.full(n, value)
+  out.flags.writeable = False
+  return out
+
+
+_N_BOX = len(BOX_BLOCKS) * NUM_JOINTS
+_BOX_ROWS = np.tile(np.eye(NUM_JOINTS), (len(BOX_BLOCKS), 1))
+_BOX_ROWS.flags.writeable = False
+_IDENTITY = np.eye(NUM_JOINTS)
+_IDENTITY.flags.writeable = False
 
 
 def structure(num_collision: int) -> np.ndarray:
@@ -227,14 +346,18 @@ def structure(num_collision: int) -> np.ndarray:
 
 
 class Solution(NamedTuple):
-  """x: (7,) [rad/s^2]; status: OSQP status string; iterations: int;
-  relaxed: () tuple of relaxed block names ('' none); solved: bool."""
+  """x: (7,) [rad/s^2]; status: OSQP status string ("solved" when no OSQP was
+  needed); iterations: OSQP iterations, all tries; relaxed: tuple of relaxed
+  block names (() none); solved: bool; method: what found x: "box" (clip of
+  x_des), "one_row" (one binding row, exact), "osqp", or "fallback" (nothing
+  solved: x_des clipped to the acceleration limit)."""
 
   x: np.ndarray
   status: str
   iterations: int
   relaxed: tuple
   solved: bool
+  method: str = "osqp"
 
 
 DEFAULT_OSQP_SETTINGS = dict(
@@ -248,18 +371,24 @@ DEFAULT_OSQP_SETTINGS = dict(
   check_termination=5,
 )
 
+_SAFE_BOX = [k for k, b in enumerate(BOX_BLOCKS) if b != "jerk"]
+
 
 class QPSolver:
-  """OSQP on a fixed sparsity pattern: `setup` once, then `update` values only.
+  """Exact projection first, then OSQP on a fixed sparsity pattern (`setup` once,
+  `update` values only, warm-started from its last solve).
 
-  Warm-started from the previous tick. If OSQP reports the problem
-  infeasible (or stops early), the torque-rate rows and then the collision
-  rows are relaxed (bounds set to +-inf, pattern unchanged) and the problem
-  solved again; `Solution.relaxed` says which.
+  For each relaxation stage (none, then RELAX_ORDER one block more at a
+  time) `projection.project` tries to solve the QP exactly; where it cannot
+  decide, OSQP does. A stage certified (or reported by OSQP) infeasible moves
+  on to the next; relaxed rows get bounds +-inf, the pattern is unchanged.
+  `Solution.relaxed` says which blocks were given up, `Solution.method` who
+  solved. projection=False: OSQP only (the solver before the exact path).
   """
 
-  def __init__(self, num_collision: int, **settings):
+  def __init__(self, num_collision: int, projection: bool = True, **settings):
     self.num_collision = num_collision
+    self.projection = projection
     self.rows = row_slices(num_collision)
     mask = structure(num_collision)
     r, c = np.nonzero(mask)
@@ -269,10 +398,17 @@ class QPSolver:
     self._settings = dict(DEFAULT_OSQP_SETTINGS, **settings)
     self._solver = None
     self._p = None
+    # Rows still enforced at each relaxation stage (none relaxed, then RELAX_ORDER).
+    self._enforced = []
+    for stage in range(len(RELAX_ORDER) + 1):
+      enforced = np.ones(self._n_rows, bool)
+      for block in RELAX_ORDER[:stage]:
+        enforced[self.rows[block]] = False
+      self._enforced.append(enforced)
 
   def _setup(self, qp: QP):
     a = sp.csc_matrix((np.ones(len(self._r)), (self._r, self._c)), shape=(self._n_rows, NUM_JOINTS))
-    self._p = qp.P.copy()
+    self._p = qp.P
     self._solver = osqp.OSQP()
     self._solver.setup(
       P=sp.csc_matrix(np.triu(qp.P)), q=qp.q, A=a, l=qp.l, u=qp.u, **self._settings
@@ -280,7 +416,7 @@ class QPSolver:
     self._update_matrices(qp)
 
   def _update_matrices(self, qp: QP):
-    if not np.array_equal(qp.P, self._p):  # build_qp's P is constant: set once
+    if qp.P is not self._p and not np.array_equal(qp.P, self._p):  # build_qp's P is constant
       raise ValueError("QPSolver keeps P fixed; build a new solver for another P")
     self._solver.update(Ax=qp.A[self._r, self._c], q=qp.q, l=qp.l, u=qp.u)
 
@@ -288,37 +424,55 @@ class QPSolver:
     """Solves `qp` (same row layout as at construction)."""
     if qp.A.shape != (self._n_rows, NUM_JOINTS):
       raise ValueError(f"QP has {qp.A.shape[0]} rows, solver was built for {self._n_rows}")
-    if self._solver is None:
-      self._setup(qp)
-    else:
-      self._update_matrices(qp)
-    result = self._solver.solve(raise_error=False)
-    status = result.info.status
-    iterations = int(result.info.iter)
-    relaxed: tuple = ()
-    if not _ok(status):
-      l, u = qp.l.copy(), qp.u.copy()
-      for block in RELAX_ORDER:
-        rows = self.rows[block]
-        l[rows], u[rows] = -INF, INF
-        relaxed = relaxed + (block,)
+    exact = self.projection and (qp.P is _IDENTITY or np.array_equal(qp.P, _IDENTITY))
+    box_l = qp.l[:_N_BOX].reshape(len(BOX_BLOCKS), NUM_JOINTS)
+    box_u = qp.u[:_N_BOX].reshape(len(BOX_BLOCKS), NUM_JOINTS)
+    x_des = -qp.q
+    iterations, status, result, osqp_loaded = 0, "", None, False
+    unreachable = None  # matrix rows certified unreachable in the last stage's box
+    for stage, enforced in enumerate(self._enforced):
+      relaxed = RELAX_ORDER[:stage]
+      # The same box (only jerk widens it) with a certified row still enforced: infeasible.
+      same_box = unreachable is not None and relaxed[-1] != "jerk"
+      if same_box and np.count_nonzero(enforced[_N_BOX:][unreachable]):
+        continue
+      l, u = qp.l, qp.u
+      if stage:  # the relaxed blocks' rows are no longer enforced
+        l, u = np.where(enforced, l, -INF), np.where(enforced, u, INF)
+      unreachable = None
+      if exact:
+        keep = _SAFE_BOX if "jerk" in relaxed else slice(None)
+        lo, hi = box_l[keep].max(0), box_u[keep].min(0)
+        if not np.count_nonzero(lo > hi):  # an empty box is OSQP's to report
+          found = projection.project(x_des, lo, hi, qp.A[_N_BOX:], l[_N_BOX:], u[_N_BOX:])
+          if found.status == projection.OPTIMAL:
+            return Solution(found.x, "solved", iterations, relaxed, True, found.method)
+          if found.status == projection.INFEASIBLE:
+            unreachable = found.unreachable
+            continue
+      if self._solver is None:
+        self._setup(qp)
+      elif not osqp_loaded:
+        self._update_matrices(qp)
+      osqp_loaded = True
+      if stage:
         self._solver.update(l=l, u=u)
-        result = self._solver.solve(raise_error=False)
-        status = result.info.status
-        iterations += int(result.info.iter)
-        if _ok(status):
-          break
-    x = np.asarray(result.x, float)
+      result = self._solver.solve(raise_error=False)
+      status = result.info.status
+      iterations += int(result.info.iter)
+      if _ok(status):
+        break
+    if result is None:  # every stage certified infeasible, OSQP never asked
+      status = "primal infeasible"
+    x = np.asarray(result.x, float) if result is not None else x_des
     solved = _ok(status) and np.all(np.isfinite(x))
     if solved:  # OSQP meets bounds to eps; the box rows (consistent) are met exactly
-      n_box = len(BOX_BLOCKS) * NUM_JOINTS
       keep = [k for k, b in enumerate(BOX_BLOCKS) if b not in relaxed]
-      lo = qp.l[:n_box].reshape(-1, NUM_JOINTS)[keep].max(0)
-      hi = qp.u[:n_box].reshape(-1, NUM_JOINTS)[keep].min(0)
+      lo, hi = box_l[keep].max(0), box_u[keep].min(0)
       x = np.clip(x, np.minimum(lo, hi), np.maximum(lo, hi))
-    if not solved:  # never happens with a consistent box; keep the robot braking
-      x = np.clip(-qp.q, qp.l[:NUM_JOINTS], qp.u[:NUM_JOINTS])
-    return Solution(x, status, iterations, relaxed, bool(solved))
+    else:  # never happens with a consistent box; keep the robot braking
+      x = np.clip(x_des, qp.l[:NUM_JOINTS], qp.u[:NUM_JOINTS])
+    return Solution(x, status, iterations, relaxed, bool(solved), "osqp" if solved else "fallback")
 
 
 def _ok(status: str) -> bool:
@@ -326,6 +480,9 @@ def _ok(status: str) -> bool:
 
 
 def solve(qp: QP, **settings) -> Solution:
-  """One-shot solve of a QP (a fresh OSQP; tests and scripts). Trackers use QPSolver."""
+  """One-shot solve of a QP (a fresh solver; tests and scripts). Trackers use QPSolver.
+
+  settings: `projection` (bool) and OSQP settings.
+  """
   n_c = qp.A.shape[0] - row_slices(0)["collision"].start
   return QPSolver(n_c, **settings).solve(qp)

@@ -1,8 +1,15 @@
-"""The 1 kHz joint-torque tracker: pinocchio model update -> build_qp -> OSQP -> tau.
+"""The 1 kHz joint-torque tracker: pinocchio model update -> build_qp -> QPSolver -> tau.
 
 `QPTracker.command(q, dq, reference, obstacle)` returns the torques
 tau = M q_ddot + h for MuJoCo's motor actuators, and per-tick timings.
 The tracker only tracks: references come from jaxpoke.robot (Ruckig).
+
+The tick has a budget of ~150 us and numpy spends ~1-3 us per call on arrays
+this small, whatever the call computes: the model update reads pinocchio once
+(computeAllTerms: M, h, the joint Jacobians and placements), the witness
+spheres come out of one matrix product with the placements, and the object
+distances are computed only when a sphere is within reach of the damper
+(experiments/bench_tracker.py measures it).
 """
 
 from __future__ import annotations
@@ -16,9 +23,9 @@ import pinocchio as pin
 from jaxpoke.control.collision import (
   ObjectGeometry,
   WitnessSphere,
+  clearance_planes,
   object_distances,
   panda_witnesses,
-  table_distances,
 )
 from jaxpoke.control.limits import TrackerLimits, franka_limits
 from jaxpoke.control.qp import (
@@ -36,7 +43,39 @@ from jaxpoke.robot.model import PandaModel, load_panda
 # limits, so that integration error and impacts stay clear of the real ones
 # (which the episode counts as violations).
 ENFORCED_FRACTION = 0.95
-_LOWER = np.tril_indices(7, -1)
+# pinocchio fills the upper triangle of M only.
+_UPPER = np.triu(np.ones((7, 7), bool))
+
+
+def _sphere_features(witnesses, joints, table_offset) -> np.ndarray:
+  """(23 n, 16 len(joints)): the spheres' features, linear in their parents'
+  homogeneous placements H (J, 4, 4), flattened: features = it @ H.ravel().
+
+  With c = H [offset; 1] = [p; 1] (H's last row is [0, 0, 0, 1]), in blocks:
+  [p; 1] (4, n); the point-Jacobian weights (3 n, 6), rows (axis, sphere): a
+  point p moves at J_lin + J_ang x p, so its axis-a velocity row is w_a . J
+  with w_x = [1, 0, 0, 0, p_z, -p_y], w_y = [0, 1, 0, -p_z, 0, p_x],
+  w_z = [0, 0, 1, p_y, -p_x, 0]; and p_z - radius - table_height (n,).
+  """
+  n = len(witnesses)
+  weights = np.zeros((3, 6, 4))  # [axis, Jacobian row, coordinate of [p; 1]]
+  for axis in range(3):
+    weights[axis, axis, 3] = 1.0  # J_lin row of the axis, times the 1
+  weights[0, 4, 2], weights[0, 5, 1] = 1.0, -1.0
+  weights[1, 3, 2], weights[1, 5, 0] = -1.0, 1.0
+  weights[2, 3, 1], weights[2, 4, 0] = 1.0, -1.0
+  out = np.zeros((23 * n, 16 * len(joints)))
+  for k, w in enumerate(witnesses):
+    slot = slice(16 * joints.index(w.joint), 16 * joints.index(w.joint) + 16)
+    point = np.zeros((4, 16))  # [p; 1] = point @ H.ravel()
+    for r in range(4):
+      point[r, 4 * r : 4 * r + 4] = np.append(np.asarray(w.offset, float), 1.0)
+    out[k : 4 * n : n, slot] = point
+    for axis in range(3):
+      rows = 4 * n + (axis * n + k) * 6
+      out[rows : rows + 6, slot] = weights[axis] @ point
+    out[22 * n + k, slot] = point[2] - table_offset[k] * point[3]
+  return out
 
 
 def enforced_limits(fraction: float = ENFORCED_FRACTION, dt: float = 1e-3) -> TrackerLimits:
@@ -68,7 +107,8 @@ class Command(NamedTuple):
   """tau: (7,) [N m]; ddq: (7,) commanded [rad/s^2]; status: OSQP status;
   relaxed: blocks relaxed; timings: TickTimings; clipped: tau beyond the
   actuator range (should never be True); min_distance: (2,) [m] smallest
-  table and object clearance of the witness spheres."""
+  table and object clearance of the witness spheres; method: Solution.method
+  ("box", "one_row": exact without OSQP; "osqp"; "fallback")."""
 
   tau: np.ndarray
   ddq: np.ndarray
@@ -77,6 +117,7 @@ class Command(NamedTuple):
   timings: TickTimings
   clipped: bool
   min_distance: np.ndarray
+  method: str = "osqp"
 
 
 class QPTracker:
@@ -84,7 +125,8 @@ class QPTracker:
 
   panda: PandaModel (a private copy of panda.xml by default);
   limits: enforced limits; ctrl_range: (7,) [N m] actuator limit the torques
-  are checked against (Franka's TAU_MAX).
+  are checked against (Franka's TAU_MAX); projection: solve exactly without
+  OSQP where one matrix row at most binds (QPSolver), False: OSQP every tick.
   """
 
   def __init__(
@@ -97,9 +139,11 @@ class QPTracker:
     witnesses: tuple[WitnessSphere, ...] | None = None,
     ctrl_range=None,
     table_height: float = 0.0,
+    projection: bool = True,
   ):
     self.panda = load_panda() if panda is None else panda
     self.model, self.data = self.panda.pin_model, self.panda.pin_model.createData()
+    self._placements = self.data.oMi  # a live view of data's joint placements
     self.limits = enforced_limits() if limits is None else limits
     self.gains, self.collision, self.box = gains, collision, box
     self.witnesses = panda_witnesses() if witnesses is None else witnesses
@@ -110,10 +154,17 @@ class QPTracker:
     )
     self.table_height = table_height
     n_w = len(self.witnesses)
-    self._parent_index = np.array([w.joint - 1 for w in self.witnesses])
-    self._offsets = np.array([w.offset for w in self.witnesses], float)
-    self._chain_mask = (np.arange(7)[None, :] <= self._parent_index[:, None]).astype(float)
-    self.solver = QPSolver(2 * n_w)
+    self._joints = sorted({w.joint for w in self.witnesses})  # placements read each tick
+    self._features = _sphere_features(self.witnesses, self._joints, self.radii + table_height)
+    # Joint i moves a sphere only if i is its parent or before it (columns 0..joint-1).
+    parents = np.array([w.joint for w in self.witnesses])
+    self._chain_mask = (np.arange(7)[None, :] < parents[:, None]).astype(float)
+    self._zero_rows = np.zeros((n_w, 7))
+    self._far_distance = np.ones(n_w)
+    self._far_margin = self.radii + collision.d_influence
+    self._active_cache: dict = {}
+    self._map_key, self._map = None, None
+    self.solver = QPSolver(2 * n_w, projection=projection)
     self.reset()
 
   def reset(self, q=None):
@@ -125,50 +176,73 @@ class QPTracker:
       else np.array(pin.computeGeneralizedGravity(self.model, self.data, np.asarray(q, float)))
     )
 
+  def _active(self, obstacle: Obstacle | None):
+    """(2 n,) bool rows to enforce (every table row, object rows of spheres not
+    exempt), and the object clearance to report while the object is far (1 m, or
+    inf with no object row enforced)."""
+    key = None if obstacle is None else frozenset(obstacle.exempt)  # the same set if frozen
+    hit = self._active_cache.get(key)
+    if hit is None:
+      exempt = [True] * len(self.names) if key is None else [n in key for n in self.names]
+      active = np.concatenate([np.ones(len(self.names), bool), ~np.array(exempt, bool)])
+      active.flags.writeable = False
+      if len(self._active_cache) > 64:  # exempt sets come from a few poke windows
+        self._active_cache.clear()
+      hit = self._active_cache[key] = (active, 1.0 if not all(exempt) else np.inf)
+    return hit
+
+  def _feature_map(self, obstacle: Obstacle | None) -> np.ndarray:
+    """_features, followed with an obstacle by its clearance_planes' values at the
+    sphere centres ((K n, 16 J): planes (K, 4) applied to the [p; 1] rows), so that
+    one matrix product gives both. Recomputed only when the pose or geometry
+    changes (the camera updates the pose at its frame rate, the tracker runs at 1 kHz)."""
+    if obstacle is None:
+      return self._features
+    pose = np.asarray(obstacle.pose, float)
+    key = (obstacle.geometry, pose.tobytes())
+    cached = self._map_key
+    if cached is None or key[0] is not cached[0] or key[1] != cached[1]:
+      n = len(self.witnesses)
+      planes = clearance_planes(obstacle.geometry, pose)
+      points = self._features[: 4 * n].reshape(4, -1)  # the [p; 1] rows, (4, n 16 J)
+      values = (planes @ points).reshape(len(planes) * n, -1)
+      self._map_key, self._map = key, np.concatenate((self._features, values))
+    return self._map
+
   def _witness_rows(self, obstacle: Obstacle | None):
-    data = self.data
+    """Distances (2 n,) [m] (table, then object), Jacobian rows (2 n, 7), active (2 n,)
+    and the smallest table and enforced object distance (2,) [m].
+
+    Needs computeAllTerms' placements and data.J (world frame, column i
+    [o_i x z_i; z_i] for the revolute joints): see _sphere_features.
+    """
     n = len(self.witnesses)
-    # Revolute z joints: column i of a point's Jacobian is z_i x (p - o_i)
-    # for the joints i up to the point's parent, from the placements
-    # computeAllTerms already holds (one pinocchio call per joint, none per sphere).
-    placements = [data.oMi[j] for j in range(1, 8)]
-    rotations = np.array([pl.rotation for pl in placements])  # (7, 3, 3)
-    origins = np.array([pl.translation for pl in placements])  # (7, 3)
-    axes = rotations[:, :, 2]
-    parent = self._parent_index
-    centres = (rotations[parent] @ self._offsets[:, :, None])[:, :, 0] + origins[parent]
-    diff = centres[:, None, :] - origins[None]  # (n, 7, 3)
-    ax, ay, az = axes[None, :, 0], axes[None, :, 1], axes[None, :, 2]
-    dx, dy, dz = diff[..., 0], diff[..., 1], diff[..., 2]
-    jac_p = np.empty((n, 3, 7))
-    mask = self._chain_mask
-    jac_p[:, 0] = (ay * dz - az * dy) * mask
-    jac_p[:, 1] = (az * dx - ax * dz) * mask
-    jac_p[:, 2] = (ax * dy - ay * dx) * mask
-    d_table, n_table = table_distances(centres, self.radii, self.table_height)
-    active = np.ones(2 * n, bool)
-    if obstacle is not None:
-      g = obstacle.geometry
-      c, s = np.cos(obstacle.pose[2]), np.sin(obstacle.pose[2])
-      centre_xy = obstacle.pose[:2] + np.array([[c, -s], [s, c]]) @ g.centre
-      far = (
-        np.linalg.norm(centres[:, :2] - centre_xy, axis=1) - g.bound - self.radii
-        > self.collision.d_influence
-      )
-      if far.all():
-        d_obj, n_obj = np.full(n, 1.0), np.zeros((n, 3))
-      else:
-        d_obj, n_obj = object_distances(g, np.asarray(obstacle.pose, float), centres, self.radii)
-      exempt = np.array([name in obstacle.exempt for name in self.names])
-      active[n:] = ~exempt
-    else:
-      d_obj, n_obj = np.full(n, 1.0), np.zeros((n, 3))
-      active[n:] = False
-    distance = np.concatenate([d_table, d_obj])
-    jac_rows = np.empty((2 * n, 7))
-    jac_rows[:n] = jac_p[:, 2]  # table normal +z
-    jac_rows[n:] = (n_obj[:, :, None] * jac_p).sum(1)
-    return distance, jac_rows, active
+    placements = np.array([self._placements[j].homogeneous for j in self._joints])
+    # ndarray.dot: ~1 us faster than @ on these small operands.
+    out = self._feature_map(obstacle).dot(placements.reshape(-1))
+    jac = self.data.J  # (6, 7) view, valid until the next pinocchio call
+    weights = out[4 * n : 22 * n].reshape(3 * n, 6)  # rows (axis, sphere)
+    table_rows = weights[2 * n :].dot(jac) * self._chain_mask  # the table normal is +z
+    d_table = out[22 * n : 23 * n]
+    table_min = min(d_table.tolist())
+    active, far_clearance = self._active(obstacle)
+    near = False
+    if obstacle is not None:  # exact distances only within reach of the damper
+      bound = out[23 * n :].reshape(-1, n).max(0)
+      near = bool(np.count_nonzero(bound <= self._far_margin))
+    if not near:  # every object row inactive (1 m: beyond any influence distance)
+      jac_rows = np.concatenate((table_rows, self._zero_rows))
+      distance = np.concatenate((d_table, self._far_distance))
+      return distance, jac_rows, active, np.array([table_min, far_clearance])
+    centres = out[: 3 * n].reshape(3, n).T
+    d_obj, normal = object_distances(obstacle.geometry, obstacle.pose, centres, self.radii)
+    point_jacobians = weights[: 2 * n].dot(jac).reshape(2, n, 7)  # x and y rows
+    object_rows = normal[:, 2:] * table_rows + (normal.T[:2, :, None] * point_jacobians).sum(0)
+    jac_rows = np.concatenate((table_rows, object_rows * self._chain_mask))
+    distance = np.concatenate((d_table, d_obj))
+    enforced = d_obj[active[n:]]
+    object_min = enforced.min() if len(enforced) else np.inf
+    return distance, jac_rows, active, np.array([table_min, object_min])
 
   def command(self, q, dq, reference: Reference, obstacle: Obstacle | None = None) -> Command:
     """One tick: torques for the measured (q, dq) [rad, rad/s] tracking `reference`."""
@@ -176,12 +250,12 @@ class QPTracker:
     q = np.asarray(q, float)
     dq = np.asarray(dq, float)
     pin.computeAllTerms(self.model, self.data, q, dq)
-    mass = np.array(self.data.M)  # pinocchio fills the upper triangle
-    mass[_LOWER] = mass.T[_LOWER]
-    bias = np.array(self.data.nle)
+    upper = self.data.M
+    mass = np.where(_UPPER, upper, upper.T)
+    bias = self.data.nle.copy()
     if self.prev_tau is None:
       self.prev_tau = bias.copy()
-    distance, jac_rows, active = self._witness_rows(obstacle)
+    distance, jac_rows, active, min_distance = self._witness_rows(obstacle)
     state = TrackerState(
       q, dq, mass, bias, self.prev_ddq, self.prev_tau, distance, jac_rows, active
     )
@@ -190,15 +264,12 @@ class QPTracker:
     t2 = time.perf_counter()
     solution = self.solver.solve(qp)
     t3 = time.perf_counter()
-    tau = mass @ solution.x + bias
-    clipped = bool(np.any(np.abs(tau) > self.ctrl_range))
-    tau = np.clip(tau, -self.ctrl_range, self.ctrl_range)
+    tau = mass.dot(solution.x) + bias
+    clipped = bool(np.count_nonzero(np.abs(tau) > self.ctrl_range))
+    if clipped:
+      tau = np.clip(tau, -self.ctrl_range, self.ctrl_range)
     self.prev_ddq = solution.x
     self.prev_tau = tau
-    n = len(self.witnesses)
-    min_distance = np.array(
-      [distance[:n].min(), distance[n:][active[n:]].min() if active[n:].any() else np.inf]
-    )
     return Command(
       tau,
       solution.x,
@@ -207,4 +278,5 @@ class QPTracker:
       TickTimings(t1 - t0, t2 - t1, t3 - t2),
       clipped,
       min_distance,
+      solution.method,
     )
