@@ -279,7 +279,7 @@ def main():
   scene = mjx_scene.load_scene()
   report = dict(machine=info, timestep=mjx_scene.TIMESTEP, iterations=mjx_scene.ITERATIONS,
                 ls_iterations=mjx_scene.LS_ITERATIONS)
-  name = "bench_mjx_gpu.json" if info["platform"] == "gpu" else "bench_mjx.json"
+  name = "bench_mjx.json" if info["backend"] == "cpu" else "bench_mjx_gpu.json"
   path = args.out / name
 
   def save():

@@ -25,9 +25,10 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 # MJX against C MuJoCo on the same XML and timestep (the issue's tolerances).
 TRANSLATION_TOLERANCE = 2e-3  # [m]
 ROTATION_TOLERANCE = 0.01  # [rad]
-# Delivered impulse (integrated tip force) against m * v right after contact;
-# table friction during the ~10 ms contact costs about mu g t / v ~ 2-4%.
-IMPULSE_TOLERANCE = 0.10
+# Horizontal momentum of the box right after the contact against the
+# impulses integrated up to that step (tip + table), relative: Newton's law
+# holds step by step, so only rounding remains.
+MOMENTUM_TOLERANCE = 0.01
 
 FREE_TWIST = (0.7, 0.25, 1.5)  # [m/s, m/s, rad/s] body frame
 STRIKE_MASSES = (0.2, 0.8, 2.0)  # [kg]
@@ -93,15 +94,34 @@ def test_strike_speeds_ordered_by_mass(strikes):
 
 
 @needs_fast_compile
-@pytest.mark.xfail(strict=False, reason=(
-    "H200: tip impulse exceeds m v after contact by 16-22% (0.139 vs 0.114 N s at 0.2 kg); "
-    "suspect the table's friction impulse during the 4-8 ms contact (tip 3 cm above the CoM, "
-    "tip friction mu_s 0.4): not yet separated"))
 def test_strike_impulse_matches_momentum(strikes):
+  """m v after the contact = tip impulse + table impulse (horizontal), both integrated in MJX.
+
+  The tip's impulse alone is 15-22% above m v, in C MuJoCo on the same
+  scene too: the table's friction during the 4-6 ms contact. The tip's own
+  friction (mu_s 0.4, saturated along the face) presses the box into the
+  table with ~0.4 of the strike's impulse, and mu_d 0.3 of that is lost;
+  with mu_s near 0 the gap is 9% (weight share, the box's hop and rock).
+  """
   params, result = strikes
-  impulse = np.asarray(result.impulse)
   momentum = np.asarray(params.mass)[:, None] * np.asarray(result.post_twist)[:, :2]
-  print("impulse", impulse, "m v", momentum)
-  error = np.linalg.norm(impulse - momentum, axis=-1) / np.linalg.norm(momentum, axis=-1)
-  assert np.all(error <= IMPULSE_TOLERANCE), error
-  assert np.all(impulse[:, 0] > 0)  # pushed along +x
+  tip, table = np.asarray(result.impulse_to_post), np.asarray(result.table_impulse)
+  print("m v", momentum, "\ntip", tip, "\ntable", table, "\ntip z", result.tip_impulse_z)
+  error = np.linalg.norm(tip + table[:, :2] - momentum, axis=-1) / np.linalg.norm(momentum, axis=-1)
+  assert np.all(error <= MOMENTUM_TOLERANCE), error
+  assert np.all(tip[:, 0] > 0)  # pushed along +x
+  # `impulse` also counts any later touch (the 2 kg box is touched again after
+  # it separated, +0.7%): the balance needs the impulse up to post_twist.
+  assert np.all(np.linalg.norm(tip, axis=-1) <= np.linalg.norm(result.impulse, axis=-1) * 1.001)
+
+
+@needs_fast_compile
+def test_strike_table_friction_within_its_cone(strikes):
+  """The table's friction impulse is at most mu_d times its normal impulse (Coulomb)."""
+  params, result = strikes
+  table = np.asarray(result.table_impulse)
+  friction = np.hypot(table[:, 0], table[:, 1])
+  mu = np.asarray(params.mu_d)
+  print("friction", friction, "normal", table[:, 2], "mu * normal", mu * table[:, 2])
+  assert np.all(table[:, 2] > 0)
+  assert np.all(friction <= mu * table[:, 2] * (1 + 1e-3))

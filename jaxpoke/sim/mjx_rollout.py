@@ -29,6 +29,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from jaxpoke.sim.mjx_gradient import traced_safely
 from jaxpoke.sim.mjx_scene import BOX_QPOS, BOX_QVEL, ROBOT_DOF, MjxScene
 
 # Computed-torque gains: natural frequency 25 rad/s, critically damped. The
@@ -101,7 +102,7 @@ def make_free_slide(mj_model: mujoco.MjModel, slide_time: float = 1.2,
     d, theta = run(model, d.replace(qvel=qvel), slide_steps, theta)
     return relative_pose(start, jnp.array([d.qpos[0], d.qpos[1], theta]))
 
-  return jax.jit(jax.vmap(one, in_axes=(None, 0)))
+  return jax.jit(traced_safely(jax.vmap(one, in_axes=(None, 0))))
 
 
 # --------------------------------------------------------------------------
@@ -175,6 +176,14 @@ class StrikeResult(NamedTuple):
     (contact force integrated over every step).
   post_twist: (B, 3) [m/s, m/s, rad/s] box twist (world vx, vy, omega) at the
     first step after the tip contact ended; post_pose: (B, 3) the box pose then.
+  impulse_to_post: (B, 2) [N s] `impulse` integrated only up to that step.
+  table_impulse: (B, 3) [N s] world impulse of the table on the box from the
+    step the tip contact began to that step: friction (x, y) and normal (z).
+    Horizontal momentum balances, mass * post_twist[:2] = impulse_to_post +
+    table_impulse[:2] (box at rest before); the tip's impulse exceeds m v by
+    the table's friction, 15-22% for the test strike (tests/test_mjx.py).
+  tip_impulse_z: (B,) [N s] vertical impulse of the tip on the box (its
+    friction along the face; > 0 lifts the box, < 0 presses it down).
   contact_steps: (B,) int, steps with tip-box contact force.
   tool_speed: (B,) [m/s] horizontal tip speed at the step the contact began.
   traces: None, or dict of (B, T // trace_every, ...) arrays: "box" (x, y,
@@ -189,10 +198,18 @@ class StrikeResult(NamedTuple):
   contact_steps: jax.Array
   tool_speed: jax.Array
   traces: dict | None
+  impulse_to_post: jax.Array
+  table_impulse: jax.Array
+  tip_impulse_z: jax.Array
 
 
 def _tip_force(scene: MjxScene, d: mjx.Data) -> jax.Array:
-  """(3,) world force of the tool tip on the box in `d` (after the solve).
+  """(3,) world force of the tool tip on the box in `d` (after the solve)."""
+  return _pair_force(d, scene.tip_geom, scene.box_geom)
+
+
+def _pair_force(d: mjx.Data, by_geom: int, on_geom: int) -> jax.Array:
+  """(3,) world contact force of geom `by_geom` on geom `on_geom` in `d` (after the solve).
 
   Elliptic cones: efc_force holds (normal, tangent, tangent) at each
   contact's efc_address, in the contact frame whose first row is the normal
@@ -204,8 +221,8 @@ def _tip_force(scene: MjxScene, d: mjx.Data) -> jax.Array:
   world = jnp.einsum("ci,cij->cj", force_local, contact.frame)
   world = world * (contact.efc_address >= 0)[:, None]
   g0, g1 = contact.geom[:, 0], contact.geom[:, 1]
-  sign = jnp.where((g0 == scene.tip_geom) & (g1 == scene.box_geom), 1.0,
-                   jnp.where((g1 == scene.tip_geom) & (g0 == scene.box_geom), -1.0, 0.0))
+  sign = jnp.where((g0 == by_geom) & (g1 == on_geom), 1.0,
+                   jnp.where((g1 == by_geom) & (g0 == on_geom), -1.0, 0.0))
   return jnp.sum(sign[:, None] * world, 0)
 
 
@@ -239,8 +256,9 @@ def make_strike(scene: MjxScene, num_steps: int, kp: float = KP, kd: float = KD,
     d = mjx.fwd_acceleration(model, d)
     d = mjx.solve(model, d)
     force = _tip_force(scene, d)
+    table = _pair_force(d, scene.table_geom, scene.box_geom)
     d = mjx.implicit(model, d) if implicit else mjx.euler(model, d)
-    return d, force
+    return d, force, table
 
   def one(model, qpos0, qvel0, ref: Reference):
     d = data0.replace(qpos=qpos0, qvel=qvel0)
@@ -249,10 +267,11 @@ def make_strike(scene: MjxScene, num_steps: int, kp: float = KP, kd: float = KD,
     carry0 = dict(d=d, theta=theta0, impulse=zero2, touching=jnp.array(False),
                   touched=jnp.array(False), recorded=jnp.array(False), post_twist=zero3,
                   post_pose=zero3, contact_steps=jnp.array(0), tool_speed=jnp.zeros(()),
-                  tip_prev=jnp.zeros(3))
+                  tip_prev=jnp.zeros(3), impulse_to_post=zero2, table_impulse=zero3,
+                  tip_impulse_z=jnp.zeros(()))
 
     def body(c, ref_k):
-      d, force = step(model, c["d"], ref_k)
+      d, force, table = step(model, c["d"], ref_k)
       # site_xpos is from this step's fwd_position: the tip before the step.
       tip_now = d.site_xpos[tip_site]
       theta = c["theta"] + _wrap(quat_yaw(d.qpos[BOX_QPOS][3:7]) - c["theta"])
@@ -261,6 +280,7 @@ def make_strike(scene: MjxScene, num_steps: int, kp: float = KP, kd: float = KD,
       begins = touching & ~c["touched"]
       tip_speed = jnp.sqrt(jnp.sum((tip_now - c["tip_prev"])[:2]**2) + 1e-20) / dt
       ends = c["touched"] & ~touching & ~c["recorded"]
+      window = c["touched"] | touching
       box = d.qpos[BOX_QPOS]
       twist = jnp.array([d.qvel[BOX_QVEL][0], d.qvel[BOX_QVEL][1], d.qvel[BOX_QVEL][5]])
       pose = jnp.array([box[0], box[1], theta])
@@ -271,7 +291,11 @@ def make_strike(scene: MjxScene, num_steps: int, kp: float = KP, kd: float = KD,
           post_pose=jnp.where(ends, pose, c["post_pose"]),
           contact_steps=c["contact_steps"] + touching.astype(jnp.int32),
           tool_speed=jnp.where(begins, tip_speed, c["tool_speed"]),
-          tip_prev=tip_now)
+          tip_prev=tip_now,
+          # From the contact's first step to the step whose velocity post_twist reads.
+          impulse_to_post=c["impulse_to_post"] + dt * force[:2] * ~c["recorded"],
+          table_impulse=c["table_impulse"] + dt * table * (window & ~c["recorded"]),
+          tip_impulse_z=c["tip_impulse_z"] + dt * force[2])
       out = None
       if trace_every:
         out = dict(box=pose, tip=tip_now, force=force, tau=d.ctrl)
@@ -286,9 +310,11 @@ def make_strike(scene: MjxScene, num_steps: int, kp: float = KP, kd: float = KD,
     box = carry["d"].qpos[BOX_QPOS]
     return StrikeResult(jnp.array([box[0], box[1], carry["theta"]]), carry["impulse"],
                         carry["post_twist"], carry["post_pose"], carry["contact_steps"],
-                        carry["tool_speed"], trace)
+                        carry["tool_speed"], trace, carry["impulse_to_post"],
+                        carry["table_impulse"], carry["tip_impulse_z"])
 
   @functools.partial(jax.jit, static_argnums=1)
+  @traced_safely  # finite derivatives through the solver (mjx_gradient)
   def strike(model, in_axes, qpos0, qvel0, reference: Reference) -> StrikeResult:
     return jax.vmap(one, in_axes=(in_axes.tree, 0, 0, 0))(model, qpos0, qvel0, reference)
 
