@@ -19,11 +19,15 @@ that took per object ("draws").
 """
 
 import argparse
+import dataclasses
 import json
 import os
+import sys
 import time
 
 import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # machine_info
 
 PAPER = (0.05, 0.2)
 TARGET = (0.005, 0.02)
@@ -71,6 +75,9 @@ def summarise(rows):
     success_paper=float(np.mean((t <= PAPER[0]) & (a <= PAPER[1]))),
     violations=int(sum(r["violations"] for r in rows)),
     draws_per_problem=float(np.mean([r.get("draws", 1) for r in rows])),
+    real_time_factor_median=float(np.median([r["real_time_factor"] for r in rows])),
+    qp_tick_p50_us_median=float(np.median([r["qp_tick_us"]["p50"] for r in rows])),
+    qp_tick_p99_us_median=float(np.median([r["qp_tick_us"]["p99"] for r in rows])),
     velocity_violation_ticks=int(sum(r["velocity_ticks"] for r in rows)),
   )
 
@@ -89,11 +96,12 @@ def main():
   )
   parser.add_argument(
     "--impact-model",
-    default="point",
+    default="rigid",
     choices=["point", "rigid"],
     help="tool velocity from eq. (15) along the impulse, or from the "
     "object's inverse mass at the poke point (EpisodeConfig)",
   )
+  parser.add_argument("--tag", default="", help="writes accuracy_table<tag>.json")
   parser.add_argument(
     "--reachable",
     action=argparse.BooleanOptionalAction,
@@ -137,8 +145,12 @@ def main():
             notes=res.notes,
             wall=res.wall_time,
             sim=res.sim_time,
+            real_time_factor=res.real_time_factor,
+            qp_tick_us=_tick_percentiles(res.qp_timings),
+            violation_ticks=dataclasses.asdict(v),
           )
         )
+        _write(args, table, {**raw, f"{name}/{mode}": rows}, partial=True)
       if rows:
         table[f"{name}/{mode}"] = summarise(rows)
         raw[f"{name}/{mode}"] = rows
@@ -151,10 +163,32 @@ def main():
           f"viol {s['violations']}",
           flush=True,
         )
+  _write(args, table, raw, partial=False)
+
+
+def _tick_percentiles(timings) -> dict:
+  """QP tick (model + build + solve) p50 / p99 [us] of one episode."""
+  ticks = np.asarray(timings, float).sum(axis=1) * 1e6 if len(timings) else np.zeros(1)
+  return dict(p50=float(np.percentile(ticks, 50)), p99=float(np.percentile(ticks, 99)))
+
+
+def _write(args, table, raw, partial: bool):
+  from machine_info import describe
+
   os.makedirs(args.out, exist_ok=True)
-  with open(os.path.join(args.out, "accuracy_table.json"), "w") as f:
+  with open(os.path.join(args.out, f"accuracy_table{args.tag}.json"), "w") as f:
     json.dump(
-      dict(settings=vars(args), paper=PAPER, target=TARGET, table=table, episodes=raw), f, indent=2
+      dict(
+        settings=vars(args),
+        machine=describe(),
+        partial=partial,
+        paper=PAPER,
+        target=TARGET,
+        table=table,
+        episodes=raw,
+      ),
+      f,
+      indent=2,
     )
 
 

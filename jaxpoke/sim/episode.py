@@ -39,6 +39,7 @@ from typing import Callable
 import mujoco
 import numpy as np
 
+from jaxpoke.control import Obstacle
 from jaxpoke.robot.model import PANDA_XML, Q_HOME, TOOL_TIP_RADIUS
 from jaxpoke.sim.free_object import SOLIMP, SOLREF
 
@@ -422,6 +423,10 @@ class EpisodeSim:
     from jaxpoke.robot.model import DQ_MAX, TAU_MAX
 
     self.dq_max, self.tau_max = DQ_MAX, TAU_MAX
+    # Per-tick checks on 7-vectors: np.any and set lookups cost more than the
+    # physics step here (profiled with the QP tracker's benchmark).
+    self._q_low, self._q_high = self.q_min - 1e-9, self.q_max + 1e-9
+    self._robot_geom = np.isin(m.geom_bodyid, list(self.robot_bodies))
     self.data.qpos[:7] = q0
     mujoco.mj_forward(m, self.data)
     self.tracker = QPTracker(load_panda())
@@ -460,8 +465,6 @@ class EpisodeSim:
 
   # -- one tick ----------------------------------------------------------
   def tick(self, reference, exempt: frozenset = frozenset()):
-    from jaxpoke.control import Obstacle
-
     d, m = self.data, self.model
     start = time.perf_counter()
     q, dq = d.qpos[:7], d.qvel[:7]
@@ -476,17 +479,18 @@ class EpisodeSim:
     v.relaxed += int(bool(cmd.relaxed))
     mujoco.mj_step(m, d)
     q, dq = d.qpos[:7], d.qvel[:7]
-    v.position += int(np.any((q < self.q_min - 1e-9) | (q > self.q_max + 1e-9)))
-    v.velocity += int(np.any(np.abs(dq) > self.dq_max))
+    v.position += bool(np.count_nonzero((q < self._q_low) | (q > self._q_high)))
+    v.velocity += bool(np.count_nonzero(np.abs(dq) > self.dq_max))
     table, arm, tool = False, False, False
-    for i in range(d.ncon):
-      con = d.contact[i]
-      b1, b2 = m.geom_bodyid[con.geom1], m.geom_bodyid[con.geom2]
+    geoms = d.contact.geom
+    robot_contacts = d.ncon and np.count_nonzero(self._robot_geom[geoms])
+    for g1, g2 in geoms.tolist() if robot_contacts else ():
+      b1, b2 = m.geom_bodyid[g1], m.geom_bodyid[g2]
       robot1, robot2 = b1 in self.robot_bodies, b2 in self.robot_bodies
       if not (robot1 or robot2):
         continue
-      other_geom = con.geom2 if robot1 else con.geom1
-      robot_geom = con.geom1 if robot1 else con.geom2
+      other_geom = g2 if robot1 else g1
+      robot_geom = g1 if robot1 else g2
       if other_geom == self.table_geom:
         table = True
       elif m.geom_bodyid[other_geom] == self.object_body:
