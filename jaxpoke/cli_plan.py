@@ -9,7 +9,7 @@ import time
 def add_parser(sub) -> None:
   p = sub.add_parser("plan", help="plan the fewest pokes that slide an object to a goal pose")
   p.add_argument("--object", default="box1", help="preset or JSON object file")
-  p.add_argument("--start", default="0.45,-0.15,0", help="x,y,theta [m, m, rad] world")
+  p.add_argument("--start", default="0.45,-0.1,0", help="x,y,theta [m, m, rad] world")
   p.add_argument("--goal", required=True, help="x,y,theta [m, m, rad] world")
   p.add_argument("--max-pokes", type=int, default=4)
   p.add_argument("--method", default="hybrid", choices=("hybrid", "cem", "gradient", "random"))

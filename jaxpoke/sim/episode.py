@@ -151,6 +151,10 @@ TRANSIT_CLEARANCE = 0.05
 # planner reached 83% without erosion, 50% eroded along the direction and
 # 35% eroded everywhere (with 86%, 93% and 97% of sampled pokes feasible).
 IMPULSE_SPACE_ERODE = None
+# EpisodeConfig.impulse_space_margin's default. At 0.85 the fastest pokes
+# (0.88 m/s for Box 1 in the short test episode) can overrun joint velocity
+# and position limits after the impact; 0.7 avoided that there, but over 10
+# Box 1 episodes it needed more pokes and ended further from the goals.
 IMPULSE_SPACE_MARGIN = 0.85
 # Before APPROACH_GUARD [s] ahead of the planned impact, the tool tip keeps
 # APPROACH_CLEARANCE [m] from the object (`approach_clearance`).
@@ -225,7 +229,7 @@ class EpisodeConfig:
   impulse_space: plan with the robot's impulse space at the poke height
     (jaxpoke.robot.workspace_map.impulse_space: the largest tool speed along
     each direction at each table point, launch point reachable), its speeds
-    scaled by IMPULSE_SPACE_MARGIN; else only the region and the tool-speed bound.
+    scaled by impulse_space_margin; else only the region and the tool-speed bound.
   replans: extra planning calls when a plan's first poke is infeasible for
     the robot at the planned impulse (closed loop): new keys, narrower
     regions and lower impulse bounds from REPLAN_SCHEDULE; only when all
@@ -257,6 +261,7 @@ class EpisodeConfig:
   workspace: tuple | None = None
   impact_model: str = "rigid"
   impulse_space: bool = True
+  impulse_space_margin: float = IMPULSE_SPACE_MARGIN
   replans: int = 3
   plan_method: str = "hybrid"
   plan_model: str = "fast"
@@ -718,7 +723,8 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
       int(round(1000 * height)),
       IMPULSE_SPACE_ERODE,
     )
-    space = dataclasses.replace(space, values=IMPULSE_SPACE_MARGIN * np.asarray(space.values))
+    margin = float(config.impulse_space_margin)
+    space = dataclasses.replace(space, values=margin * np.asarray(space.values))
   budget = dict(config.plan_budget) if config.plan_budget is not None else None
   if budget is None and config.plan_method == "hybrid":
     budget = dict(EPISODE_BUDGET)
