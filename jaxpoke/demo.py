@@ -82,10 +82,10 @@ def plot_footprints(obj, result, path) -> str:
     c, s = np.cos(rec.pose_before[2]), np.sin(rec.pose_before[2])
     world = rec.pose_before[:2] + np.array([[c, -s], [s, c]]) @ rec.planned_point
     imp = np.array([[c, -s], [s, c]]) @ rec.planned_impulse
-    ax.annotate(
-      "", world + 0.3 * imp, world - 0.0 * imp, arrowprops=dict(arrowstyle="<-", color="tab:purple")
-    )
-    ax.text(*(world - 0.02 * imp / max(np.linalg.norm(imp), 1e-9)), str(i + 1), color="tab:purple")
+    # The impulse [N s] drawn at 0.3 m per N s, ending at the poke point.
+    tail = world - 0.3 * imp
+    ax.annotate("", world, tail, arrowprops=dict(arrowstyle="->", color="tab:purple"))
+    ax.text(*(tail - 0.02 * imp / max(np.linalg.norm(imp), 1e-9)), str(i + 1), color="tab:purple")
   ax.plot([0], [0], "ks")
   ax.set_aspect("equal")
   ax.autoscale_view()
