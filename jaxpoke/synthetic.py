@@ -96,9 +96,9 @@ def support_mjcf(
   spinning: the 4 corners carry it all), which 3 feet, or 4 symmetric ones,
   leave no room for (experiments/identify_mujoco.py).
   """
-  from jaxpoke.sim.free_object import SOLIMP, SOLREF, _vec, object_mjcf
+  from jaxpoke.sim.free_object import SOLIMP, SOLREF, _vec, check_timestep, free_body_scene
 
-  object_mjcf(obj, timestep)  # same checks (timestep against the contact time constant)
+  check_timestep(timestep)
   mass, izz, mu = float(obj.mass), float(obj.inertia), float(obj.mu_d)
   length, width, height = (float(v) for v in np.asarray(obj.size))
   com_height = float(obj.com_height)
@@ -109,18 +109,9 @@ def support_mjcf(
     f'pos="{_vec((x, y, foot_radius - com_height))}" {contact}/>'
     for i, (x, y) in enumerate(np.asarray(obj.support_points, float))
   )
-  return f"""<mujoco model="support_object">
-  <option timestep="{timestep:.9g}" cone="elliptic" integrator="implicitfast" gravity="0 0 -9.81"/>
-  <worldbody>
-    <geom name="table" type="plane" size="0 0 1" {contact}/>
-    <body name="object" pos="0 0 {com_height:.9g}">
-      <freejoint name="object"/>
-      <inertial pos="0 0 0" mass="{mass:.9g}" diaginertia="{_vec((ixx, iyy, izz))}"/>
-      {feet}
-    </body>
-  </worldbody>
-</mujoco>
-"""
+  return free_body_scene(
+    "support_object", timestep, contact, com_height, mass, (ixx, iyy, izz), feet
+  )
 
 
 def simulate_pokes_mjcf(

@@ -96,19 +96,6 @@ def test_violations_of_workspace_and_table():
   assert float(masked[1]) == 0.0
 
 
-def test_structured_jacobian_matches_the_full_one():
-  pr = make_problem(OBJ, np.array([0.5, 0.0, 0.2]), np.array([0.7, 0.2, 1.0]), model="energy")
-  z = P.bounded_to_unbounded(P.sample_bounded(jax.random.key(3), (4,)) * jnp.array(
-      [1.0, 0.6, 0.6]) + jnp.array([0.0, 0.2, 0.0]))
-  mask = jnp.array([1.0, 1.0, 1.0, 0.0])
-  r, jac = jax.jit(residuals_and_jacobian)(pr, z, mask)
-  np.testing.assert_allclose(r, jax.jit(P.residuals)(pr, z, mask), atol=1e-6)
-  full = jax.jit(jax.jacfwd(lambda p, zz: P.residuals(p, zz.reshape(4, 3), mask), argnums=1))(
-      pr, z.reshape(12))
-  scale = float(jnp.max(jnp.abs(full)))
-  np.testing.assert_allclose(jac, full, atol=JACOBIAN_TOLERANCE * scale)
-
-
 def _synthetic_space(seed=0):
   """An ImpulseSpace with random tool speeds [m/s], some zero (not pokable)."""
   rng = np.random.default_rng(seed)
@@ -144,12 +131,16 @@ def test_impulse_space_violation_matches_its_definition():
     make_problem(OBJ, np.zeros(3), np.zeros(3), impulse_space="robot")
 
 
-def test_structured_jacobian_with_an_impulse_space():
+@pytest.mark.parametrize("with_space, key, mask, offset", [
+    (False, 3, [1.0, 1.0, 1.0, 0.0], 0.2),
+    (True, 4, [1.0, 1.0, 0.0, 0.0], 0.3),
+], ids=["plain", "impulse_space"])
+def test_structured_jacobian_matches_the_full_one(with_space, key, mask, offset):
   pr = make_problem(OBJ, np.array([0.5, 0.0, 0.2]), np.array([0.7, 0.2, 1.0]), model="energy",
-                    impulse_space=_synthetic_space(1))
-  z = P.bounded_to_unbounded(P.sample_bounded(jax.random.key(4), (4,)) * jnp.array(
-      [1.0, 0.6, 0.6]) + jnp.array([0.0, 0.3, 0.0]))
-  mask = jnp.array([1.0, 1.0, 0.0, 0.0])
+                    impulse_space=_synthetic_space(1) if with_space else None)
+  z = P.bounded_to_unbounded(P.sample_bounded(jax.random.key(key), (4,)) * jnp.array(
+      [1.0, 0.6, 0.6]) + jnp.array([0.0, offset, 0.0]))
+  mask = jnp.array(mask)
   r, jac = jax.jit(residuals_and_jacobian)(pr, z, mask)
   np.testing.assert_allclose(r, jax.jit(P.residuals)(pr, z, mask), atol=1e-6)
   full = jax.jit(jax.jacfwd(lambda p, zz: P.residuals(p, zz.reshape(4, 3), mask), argnums=1))(

@@ -856,8 +856,9 @@ def run_episode(
         )
         plans.append(p)
         plan_times.append(time.perf_counter() - t_plan)
-      j = _first_poke(p) or 0  # a plan may lead with zero impulses (poses unchanged)
-      if _first_poke(p) is None:
+      first = _first_poke(p)  # a plan may lead with zero impulses (poses unchanged)
+      j = first or 0
+      if first is None:
         # The model puts the object at the goal already: no poke to execute
         # (a zero impulse would still drive the tool at 0.1 m/s into it).
         notes.append(

@@ -75,9 +75,7 @@ def object_mjcf(obj, timestep: float = TIMESTEP) -> str:
   Returns:
     The MJCF string; the object body is named "object".
   """
-  if timestep * 2 > SOLREF[0] + 1e-12:
-    raise ValueError(f"timestep {timestep} s is too large for the contact time constant "
-                     f"{SOLREF[0]} s (need timestep <= {SOLREF[0] / 2} s)")
+  check_timestep(timestep)
   mass = _f(obj.mass)
   izz = _f(obj.inertia)
   mu = _f(obj.mu_d)
@@ -111,16 +109,33 @@ def object_mjcf(obj, timestep: float = TIMESTEP) -> str:
     ixx = iyy = izz / 2 + mass * height**2 / 12
   else:
     raise ValueError(f"unknown shape {obj.shape!r}; allowed: box, cylinder, prism")
-  return f"""<mujoco model="free_object">
+  return free_body_scene("free_object", timestep, contact, com_height, mass,
+                         (ixx, iyy, izz), geom, asset)
+
+
+def check_timestep(timestep: float) -> None:
+  """Raises ValueError if `timestep` [s] is too large for the stiff SOLREF contact."""
+  if timestep * 2 > SOLREF[0] + 1e-12:
+    raise ValueError(f"timestep {timestep} s is too large for the contact time constant "
+                     f"{SOLREF[0]} s (need timestep <= {SOLREF[0] / 2} s)")
+
+
+def free_body_scene(model: str, timestep: float, table_contact: str, com_height: float,
+                    mass: float, inertia, geoms: str, asset: str = "") -> str:
+  """MJCF of a free body "object" (CoM frame, `geoms` in it) above a table plane at z = 0.
+
+  table_contact: the contact attributes of the table geom; inertia: the
+  diagonal (ixx, iyy, izz) [kg m^2] about the CoM.
+  """
+  return f"""<mujoco model="{model}">
   <option timestep="{timestep:.9g}" cone="elliptic" integrator="implicitfast" gravity="0 0 -9.81"/>
   {asset}
   <worldbody>
-    <geom name="table" type="plane" size="0 0 1" friction="{mu:.9g} 0 0" condim="3"
-          solref="{_vec(SOLREF)}" solimp="{_vec(SOLIMP)}"/>
+    <geom name="table" type="plane" size="0 0 1" {table_contact}/>
     <body name="object" pos="0 0 {com_height:.9g}">
       <freejoint name="object"/>
-      <inertial pos="0 0 0" mass="{mass:.9g}" diaginertia="{_vec((ixx, iyy, izz))}"/>
-      {geom}
+      <inertial pos="0 0 0" mass="{mass:.9g}" diaginertia="{_vec(inertia)}"/>
+      {geoms}
     </body>
   </worldbody>
 </mujoco>
