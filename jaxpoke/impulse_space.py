@@ -53,9 +53,26 @@ class ImpulseSpace:
   directional_mass: float | jax.Array = 3.5
 
   def __post_init__(self):
+    # Host-side checks only (inside jit the leaves are tracers).
     values = self.values
-    if isinstance(values, np.ndarray) and (values.ndim != 3 or np.any(~np.isfinite(values))):
-      raise ValueError(f"values must be a finite (R, A, P) array, got shape {values.shape}")
+    if isinstance(values, np.ndarray):
+      if values.ndim != 3 or np.any(~np.isfinite(values)) or np.any(values < 0):
+        raise ValueError(
+          f"values must be a finite (R, A, P) array of speeds >= 0 [m/s], got shape "
+          f"{values.shape} with {int(np.sum(~np.isfinite(values)))} non-finite entries"
+        )
+    for name in ("radius0", "radius_step", "restitution", "directional_mass"):
+      value = getattr(self, name)
+      if isinstance(value, (int, float)) and not np.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value}")
+    if isinstance(self.radius_step, (int, float)) and not self.radius_step > 0:
+      raise ValueError(f"radius_step must be > 0 [m], got {self.radius_step}")
+    if isinstance(self.radius0, (int, float)) and self.radius0 < 0:
+      raise ValueError(f"radius0 must be >= 0 [m], got {self.radius0}")
+    if isinstance(self.restitution, (int, float)) and not 0 <= self.restitution <= 1:
+      raise ValueError(f"restitution must be in [0, 1], got {self.restitution}")
+    if isinstance(self.directional_mass, (int, float)) and not self.directional_mass > 0:
+      raise ValueError(f"directional_mass must be > 0 [kg], got {self.directional_mass}")
 
   @property
   def shape(self):

@@ -67,6 +67,25 @@ def test_bad_values_are_refused():
     ImpulseSpace(np.zeros(2), 0.2, 0.02, np.full((3, 4, 4), np.nan))
   with pytest.raises(ValueError, match="R, A, P"):
     ImpulseSpace(np.zeros(2), 0.2, 0.02, np.zeros((3, 4)))
+  with pytest.raises(ValueError, match=">= 0"):
+    ImpulseSpace(np.zeros(2), 0.2, 0.02, -np.ones((3, 4, 4)))
+  with pytest.raises(ValueError, match="radius_step"):
+    ImpulseSpace(np.zeros(2), 0.2, 0.0, np.zeros((3, 4, 4)))
+  with pytest.raises(ValueError, match="radius0"):
+    ImpulseSpace(np.zeros(2), float("nan"), 0.02, np.zeros((3, 4, 4)))
+  with pytest.raises(ValueError, match="restitution"):
+    ImpulseSpace(np.zeros(2), 0.2, 0.02, np.zeros((3, 4, 4)), restitution=1.5)
+  with pytest.raises(ValueError, match="directional_mass"):
+    ImpulseSpace(np.zeros(2), 0.2, 0.02, np.zeros((3, 4, 4)), directional_mass=-1.0)
+
+
+def test_episode_refuses_a_bad_margin():
+  from jaxpoke import TABLE_I
+  from jaxpoke.sim.episode import EpisodeConfig, planner_options
+
+  for margin in (0.0, 1.5, float("nan")):
+    with pytest.raises(ValueError, match="impulse_space_margin"):
+      planner_options(TABLE_I["box1"], EpisodeConfig(impulse_space_margin=margin))
 
 
 @pytest.fixture(scope="module")

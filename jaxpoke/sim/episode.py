@@ -717,6 +717,9 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
   if config.impulse_space:
     from jaxpoke.robot.workspace_map import cached_impulse_space
 
+    if not 0 < float(config.impulse_space_margin) <= 1:
+      raise ValueError(f"impulse_space_margin must be in (0, 1], got {config.impulse_space_margin}")
+
     space = cached_impulse_space(
       float(config.restitution),
       float(config.planning_mass),
