@@ -20,8 +20,9 @@ from jaxpoke.objects import PlanarObject
 from jaxpoke.planning.cem import cem, random_search
 from jaxpoke.planning.gradient import gradient
 from jaxpoke.planning.hybrid import hybrid
-from jaxpoke.planning.problem import (DEFAULT_TOLERANCE, Problem, Weights, cost_terms,
-                                      from_bounded, make_problem, poke_masks, simulate)
+from jaxpoke.planning.problem import (DEFAULT_TOLERANCE, Problem, Weights, choose_k,
+                                      cost_terms, from_bounded, make_problem, poke_masks,
+                                      simulate)
 
 METHODS = ("hybrid", "cem", "gradient", "random")
 # Budgets tuned on the 2-core CPU for K = 4 and the fast model
@@ -129,17 +130,23 @@ def trace_count() -> int:
 def _compiled(method: str, budget: tuple, batched: bool, chunk: int | None):
   solver = _FACTORIES[method](**dict(budget))
 
-  def one(problem, key, tolerance):
-    return _plan_from(problem, solver.solve(problem, key), tolerance)
+  def one(problem, key, tolerance, pokes_left):
+    result = solver.solve(problem, key)
+    # Traced, so a shrinking poke budget in a closed loop does not recompile:
+    # the solver still solves every k <= K, only the choice of k is limited.
+    allowed = jnp.arange(1, problem.max_pokes + 1) <= pokes_left
+    return _plan_from(problem, choose_k(result.x_per_k,
+                                        jnp.where(allowed, result.cost_per_k, jnp.inf)),
+                      tolerance)
 
-  def run(problem, key, tolerance):
+  def run(problem, key, tolerance, pokes_left):
     _TRACES["count"] += 1  # runs at trace time only
     if not batched:
-      return one(problem, key, tolerance)
-    batch = jax.vmap(one, in_axes=(_problem_axes(problem), 0, None))
+      return one(problem, key, tolerance, pokes_left)
+    batch = jax.vmap(one, in_axes=(_problem_axes(problem), 0, None, None))
     n = problem.start.shape[0]
     if chunk is None or n <= chunk:
-      return batch(problem, key, tolerance)
+      return batch(problem, key, tolerance, pokes_left)
     # Cache-sized chunks one after another (n is a multiple of chunk).
     def split(a):
       return a.reshape((n // chunk, chunk) + a.shape[1:])
@@ -147,7 +154,7 @@ def _compiled(method: str, budget: tuple, batched: bool, chunk: int | None):
 
     def body(args):
       start, goal, k = args
-      return batch(problem.replace(start=start, goal=goal), k, tolerance)
+      return batch(problem.replace(start=start, goal=goal), k, tolerance, pokes_left)
 
     out = jax.lax.map(body, chunked)
     return jax.tree.map(lambda a: a.reshape((n,) + a.shape[2:]), out)
@@ -178,6 +185,16 @@ def _check(method, budget, key, tolerance):
   return tuple(sorted(merged.items())), key, tol
 
 
+def _pokes_left(pokes_left, max_pokes) -> np.ndarray:
+  if pokes_left is None:
+    return np.int32(max_pokes)
+  if isinstance(pokes_left, bool) or not isinstance(pokes_left, (int, np.integer)) or not (
+      1 <= int(pokes_left) <= int(max_pokes)):
+    raise ValueError(f"pokes_left must be an integer in 1..max_pokes = {max_pokes}, "
+                     f"got {pokes_left!r}")
+  return np.int32(pokes_left)
+
+
 @functools.lru_cache(maxsize=1)
 def _default_key():
   return jax.random.key(0)
@@ -194,7 +211,7 @@ def plan(obj: PlanarObject, start, goal, max_pokes: int = 4, method: str = "hybr
          model: Any = "fast", weights=Weights(), key: jax.Array | None = None,
          workspace: Any = "default", table_bounds=None, symmetry: int = 1,
          max_impulse=None, tolerance=DEFAULT_TOLERANCE, budget: dict | None = None,
-         **problem_options) -> Plan:
+         pokes_left: int | None = None, **problem_options) -> Plan:
   """Plans the fewest pokes that slide `obj` from `start` to `goal`.
 
   Args:
@@ -215,6 +232,9 @@ def plan(obj: PlanarObject, start, goal, max_pokes: int = 4, method: str = "hybr
     max_impulse: [N s] impulse bound (default from eq. 15, see problem.py).
     tolerance: (translation [m], rotation [rad]) for `Plan.reachable`.
     budget: solver options overriding DEFAULT_BUDGETS[method].
+    pokes_left: the plan takes at most this many pokes, 1..max_pokes (None:
+      max_pokes); a closed loop passes its remaining poke budget. Changing it
+      does not recompile.
     **problem_options: cone_fraction, corner_margin, workspace_margin,
       penalty (see `make_problem`).
 
@@ -227,16 +247,18 @@ def plan(obj: PlanarObject, start, goal, max_pokes: int = 4, method: str = "hybr
       negative weights, ...).
   """
   budget, key, tol = _check(method, budget, key, tolerance)
+  left = _pokes_left(pokes_left, max_pokes)
   problem = make_problem(obj, start, goal, max_pokes, model, weights, workspace, table_bounds,
                          symmetry, max_impulse, **problem_options)
-  return _compiled(method, budget, False, None)(problem, key, tol)
+  return _compiled(method, budget, False, None)(problem, key, tol, left)
 
 
 def plan_batch(obj: PlanarObject, starts, goals, max_pokes: int = 4, method: str = "hybrid",
                model: Any = "fast", weights=Weights(), key: jax.Array | None = None,
                workspace: Any = "default", table_bounds=None, symmetry: int = 1,
                max_impulse=None, tolerance=DEFAULT_TOLERANCE, budget: dict | None = None,
-               chunk: int | None = "auto", **problem_options) -> Plan:
+               chunk: int | None = "auto", pokes_left: int | None = None,
+               **problem_options) -> Plan:
   """`plan` for B problems of one object: starts, goals (B, 3) -> Plan with leading B.
 
   Problem b uses `jax.random.fold_in(key, b)`. On a CPU the batch runs in
@@ -261,5 +283,6 @@ def plan_batch(obj: PlanarObject, starts, goals, max_pokes: int = 4, method: str
   problem = make_problem(obj, starts, goals, max_pokes, model, weights, workspace, table_bounds,
                          symmetry, max_impulse, validate=False, **problem_options)
   keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n + pad))
-  out = _compiled(method, budget, True, chunk)(problem, keys, tol)
+  out = _compiled(method, budget, True, chunk)(problem, keys, tol,
+                                               _pokes_left(pokes_left, max_pokes))
   return jax.tree.map(lambda a: a[:n], out) if pad else out
