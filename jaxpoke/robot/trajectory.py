@@ -64,7 +64,8 @@ class JointState(NamedTuple):
 
 
 class Segment(NamedTuple):
-  """One Ruckig segment. label: str; duration [s]; ruckig_trajectory: ruckig.Trajectory."""
+  """One segment. label: str; duration [s]; ruckig_trajectory: a ruckig.Trajectory
+  (or, for `strike_segment`, an object with the same at_time)."""
 
   label: str
   duration: float
@@ -141,6 +142,51 @@ def plan_segment(
   return Segment(label, float(trajectory.duration), start, target, trajectory)
 
 
+class _ConstantAcceleration:
+  """q(t) = q0 + dq0 t + ddq t^2 / 2 over [0, duration]: Ruckig's at_time interface."""
+
+  def __init__(self, start: JointState, duration: float):
+    self.start, self.duration = start, float(duration)
+
+  def at_time(self, t: float):
+    t = min(max(float(t), 0.0), self.duration)
+    s = self.start
+    return s.q + s.dq * t + 0.5 * s.ddq * t * t, s.dq + s.ddq * t, s.ddq.copy()
+
+
+def strike_segment(
+  end: JointState, duration: float, limits: JointLimits | None = None, label: str = "strike"
+) -> Segment:
+  """The last `duration` [s] before `end` at end's constant joint acceleration.
+
+  Its start is end integrated backwards, so the motion into `end` needs no
+  planning; chained after a Ruckig segment to its start, the tool meets an
+  object a little early or late at nearly the planned speed (a time-optimal
+  segment straight into `end` brakes hard just before it, and an object met
+  3-6 ms early was hit at up to twice the planned speed).
+  Raises ValueError if the start leaves the joint range or velocity limits.
+  """
+  limits = planning_limits() if limits is None else limits
+  end = _check_state(end, limits, f"{label} end")
+  duration = float(duration)
+  if not duration > 0:
+    raise ValueError(f"{label}: duration must be > 0 s, got {duration}")
+  start = JointState(
+    end.q - end.dq * duration + 0.5 * end.ddq * duration**2,
+    end.dq - end.ddq * duration,
+    end.ddq.copy(),
+  )
+  # Where a joint's velocity crosses zero inside [0, T], q has its extreme.
+  with np.errstate(divide="ignore", invalid="ignore"):
+    t_turn = np.where(end.ddq != 0, -start.dq / end.ddq, 0.0)
+  t_turn = np.clip(np.nan_to_num(t_turn), 0.0, duration)
+  turn = start.q + start.dq * t_turn + 0.5 * end.ddq * t_turn**2
+  check_joint_range(np.stack([start.q, end.q, turn]), limits, f"{label}")
+  if np.any(np.abs(start.dq) > limits.dq_max):
+    raise ValueError(f"{label}: start velocity {start.dq} exceeds the velocity limits")
+  return Segment(label, duration, start, end, _ConstantAcceleration(start, duration))
+
+
 def check_joint_range(positions: np.ndarray, limits, what: str) -> None:
   """Raises ValueError if sampled joint positions (T, 7) [rad] leave the range.
 
@@ -210,22 +256,27 @@ def plan_brake(
 
 
 def sample(segments: list[Segment], dt: float = CONTROL_PERIOD) -> SampledTrajectory:
-  """Samples chained segments every dt [s] (1 kHz default), including each segment's end."""
-  ts, qs, dqs, ddqs, ids = [], [], [], [], []
-  offset = 0.0
-  for k, seg in enumerate(segments):
-    local = np.arange(0.0, seg.duration, dt)
-    if k == len(segments) - 1 or local.size == 0:
-      local = np.append(local, seg.duration)
-    for t in local:
-      q, dq, ddq = seg.ruckig_trajectory.at_time(float(t))
-      qs.append(q), dqs.append(dq), ddqs.append(ddq)
-    ts.append(offset + local)
-    ids.append(np.full(local.size, k))
-    offset += seg.duration
-  return SampledTrajectory(
-    np.concatenate(ts), np.array(qs), np.array(dqs), np.array(ddqs), np.concatenate(ids)
-  )
+  """Samples chained segments on one grid t = 0, dt, 2 dt, ... (1 kHz default)
+  plus the last segment's end.
+
+  One grid for the whole motion, not one per segment: a controller that
+  plays one sample per tick then keeps sample k at time k dt (per-segment
+  grids added up to a tick per segment, and the impact came 3-6 ticks later
+  than impact_time / dt)."""
+  durations = np.array([seg.duration for seg in segments], float)
+  ends = np.cumsum(durations)
+  starts = ends - durations
+  total = float(ends[-1])
+  t = np.arange(0.0, total, dt)
+  if t.size == 0 or total - t[-1] > 1e-12:
+    t = np.append(t, total)
+  ids = np.minimum(np.searchsorted(ends, t, side="right"), len(segments) - 1)
+  qs, dqs, ddqs = [], [], []
+  for time, k in zip(t, ids):
+    q, dq, ddq = segments[k].ruckig_trajectory.at_time(float(min(time - starts[k],
+                                                                 durations[k])))
+    qs.append(q), dqs.append(dq), ddqs.append(ddq)
+  return SampledTrajectory(t, np.array(qs), np.array(dqs), np.array(ddqs), ids)
 
 
 class TransitionPoints(NamedTuple):
