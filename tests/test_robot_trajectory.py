@@ -94,7 +94,7 @@ def test_full_poke_motion_is_continuous_and_within_limits():
     box_diagonal=0.31,
   )
   labels = [s.label for s in motion.segments]
-  assert labels == ["retract", "avoid", "launch", "poke", "brake"]
+  assert labels == ["retract", "avoid", "launch", "poke", "strike", "brake"]
   traj = motion.trajectory
   _check_limits(traj, safety=1.0)  # the brake may start at the post-impact speed
   # Poke state at impact time: the planned q and q_dot.
@@ -104,6 +104,41 @@ def test_full_poke_motion_is_continuous_and_within_limits():
   for a, b in zip(motion.segments[:-1], motion.segments[1:]):
     np.testing.assert_allclose(a.end.q, b.start.q, atol=1e-12)
   np.testing.assert_allclose(traj.dq[-1], 0.0, atol=_STATE_TOLERANCE)
+
+
+def test_strike_meets_the_object_at_the_planned_speed_a_little_early_or_late():
+  from jaxpoke.robot.dynamics import tool_pose, translational_jacobian
+  from jaxpoke.robot.feasibility import STRIKE_DISTANCE
+
+  speed = 0.3
+  motion = plan_poke_motion(
+    JointState(Q_HOME),
+    (0.35, 0.0),
+    np.array([0.55, 0.1, 0.1]),
+    (1.0, 0.0),
+    speed * (1 + 0.5) * 0.9 / (1 + 0.9 / 3.0),  # about 0.3 m/s at lambda ~ 3 kg
+    0.9,
+    0.5,
+    box_diagonal=0.31,
+  )
+  strike = motion.segments[-2]
+  assert strike.label == "strike"
+  # The Ruckig segment ends exactly where the strike starts, velocity included.
+  np.testing.assert_allclose(motion.segments[-3].end.dq, strike.start.dq, atol=1e-12)
+  q_end, dq_end, _ = strike.ruckig_trajectory.at_time(strike.duration)
+  np.testing.assert_allclose(q_end, motion.solution.q, atol=1e-12)
+  np.testing.assert_allclose(dq_end, motion.solution.joint_velocity, atol=1e-12)
+  # The tip covers about STRIKE_DISTANCE along u in it, nearly straight.
+  start_tip = tool_pose(strike.start.q).position
+  end_tip = tool_pose(q_end).position
+  assert np.linalg.norm(end_tip - start_tip) == pytest.approx(STRIKE_DISTANCE, rel=0.2)
+  # Met 5 ms early or at the planned time, the tool moves at the planned speed
+  # within 5% (a time-optimal segment into the poke state brakes hard there).
+  planned = motion.solution.speed
+  for early in (0.005, 0.0):
+    q, dq, _ = strike.ruckig_trajectory.at_time(strike.duration - early)
+    v = translational_jacobian(q) @ dq
+    assert v[0] == pytest.approx(planned, rel=0.05)
 
 
 def test_transition_points_geometry():

@@ -28,7 +28,7 @@ from jaxpoke.robot.trajectory import CONTROL_PERIOD, JointLimits
 
 # Jerk [rad/s^3] of references planned for the tracker: with M's largest row
 # sum ~ 1.5 kg m^2 this keeps M q_dddot under ~600 N m/s, 60% of Franka's rate.
-TRACKING_JERK = 400.0
+TRACKING_JERK = 250.0
 
 
 class TrackerLimits(NamedTuple):

@@ -26,12 +26,18 @@ from jaxpoke.robot.trajectory import (
   plan_segment,
   planning_limits,
   sample,
+  strike_segment,
   transition_points,
 )
 from jaxpoke.robot.workspace_map import cached_radial_solutions
 
 # [m] the tool lifts straight to the transit height first when it is more than this below it.
 LIFT_MIN = 0.02
+# [m] the "strike" before the impact covers about this much at the poke
+# state's joint acceleration (plan_poke_motion), in STRIKE_DURATION [s]:
+# observed poses are 1-2 mm off, and contacts came up to 6 ms early.
+STRIKE_DISTANCE = 0.025
+STRIKE_DURATION = (0.01, 0.08)
 
 
 class PokeFeasibility(NamedTuple):
@@ -219,6 +225,27 @@ def _nearest_rest_ik(point, u, previous_q) -> np.ndarray:
   return min(solutions, key=lambda s: np.max(np.abs(s.q - previous_q))).q
 
 
+def _poke_segments(state, poke: JointState, speed: float, limits, strike_distance: float):
+  """launch state -> poke state: [Ruckig "poke" segment, "strike" segment], or
+  the Ruckig segment alone where no strike fits; decelerating at the poke
+  state where that fits, else at constant velocity."""
+  options = [poke] + ([JointState(poke.q, poke.dq)] if np.any(poke.ddq) else [])
+  error = None
+  for target in options:
+    if strike_distance > 0:
+      duration = float(np.clip(strike_distance / max(speed, 1e-6), *STRIKE_DURATION))
+      try:
+        strike = strike_segment(target, duration, limits)
+        return [plan_segment(state, strike.start, limits, label="poke"), strike]
+      except ValueError as e:
+        error = e
+    try:
+      return [plan_segment(state, target, limits, label="poke")]
+    except ValueError as e:
+      error = e
+  raise error
+
+
 def plan_poke_motion(
   current: JointState,
   start_point,
@@ -233,6 +260,7 @@ def plan_poke_motion(
   dt: float = 1e-3,
   impact_deceleration: float = 0.0,
   transit_height: float | None = None,
+  strike_distance: float = STRIKE_DISTANCE,
 ) -> PokeMotion:
   """Plans current -> [lift ->] retract -> avoid -> launch -> poke -> brake (Sec. V-C).
 
@@ -246,7 +274,13 @@ def plan_poke_motion(
   transit_height [m]: tool height of the retract and avoid waypoints (None:
   the poke height); above the object, joint-space moves between them cannot
   sweep the tool or hand through it. A tool more than LIFT_MIN below it
-  first lifts straight up (waypoint "lift").
+  first lifts straight up (waypoint "lift"). With a transit height, an
+  unreachable retract or avoid waypoint is left out (the motion has no such
+  segment and waypoint) instead of failing the poke.
+  strike_distance [m]: the tool covers about this much before the impact in
+  a "strike" segment at the poke state's constant joint acceleration
+  (`strike_segment`; 0: none), so an object a few millimetres nearer or
+  farther than planned is met at nearly the planned speed.
   Raises ValueError with the reason if any step is infeasible.
   """
   limits = planning_limits() if limits is None else limits
@@ -286,6 +320,10 @@ def plan_poke_motion(
     try:
       q = _nearest_rest_ik(target, u, np.asarray(state.q, float))
     except ValueError as error:
+      if transit_height is not None and label != "launch":
+        # Above the object a transit waypoint only steers the path; go on
+        # without it (the caller checks the path's clearance from the object).
+        continue
       raise ValueError(f"{label} point {target} unreachable: {error}") from error
     segments.append(plan_segment(state, JointState(q), limits, label=label))
     waypoints[label] = target
@@ -295,17 +333,9 @@ def plan_poke_motion(
     ddq_poke, _ = decelerating_acceleration(
       sol.q, sol.joint_velocity, u, impact_deceleration, limits
     )
-  try:
-    segments.append(
-      plan_segment(state, JointState(sol.q, sol.joint_velocity, ddq_poke), limits, label="poke")
-    )
-  except ValueError:
-    if not np.any(ddq_poke):
-      raise
-    ddq_poke = np.zeros(7)  # arrive at constant velocity rather than not at all
-    segments.append(
-      plan_segment(state, JointState(sol.q, sol.joint_velocity), limits, label="poke")
-    )
+  segments += _poke_segments(state, JointState(sol.q, sol.joint_velocity, ddq_poke), sol.speed,
+                             limits, strike_distance)
+  ddq_poke = segments[-1].end.ddq
   waypoints["poke"] = point
   impact_time = sum(s.duration for s in segments)
   segments.append(
