@@ -2,14 +2,20 @@
 
 Beside them, in the same process, the yardstick of the issue: a plain JAX
 4-point explicit-Euler scan of 400 steps (the coupled integrator's baseline)
-and a plain closed form (the energy model's baseline).
+and a plain closed form (the energy model's baseline); and for the fast model
+the lookup it replaced (bicubic cells, 96 float32 a lookup), its own cells in
+float32 and on a 3x refined grid, so that old and new are timed alike.
 
   python experiments/bench_model.py --out experiments/results
+  python experiments/bench_model.py --out experiments/results --energy-batch 100000000 \
+      --fast-batch 10000000 --coupled-batch 1000000  # on a GPU
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import functools
 import json
 import time
 from pathlib import Path
@@ -82,6 +88,38 @@ def plain_closed_form(twist, mu_d, inertia, torque):
                          -1)
 
 
+def bicubic_cells(values):
+  """The fast model's cells before: Catmull-Rom polynomials at two sigma levels."""
+  n_lat, n_lon, n_sigma, _ = values.shape
+  rows, cols = F._cell_stencil(n_lat, n_lon)
+  m = jnp.asarray(F._CATMULL_ROM, values.dtype)
+  poly = jnp.einsum("ia,jb,xyijsc->xysabc", m, m, values[rows, cols]).reshape(
+      n_lat - 1, n_lon, n_sigma, 48)
+  return jnp.concatenate([poly[:, :, :-1], poly[:, :, 1:]], -1)  # (..., 96)
+
+
+def slide_fast_bicubic(obj, twist, table, coefficients):
+  """F.slide_fast as it read bicubic cells: one 384-byte gather and Horner."""
+  k = table.gyration
+  moving, rho2, lat, lon, log_sigma = F._table_coordinates(obj, twist, k)
+  n_b, n_p, n_s, _ = coefficients.shape
+  lo, hi = table.log_sigma[0], table.log_sigma[1]
+  i, ti = F._grid_cell(lat, -jnp.pi / 2, jnp.pi / n_b, n_b)
+  j, tj = F._grid_cell(lon, -jnp.pi, 2 * jnp.pi / n_p, n_p)
+  s, ws = F._grid_cell(jnp.clip(log_sigma, lo, hi), lo, (hi - lo) / n_s, n_s)
+  cell = coefficients[i, j, s]
+  c = cell[..., :48] + ws[..., None] * (cell[..., 48:] - cell[..., :48])
+  c = c.reshape(c.shape[:-1] + (4, 4, 3))
+  # c[..., a, b, :] multiplies ti^a tj^b: Horner in tj, then in ti.
+  tj, ti = tj[..., None, None], ti[..., None]
+  per_lat = c[..., :, 0, :] + tj * (c[..., :, 1, :] + tj * (c[..., :, 2, :] + tj * c[..., :, 3, :]))
+  g = per_lat[..., 0, :] + ti * (per_lat[..., 1, :] + ti * (per_lat[..., 2, :] +
+                                                            ti * per_lat[..., 3, :]))
+  scale = rho2 / (obj.mu_d * jp.GRAVITY)
+  rest = jnp.stack([scale * g[..., 0], scale * g[..., 1], scale * g[..., 2] / k], -1)
+  return jnp.where(moving[..., None], rest, 0.0)
+
+
 def main():
   parser = argparse.ArgumentParser(description=__doc__,
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -102,16 +140,34 @@ def main():
 
   start = time.perf_counter()
   table = jp.slide_table_for(obj)
-  jax.block_until_ready(table.values)
+  jax.block_until_ready(table.cells)
   table_s = time.perf_counter() - start
+  # The fast model's lookups, all from the same integrated samples: the
+  # library's (float16 trilinear cells), its cells in float32 and refined 3x
+  # (16 MiB: does a bigger table cost the GPU?), and the bicubic cells before.
+  refine = table.cells.shape[0] // (table.values.shape[0] - 1)
+  makers = {"fast": lambda v: F._corner_cells(F._refine(v, refine)).astype(jnp.float16),
+            "fast_float32_cells": lambda v: F._corner_cells(F._refine(v, refine)),
+            "fast_refine3": lambda v: F._corner_cells(F._refine(v, 3)).astype(jnp.float16),
+            "baseline_fast_bicubic": bicubic_cells}
+  lookups, cells_s = {}, {}
+  for name, make in makers.items():
+    start = time.perf_counter()
+    cells = jax.block_until_ready(make(table.values))
+    cells_s[name] = time.perf_counter() - start  # what it adds to the integration
+    if name == "baseline_fast_bicubic":
+      lookups[name] = (lambda x, c: slide_fast_bicubic(obj, x, table, c), cells)
+    else:
+      lookups[name] = (lambda x, c: F.slide_fast(obj, x, c),
+                       dataclasses.replace(table, cells=cells))
 
   rows = {}
 
-  def record(name, fn, batch, *extra):
+  def record(name, fn, batch, *extra, **info):
     t = twists(batch)
     compile_s, run_s, memory = time_fn(fn, t, *extra)
     rows[name] = dict(batch=batch, compile_s=compile_s, run_s=run_s, per_s=batch / run_s,
-                      memory_bytes=memory)
+                      memory_bytes=memory, **info)
     mem = f"{memory / 2**20:8.1f} MiB" if memory else "       n/a"
     print(f"{name:28s} batch {batch:>10,d}  compile {compile_s:6.2f} s  run {run_s * 1e3:9.2f} ms"
           f"  {batch / run_s:12.4g} /s  {mem}")
@@ -120,22 +176,30 @@ def main():
   record("energy", lambda t: F.slide_energy(obj, t), args.energy_batch)
   record("baseline_closed_form", lambda t: plain_closed_form(t, obj.mu_d, obj.inertia, torque),
          args.energy_batch)
-  record("fast", lambda t, tab: F.slide_fast(obj, t, tab), args.fast_batch, table)
+  for name, (fn, cells) in lookups.items():
+    cells_array = getattr(cells, "cells", cells)
+    record(name, fn, args.fast_batch, cells,
+           lookup_bytes=cells_array.shape[-1] * cells_array.dtype.itemsize,
+           table_bytes=cells_array.size * cells_array.dtype.itemsize)
   record("coupled", lambda t: F.slide_coupled(obj, t), args.coupled_batch)
   record("baseline_euler_400", lambda t: yardstick_euler(obj, t), args.coupled_batch)
 
   ratios = dict(
       energy_over_baseline=rows["energy"]["per_s"] / rows["baseline_closed_form"]["per_s"],
       coupled_over_baseline=rows["coupled"]["per_s"] / rows["baseline_euler_400"]["per_s"],
-      fast_over_coupled=rows["fast"]["per_s"] / rows["coupled"]["per_s"])
+      fast_over_coupled=rows["fast"]["per_s"] / rows["coupled"]["per_s"],
+      fast_over_bicubic=rows["fast"]["per_s"] / rows["baseline_fast_bicubic"]["per_s"],
+      fast_over_float32_cells=rows["fast"]["per_s"] / rows["fast_float32_cells"]["per_s"],
+      fast_over_refine3=rows["fast"]["per_s"] / rows["fast_refine3"]["per_s"])
   # Accuracy of the baseline against the converged integrator, to show what
   # the speed buys.
   t = twists(2000)
   fine = np.asarray(F.slide_coupled(obj, t, step=0.05, span=16.0))
   acc = {}
-  for name, fn in (("coupled", lambda x: F.slide_coupled(obj, x)),
-                   ("fast", lambda x: F.slide_fast(obj, x, table)),
-                   ("baseline_euler_400", lambda x: yardstick_euler(obj, x))):
+  models = [("coupled", lambda x: F.slide_coupled(obj, x)),
+            ("baseline_euler_400", lambda x: yardstick_euler(obj, x))]
+  models += [(name, functools.partial(fn, c=cells)) for name, (fn, cells) in lookups.items()]
+  for name, fn in models:
     err = np.abs(np.asarray(jax.jit(fn)(t)) - fine)
     acc[name] = dict(translation_p95_mm=float(np.percentile(np.hypot(err[:, 0], err[:, 1]), 95)
                                               * 1e3),
@@ -143,8 +207,8 @@ def main():
   print("ratios:", {k: round(v, 2) for k, v in ratios.items()})
   print("accuracy against a 4x finer integrator:", acc)
   result = dict(machine=describe(), object=args.object, dtype="float32",
-                slide_table_build_s=table_s, models=rows, ratios=ratios,
-                accuracy_vs_fine=acc)
+                slide_table_build_s=table_s, slide_table_cells_s=cells_s, models=rows,
+                ratios=ratios, accuracy_vs_fine=acc)
   out = Path(args.out)
   out.mkdir(parents=True, exist_ok=True)
   tag = "" if jax.default_backend() == "cpu" else f"_{jax.default_backend()}"

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 from typing import Union
 
 import jax
@@ -40,7 +41,10 @@ STICK_SMOOTHING = 1e-3
 
 def _safe_norm(x: jax.Array, axis: int = -1) -> jax.Array:
   """|x| with a zero (not NaN) gradient at x = 0."""
-  sq = jnp.sum(x * x, axis=axis)
+  x = jnp.moveaxis(x, axis, -1)
+  # Term by term, not jnp.sum: XLA ends a fusion at a reduce, which made the
+  # energy model three passes over the batch instead of one (3.4x on a CPU).
+  sq = sum(x[..., i] * x[..., i] for i in range(x.shape[-1]))
   positive = sq > 0
   return jnp.where(positive, jnp.sqrt(jnp.where(positive, sq, 1.0)), 0.0)
 
@@ -103,10 +107,12 @@ def slide_energy(obj: PlanarObject, twist: jax.Array) -> jax.Array:
   Returns:
     (..., 3) [m, m, rad] rest pose relative to the start, body frame.
   """
-  v, omega = twist[..., :2], twist[..., 2]
-  travel = v * _safe_norm(v)[..., None] / (2 * GRAVITY * obj.mu_d)
+  vx, vy, omega = twist[..., 0], twist[..., 1], twist[..., 2]
+  # Per component, not v * |v|[..., None]: XLA will not fuse a square root
+  # into a broadcast consumer, and that cost a second pass over the batch.
+  gain = _safe_norm(twist[..., :2]) / (2 * GRAVITY * obj.mu_d)
   turn = obj.inertia * omega * jnp.abs(omega) / (2 * spin_torque(obj))
-  return jnp.concatenate([travel, turn[..., None]], -1)
+  return jnp.stack([vx * gain, vy * gain, turn], -1)
 
 
 # --------------------------------------------------------------------------
@@ -297,29 +303,31 @@ class SlideTable:
   friction alone would make the rest pose rho^2 G(d) (the scaling law of the
   physics notes), but the body frame turns while it slides, which adds
   sigma: the rest pose is rho^2 / (mu_d g) (Gx, Gy, Gtheta / k)(d, sigma).
-  G is sampled on a regular (b, p, log sigma) grid and read back with
-  Catmull-Rom interpolation in (b, p), periodic in p and reflected over the
-  poles, and linear in log sigma (clamped at the ends: below the smallest
-  sigma G is the scaling law's).
+  G is integrated on a regular (b, p, log sigma) grid, refined in (b, p) by
+  Catmull-Rom interpolation (periodic in p and reflected over the poles) and
+  read back trilinearly, clamped at the ends of log sigma (below the
+  smallest sigma G is the scaling law's).
 
   Attributes:
-    values: (n_lat, n_lon, n_sigma, 3) dimensionless G.
-    coefficients: (n_lat - 1, n_lon, n_sigma - 1, 96) the bicubic polynomial
-      of each (b, p) cell at two neighbouring sigma levels, so that a lookup
-      is one contiguous gather.
+    values: (n_lat, n_lon, n_sigma, 3) dimensionless G, as integrated.
+    cells: (n_b, n_p, n_sigma - 1, 24) float16 by default: G at the 8
+      corners (sigma, b, p) x 3 outputs of each cell of the refined grid, so
+      that a lookup is one contiguous 48-byte gather (the bicubic cells this
+      replaced read 384 bytes, and the GPU is bound by what lookups read).
     gyration: () [m] the k the table was built with.
     log_sigma: (2,) first and last log sigma of the grid.
   """
 
   values: jax.Array
-  coefficients: jax.Array
+  cells: jax.Array
   gyration: jax.Array
   log_sigma: jax.Array
 
 
 def build_slide_table(obj: PlanarObject, n_lat: int = 33, n_lon: int = 64,
                       n_sigma: int = 20, sigma_range: tuple[float, float] = (0.05, 500.0),
-                      step: float = LOG_TIME_STEP, span: float = LOG_TIME_SPAN) -> SlideTable:
+                      step: float = LOG_TIME_STEP, span: float = LOG_TIME_SPAN,
+                      refine: int = 2, cell_dtype=jnp.float16) -> SlideTable:
   """Tabulates the coupled model for `obj`'s shape and support.
 
   The table depends on the support points and weights, on I / m and on the
@@ -328,6 +336,14 @@ def build_slide_table(obj: PlanarObject, n_lat: int = 33, n_lon: int = 64,
   table is exact at obj.mu_d; read at another mu_d its load transfer is that
   of obj.mu_d (with load_transfer = 0 one table is exact for every mu_d).
   Cost: n_lat * n_lon * n_sigma coupled slides (42k by default).
+
+  refine: the cells' (b, p) grid is this much finer than the integrated one,
+    by interpolation (no more slides), so that reading it trilinearly keeps
+    the bicubic reading's accuracy (pinned in tests/test_friction.py).
+  cell_dtype: of the cells. float16 holds G (|G| <= 0.5) to 2.5e-4 and halves
+    the bytes a lookup reads; differentiating through the table itself (a
+    traced obj) wants the object's dtype, since float16 cotangents summed
+    over a batch overflow.
   """
   if n_lon % 2:
     raise ValueError("n_lon must be even (pole reflection pairs opposite meridians)")
@@ -353,7 +369,8 @@ def build_slide_table(obj: PlanarObject, n_lat: int = 33, n_lon: int = 64,
 
   values = jnp.stack([level(obj, ls) for ls in log_sigma], 1)  # (n_lat n_lon, n_sigma, 3)
   values = values.reshape(n_lat, n_lon, n_sigma, 3)
-  return SlideTable(values=values, coefficients=_cell_polynomials(values), gyration=k,
+  cells = _corner_cells(_refine(values, refine)).astype(cell_dtype)
+  return SlideTable(values=values, cells=cells, gyration=k,
                     log_sigma=jnp.stack([log_sigma[0], log_sigma[-1]]))
 
 
@@ -377,31 +394,71 @@ def _cell_stencil(n_lat: int, n_lon: int):
   return rows[:, None, :, None], cols
 
 
-def _cell_polynomials(values: jax.Array) -> jax.Array:
+def _refine(values: jax.Array, refine: int) -> jax.Array:
+  """The Catmull-Rom surface of G on a `refine` times finer (b, p) grid.
+
+  Returns (refine (n_lat - 1) + 1, refine n_lon, n_sigma, 3); every
+  refine-th point is an integrated sample (Catmull-Rom interpolates).
+  """
   n_lat, n_lon, n_sigma, _ = values.shape
   rows, cols = _cell_stencil(n_lat, n_lon)
   patch = values[rows, cols]  # (n_lat - 1, n_lon, 4, 4, n_sigma, 3)
-  m = jnp.asarray(_CATMULL_ROM, values.dtype)
-  poly = jnp.einsum("ia,jb,xyijsc->xysabc", m, m, patch).reshape(n_lat - 1, n_lon, n_sigma, 48)
-  return jnp.concatenate([poly[:, :, :-1], poly[:, :, 1:]], -1)
+  t = np.arange(refine + 1) / refine
+  w = jnp.asarray(np.stack([t**0, t, t**2, t**3], -1) @ _CATMULL_ROM.T, values.dtype)
+  fine = jnp.einsum("ua,vb,xyabsc->xuyvsc", w[:-1], w[:-1], patch)
+  fine = fine.reshape(refine * (n_lat - 1), refine * n_lon, n_sigma, 3)
+  # The last latitude, t = 1 in the last row of cells: the north pole.
+  pole = jnp.einsum("a,vb,yabsc->yvsc", w[-1], w[:-1], patch[-1])
+  return jnp.concatenate([fine, pole.reshape(1, refine * n_lon, n_sigma, 3)])
 
 
-def _read_polynomials(table, i0, j0, s0, ti, tj, ws):
-  """G from the cell polynomials: one contiguous 96-float gather.
+def _corner_cells(grid: jax.Array) -> jax.Array:
+  """(n_b, n_p, n_sigma - 1, 24): each cell's 8 corners, (sigma, b, p, output) flat."""
+  lat_pair = jnp.stack([grid[:-1], grid[1:]], 2)  # (n_b, n_p, 2, n_sigma, 3)
+  lon_pair = jnp.stack([lat_pair, jnp.roll(lat_pair, -1, axis=1)], 3)  # periodic in p
+  corners = jnp.stack([lon_pair[..., :-1, :], lon_pair[..., 1:, :]], 2)
+  corners = jnp.moveaxis(corners, 5, 2)  # (n_b, n_p, n_sigma - 1, 2, 2, 2, 3)
+  return corners.reshape(corners.shape[:3] + (24,))
 
-  Measured against 32 gathers of raw samples: 2x faster on this CPU, and
-  3.3x on an H100 (4.2e9 against 1.3e9 lookups/s at batch 1e7)."""
-  n_lon = table.values.shape[1]
-  cell = table.coefficients[i0.astype(jnp.int32), jnp.mod(j0.astype(jnp.int32), n_lon),
-                            s0.astype(jnp.int32)]  # (..., 96)
-  c = cell[..., :48] + ws[..., None] * (cell[..., 48:] - cell[..., :48])
-  c = c.reshape(c.shape[:-1] + (4, 4, 3))
-  # c[..., a, b, :] multiplies ti^a tj^b: Horner in tj, then in ti.
-  tj = tj[..., None, None]
-  ti = ti[..., None]
-  per_lat = c[..., :, 0, :] + tj * (c[..., :, 1, :] + tj * (c[..., :, 2, :] + tj * c[..., :, 3, :]))
-  return per_lat[..., 0, :] + ti * (per_lat[..., 1, :] + ti * (per_lat[..., 2, :] +
-                                                              ti * per_lat[..., 3, :]))
+
+def _table_coordinates(obj: PlanarObject, twist: jax.Array, k: jax.Array):
+  """Where twists read a SlideTable: (moving, rho^2 (1 at rest), b, p, log sigma)."""
+  vx, vy, spin = twist[..., 0], twist[..., 1], k * twist[..., 2]
+  plane2 = vx * vx + vy * vy
+  rho2 = plane2 + spin * spin
+  moving, sliding = rho2 > 0, plane2 > 0
+  rho2_safe = jnp.where(moving, rho2, 1.0)
+  plane = jnp.sqrt(jnp.where(sliding, plane2, 1.0))
+  # A pure spin lies on a pole, atan2(spin, 0); only the zero twist reads
+  # atan2(0, 1), whose gradient is finite.
+  lat = jnp.arctan2(jnp.where(moving, spin, 0.0),
+                    jnp.where(sliding, plane, jnp.where(moving, 0.0, 1.0)))
+  # Longitude of a pure spin is arbitrary; pick 0 where the plane part vanishes.
+  lon = jnp.arctan2(jnp.where(sliding, vy, 0.0), jnp.where(sliding, vx, 1.0))
+  log_sigma = jnp.log(rho2_safe / (obj.mu_d * GRAVITY * k))
+  return moving, rho2_safe, lat, lon, log_sigma
+
+
+def _grid_cell(x: jax.Array, start, width, n_cells: int):
+  """Cell (int32, clamped to the grid) of x on a regular grid and x's fraction in it."""
+  f = (x - start) / width
+  cell = jnp.clip(jnp.floor(f), 0, n_cells - 1)
+  return cell.astype(jnp.int32), f - cell
+
+
+def _read_cells(cells, lat, lon, log_sigma, lo, hi):
+  """G trilinear between a cell's 8 corners: one contiguous 24-value gather."""
+  n_b, n_p, n_s, _ = cells.shape
+  i, ti = _grid_cell(lat, -jnp.pi / 2, jnp.pi / n_b, n_b)
+  # p = pi is column n_p, the last cell's far (periodic) edge.
+  j, tj = _grid_cell(lon, -jnp.pi, 2 * jnp.pi / n_p, n_p)
+  s, ts = _grid_cell(jnp.clip(log_sigma, lo, hi), lo, (hi - lo) / n_s, n_s)
+  corners = cells.reshape(-1, 24)[(i * n_p + j) * n_s + s]
+  # Weights times corners, each corner read once (1.2x faster on a CPU than
+  # nested lerps: the gathered values stay float16 until used).
+  weights = itertools.product((1 - ts, ts), (1 - ti, ti), (1 - tj, tj))
+  return sum((ws * wi * wj)[..., None] * corners[..., 3 * n:3 * n + 3].astype(lat.dtype)
+             for n, (ws, wi, wj) in enumerate(weights))
 
 
 def slide_fast(obj: PlanarObject, twist: jax.Array, table: SlideTable) -> jax.Array:
@@ -416,30 +473,10 @@ def slide_fast(obj: PlanarObject, twist: jax.Array, table: SlideTable) -> jax.Ar
     (..., 3) [m, m, rad] rest pose relative to the start, body frame.
   """
   twist = jnp.asarray(twist)
-  n_lat, n_lon, n_sigma, _ = table.values.shape
   k = table.gyration
-  vx, vy, spin = twist[..., 0], twist[..., 1], k * twist[..., 2]
-  plane2 = vx * vx + vy * vy
-  rho2 = plane2 + spin * spin
-  moving = rho2 > 0
-  rho2_safe = jnp.where(moving, rho2, 1.0)
-  plane = jnp.sqrt(jnp.where(plane2 > 0, plane2, 1.0))
-  lat = jnp.arctan2(jnp.where(moving, spin, 0.0), jnp.where(plane2 > 0, plane, 1.0))
-  # Longitude of a pure spin is arbitrary; pick 0 where the plane part vanishes.
-  lon = jnp.arctan2(jnp.where(plane2 > 0, vy, 0.0), jnp.where(plane2 > 0, vx, 1.0))
-  fi = (lat + jnp.pi / 2) * ((n_lat - 1) / jnp.pi)
-  fj = (lon + jnp.pi) * (n_lon / (2 * jnp.pi))
-  i0 = jnp.clip(jnp.floor(fi), 0, n_lat - 2)
-  j0 = jnp.floor(fj)
-  ti, tj = fi - i0, fj - j0
-  # Slide length, linear in log sigma between two levels.
-  log_sigma = jnp.log(rho2_safe / (obj.mu_d * GRAVITY * k))
-  lo, hi = table.log_sigma[0], table.log_sigma[1]
-  fs = (jnp.clip(log_sigma, lo, hi) - lo) * ((n_sigma - 1) / (hi - lo))
-  s0 = jnp.clip(jnp.floor(fs), 0, n_sigma - 2)
-  ws = fs - s0
-  g = _read_polynomials(table, i0, j0, s0, ti, tj, ws)
-  scale = rho2_safe / (obj.mu_d * GRAVITY)
+  moving, rho2, lat, lon, log_sigma = _table_coordinates(obj, twist, k)
+  g = _read_cells(table.cells, lat, lon, log_sigma, table.log_sigma[0], table.log_sigma[1])
+  scale = rho2 / (obj.mu_d * GRAVITY)
   rest = jnp.stack([scale * g[..., 0], scale * g[..., 1], scale * g[..., 2] / k], -1)
   return jnp.where(moving[..., None], rest, 0.0)
 
@@ -498,6 +535,7 @@ def slide(obj: PlanarObject, twist: jax.Array, model: Model = "coupled") -> jax.
     return _slide_coupled_jit(obj, twist)
   if model == "fast":
     if isinstance(obj.mass, jax.core.Tracer):
-      return slide_fast(obj, twist, build_slide_table(obj))
+      # Full precision cells: gradients reach obj through the table.
+      return slide_fast(obj, twist, build_slide_table(obj, cell_dtype=obj.mass.dtype))
     return _slide_fast_jit(obj, twist, slide_table_for(obj))
   raise ValueError(f"model must be one of {MODELS} or a SlideTable, got {model!r}")

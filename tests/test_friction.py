@@ -1,5 +1,6 @@
 """Friction models against closed forms, symmetries and finite differences."""
 
+import dataclasses
 import math
 
 import jax
@@ -18,6 +19,10 @@ _GRID_RTOL = 1e-2  # 8 x 8 (or polar) point set against the continuous patch
 _FARKAS_EPS = 0.653  # v / (R omega) fixed point of the uniform disk
 _FARKAS_TOL = 0.01
 _FAST_TOL = 0.01  # fast model against the integrator, share of the slide scale
+# The fast model at every slide length and on the poles, same share
+# (measured p95 at most 0.23% / 0.39% in travel / turn, long slides of Box 1).
+_CELLS_TOL = 5e-3
+_HALF_TOL = 1e-3  # float16 cells against float32 cells, same share (measured 2.5e-4)
 _FD_RTOL = 2e-3  # gradients against central differences (float64)
 
 BOX = jp.TABLE_I["box1"]
@@ -162,6 +167,58 @@ def test_fast_model_agrees_with_integrator(name):
   own_t = np.linalg.norm(fast[:, :2] - ref[:, :2], axis=1) / np.linalg.norm(ref[:, :2], axis=1)
   own_r = np.abs(fast[:, 2] - ref[:, 2]) / np.maximum(np.abs(ref[:, 2]), 1e-3)
   assert np.median(own_t) < _FAST_TOL and np.median(own_r) < _FAST_TOL
+
+
+def slide_scale_errors(obj, twists, rest, ref):
+  """|translation| and |rotation| errors as shares of the slide scale rho^2 / (2 g mu_d)."""
+  k = float(F.gyration_radius(obj))
+  twists = np.asarray(twists)
+  scale = (np.sum(twists[:, :2]**2, 1) + k**2 * twists[:, 2]**2) / (2 * G * float(obj.mu_d))
+  return (np.linalg.norm(np.asarray(rest)[:, :2] - np.asarray(ref)[:, :2], axis=1) / scale,
+          np.abs(np.asarray(rest)[:, 2] - np.asarray(ref)[:, 2]) / (scale / k))
+
+
+@pytest.mark.parametrize("name", ["box1", "cylinder"])
+def test_fast_model_at_every_slide_length(name):
+  # Short slides (sigma < 0.2, the scaling law's end), long ones (sigma up to
+  # 100, the body turns many times) and twists near the poles (almost pure
+  # spins) and the equator (almost pure slides) of the direction sphere.
+  obj = jp.TABLE_I[name]
+  table = jp.slide_table_for(obj)
+  twists = jax.random.uniform(jax.random.PRNGKey(1), (500, 3), minval=-1, maxval=1) * jnp.array(
+      [1.4, 1.4, 6.0])
+  for gain in ([0.1, 0.1, 0.1], [2.5, 2.5, 2.5], [0.03, 0.03, 1.0], [1.0, 1.0, 0.03]):
+    t = twists * jnp.array(gain)
+    err_t, err_r = slide_scale_errors(obj, t, jp.slide(obj, t, table), jp.slide(obj, t, "coupled"))
+    assert np.percentile(err_t, 95) < _CELLS_TOL and np.percentile(err_r, 95) < _CELLS_TOL, gain
+
+
+@pytest.mark.parametrize("name", ["box1", "cylinder"])
+def test_fast_model_pure_spins_and_slides(name):
+  # A pure spin lies on a pole (it once read latitude atan(k omega) there and
+  # turned Box 1 0.10 rad for 0.22); p = +-pi is the table's seam.
+  obj = jp.TABLE_I[name]
+  omega = jnp.array([-6.0, -2.0, 0.3, 3.0, 6.0])
+  angle = jnp.linspace(-jnp.pi, jnp.pi, 9)
+  speed = jnp.linspace(0.1, 1.4, 9)
+  spins = jnp.stack([0 * omega, 0 * omega, omega], -1)
+  slides = jnp.stack([speed * jnp.cos(angle), speed * jnp.sin(angle), 0 * angle], -1)
+  twists = jnp.concatenate([spins, slides])
+  err_t, err_r = slide_scale_errors(obj, twists, jp.slide(obj, twists, jp.slide_table_for(obj)),
+                                    jp.slide(obj, twists, "coupled"))
+  assert err_t.max() < _CELLS_TOL and err_r.max() < _CELLS_TOL
+
+
+def test_float16_cells_cost_no_accuracy():
+  table = jp.slide_table_for(BOX)
+  assert table.cells.dtype == jnp.float16 and table.cells.shape[-1] == 24  # 48 bytes a lookup
+  refine = table.cells.shape[0] // (table.values.shape[0] - 1)
+  wide = dataclasses.replace(table, cells=F._corner_cells(F._refine(table.values, refine)))
+  twists = jax.random.uniform(jax.random.PRNGKey(2), (2000, 3), minval=-1, maxval=1) * jnp.array(
+      [1.4, 1.4, 6.0])
+  err_t, err_r = slide_scale_errors(BOX, twists, jp.slide(BOX, twists, table),
+                                    jp.slide(BOX, twists, wide))
+  assert err_t.max() < _HALF_TOL and err_r.max() < _HALF_TOL
 
 
 def test_fast_model_follows_mu_without_a_new_table():
