@@ -6,6 +6,13 @@ baseline (K = 3 fixed, 1024 samples x 30 iterations, energy model). Compile
 time is reported apart from run time.
 
   .venv/bin/python experiments/bench_planning.py --out experiments/results --seed 0
+
+--compare measures the default hybrid budget against GPU_BUDGET (and the
+Gauss-Newton polish with jnp.linalg.solve or unrolled), single plans
+interleaved problem by problem in one process, then plan_batch throughput
+of both budgets; it writes bench_planning_compare.json:
+
+  .venv/bin/python experiments/bench_planning.py --compare --out experiments/results
 """
 
 from __future__ import annotations
@@ -20,8 +27,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxpoke import TABLE_I, contour_point, impulse_from_angle, rollout, wrap_angle
-from jaxpoke.planning import plan, plan_batch
+from jaxpoke.planning import DEFAULT_BUDGETS, hybrid, plan, plan_batch
 from jaxpoke.planning import problem as P
+from jaxpoke.planning.hybrid import GPU_BUDGET
 from machine_info import describe
 
 TRANSLATION_TOLERANCE = 1e-3  # [m]
@@ -145,6 +153,96 @@ def interleaved(obj, starts, goals) -> dict:
   return out
 
 
+def _solver_plan(obj, budget, **options):
+  """A hybrid planner for options plan() does not take: make_problem on the
+  host, then the jitted solver (without plan()'s Plan assembly)."""
+  solve = jax.jit(hybrid(**{**DEFAULT_BUDGETS["hybrid"], **budget}, **options).solve)
+  return lambda start, goal, key: solve(P.make_problem(obj, start, goal), key)
+
+
+def compare(obj, starts, goals, sizes, seed, result: dict, save) -> None:
+  """Default budget against GPU_BUDGET in one process, into `result`
+  (`save()` after each part, so a run cut short keeps what it measured).
+
+  Single plans: every variant plans problem i before any plans problem
+  i + 1, so they share whatever else the machine is doing. The plain CEM
+  baseline runs alongside, as an anchor to runs of older code.
+  """
+  f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
+  lu = lambda a, b: jnp.linalg.solve(a, b[..., None])[..., 0]  # noqa: E731
+  baseline = plain_cem(obj)
+  variants = {
+      "plain_cem_baseline": lambda s, g, k: baseline(f32(s), f32(g), k),
+      "plan_default": lambda s, g, k: plan(obj, s, g, key=k, budget=DEFAULT_BUDGETS["hybrid"]),
+      "plan_gpu_budget": lambda s, g, k: plan(obj, s, g, key=k, budget=GPU_BUDGET),
+      # Half the samples and candidates, one polish step more.
+      "plan_gpu_budget_512x8x4": lambda s, g, k: plan(obj, s, g, key=k, budget=dict(
+          GPU_BUDGET, num_samples=512, num_polished=8, polish_steps=4)),
+      "solver_default": _solver_plan(obj, {}),
+      "solver_default_lu": _solver_plan(obj, {}, linear_solve=lu),
+      "solver_gpu_budget": _solver_plan(obj, GPU_BUDGET),
+      "solver_gpu_budget_lu": _solver_plan(obj, GPU_BUDGET, linear_solve=lu),
+      "solver_gpu_budget_unrolled": _solver_plan(obj, GPU_BUDGET, unroll=True),
+  }
+  compile_s = {}
+  for name, run in variants.items():
+    t0 = time.perf_counter()
+    jax.block_until_ready(run(starts[0], goals[0], jax.random.key(0)))
+    compile_s[name] = time.perf_counter() - t0
+  times = {name: [] for name in variants}
+  errors = {name: ([], []) for name in variants if name.startswith("plan_")}
+  for i, (s, g) in enumerate(zip(starts, goals)):
+    for name, run in variants.items():
+      t0 = time.perf_counter()
+      out = jax.block_until_ready(run(s, g, jax.random.key(i)))
+      times[name].append(time.perf_counter() - t0)
+      if name in errors:
+        errors[name][0].append(float(out.translation_error))
+        errors[name][1].append(float(out.rotation_error))
+  build = []
+  for s, g in zip(starts, goals):
+    t0 = time.perf_counter()
+    P.make_problem(obj, s, g)
+    build.append(time.perf_counter() - t0)
+  single = {name: dict(compile_s=compile_s[name], latency=_stats(times[name]),
+                       ratio_p50_to_plan_default=float(np.median(times[name])
+                                                       / np.median(times["plan_default"])))
+            for name in variants}
+  for name, (t, r) in errors.items():
+    single[name]["predicted"] = _accuracy(t, r)
+  for name, entry in single.items():
+    lat = entry["latency"]
+    print(f"{name:>28} compile {entry['compile_s']:5.1f}s p50 {lat['p50_ms']:6.2f} p95 "
+          f"{lat['p95_ms']:6.2f} ms  x{entry['ratio_p50_to_plan_default']:.3f}"
+          + (f"  ok {entry['predicted']['success_rate']:.3f}" if "predicted" in entry else ""),
+          flush=True)
+  result.update(budgets=dict(default=DEFAULT_BUDGETS["hybrid"], gpu_budget=GPU_BUDGET),
+                single=single, host_make_problem=_stats(build), batches=[])
+  save()
+  for size in sizes:
+    bs, bg = P.random_problems(seed + 1, size, obj)
+    for name, budget in (("default", None), ("gpu_budget", GPU_BUDGET)):
+      try:
+        t0 = time.perf_counter()
+        jax.block_until_ready(plan_batch(obj, bs, bg, budget=budget))
+        first = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(plan_batch(obj, bs, bg, key=jax.random.key(1),
+                                               budget=budget))
+        run = time.perf_counter() - t0
+      except Exception as e:  # out of device memory: keep the other sizes
+        result["batches"].append(dict(batch=size, budget=name, error=str(e)[:500]))
+        save()
+        print(f"batch {size:>5} {name:>10}: failed: {str(e)[:200]}", flush=True)
+        continue
+      acc = _accuracy(np.asarray(out.translation_error), np.asarray(out.rotation_error))
+      result["batches"].append(dict(batch=size, budget=name, first_call_s=first, run_s=run,
+                                    plans_per_s=size / run, predicted=acc))
+      save()
+      print(f"batch {size:>5} {name:>10}: {size / run:9.1f} plans/s (first call {first:.1f}s)  ok "
+            f"{acc['success_rate']:.3f}", flush=True)
+
+
 def main():
   parser = argparse.ArgumentParser(description=__doc__,
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -157,7 +255,28 @@ def main():
   parser.add_argument("--quick", action="store_true", help="fewer configurations")
   parser.add_argument("--interleaved-only", action="store_true",
                       help="only the interleaved hybrid-vs-baseline latency, added to the JSON")
+  parser.add_argument("--compare", action="store_true",
+                      help="only the default budget against GPU_BUDGET, in one process "
+                      "(bench_planning_compare.json)")
   args = parser.parse_args()
+  if args.compare:
+    os.makedirs(args.out, exist_ok=True)
+    obj = TABLE_I[args.object]
+    starts, goals = P.random_problems(args.seed, args.problems, obj)
+    result = dict(machine=describe(), object=args.object, seed=args.seed,
+                  problems=dict(n=args.problems, max_distance_m=0.6, max_turn_rad=1.5))
+    t0 = time.perf_counter()
+    P.make_problem(obj, starts[0], goals[0], model="fast")  # builds the SlideTable
+    result["slide_table_build_s"] = time.perf_counter() - t0
+
+    def save():
+      result["machine"]["load_average_at_end"] = os.getloadavg()
+      with open(os.path.join(args.out, "bench_planning_compare.json"), "w") as f:
+        json.dump(result, f, indent=1)
+
+    compare(obj, starts, goals, [int(b) for b in args.batches.split(",") if b], args.seed,
+            result, save)
+    return
   if args.interleaved_only:
     obj = TABLE_I[args.object]
     starts, goals = P.random_problems(args.seed, args.problems, obj)

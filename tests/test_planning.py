@@ -11,12 +11,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxpoke import TABLE_I, distance_to_contour
+from jaxpoke import TABLE_I, contour_point, distance_to_contour
 from jaxpoke.planning import (Weights, cem, gradient, hybrid, make_problem, plan, plan_batch,
                               random_search, trace_count)
 from jaxpoke.planning import problem as P
-from jaxpoke.planning.gradient import residuals_and_jacobian
-from jaxpoke.rollout import body_points_to_world, wrap_angle
+from jaxpoke.planning.gradient import cholesky_solve, damped_step, residuals_and_jacobian
+from jaxpoke.planning.hybrid import GPU_BUDGET
+from jaxpoke.rollout import body_points_to_world, rollout, wrap_angle
 from jaxpoke.impulse_space import ImpulseSpace
 from jaxpoke.workspace import AnnulusSector
 
@@ -31,6 +32,9 @@ MUJOCO_ROTATION_MEDIAN = 0.03  # [rad]
 MUJOCO_PROBLEMS = 8
 ON_CONTOUR_TOLERANCE = 1e-5  # [m]
 JACOBIAN_TOLERANCE = 1e-4  # relative to the largest entry, float32
+SOLVE_TOLERANCE = 1e-4  # relative to the largest entry of the solution, float32
+ROLLOUT_TOLERANCE = 1e-6  # [m, rad] simulate against rollout, float32
+COST_TOLERANCE = 1e-5  # relative, cost from residuals against the evaluated cost
 
 OBJ = TABLE_I["box1"]
 
@@ -94,6 +98,49 @@ def test_violations_of_workspace_and_table():
   assert float(v[1]) == pytest.approx(sd + P.DEFAULT_WORKSPACE_MARGIN + 0.2, rel=1e-5)
   masked = P.violations(pr, sim, jnp.array([1.0, 0.0]))  # inactive pokes are free
   assert float(masked[1]) == 0.0
+
+
+def test_simulate_matches_rollout():
+  """simulate slides every poke at once and chains the poses: rollout's scan, reordered."""
+  pr = make_problem(OBJ, np.array([0.5, 0.1, 0.4]), np.zeros(3))
+  x = P.sample_bounded(jax.random.key(5), (3, 6, 4))
+  mask = P.poke_masks(4)[jnp.array([0, 1, 3])][:, None, :]
+  pokes = P.from_bounded(pr, x)
+  sim = P.simulate(pr, pokes, mask)
+  points, _ = contour_point(OBJ, pokes.u, pr.corner_margin)
+  expected = rollout(OBJ, pr.start, points, sim.impulses, pr.table)
+  np.testing.assert_allclose(sim.poses, expected, atol=ROLLOUT_TOLERANCE)
+
+
+@pytest.mark.parametrize("n", [1, 4, 7, 12])
+def test_cholesky_solve_matches_linalg_solve(n):
+  rng = np.random.default_rng(n)
+  m = rng.normal(size=(3, 2, n, n)).astype(np.float32)
+  a = m @ np.swapaxes(m, -1, -2) + 0.5 * np.eye(n, dtype=np.float32)
+  b = rng.normal(size=(3, 2, n)).astype(np.float32)
+  expected = np.linalg.solve(a.astype(np.float64), b[..., None].astype(np.float64))[..., 0]
+  x = jax.jit(cholesky_solve)(a, b)
+  np.testing.assert_allclose(x, expected, atol=SOLVE_TOLERANCE * np.abs(expected).max())
+  assert np.all(np.isnan(cholesky_solve(-np.eye(n, dtype=np.float32), b[0, 0])))
+
+
+def test_damped_step_solves_the_normal_equations():
+  """The residual-space step is the Levenberg-Marquardt step, with masked pokes (zero
+  columns) and satisfied constraints (zero rows) in the Jacobian."""
+  rng = np.random.default_rng(0)
+  jac = rng.normal(size=(4, 7, 12))
+  jac[:, :, 9:] = 0.0  # the last poke is masked
+  jac[:, 5:] = 0.0  # two constraints hold
+  r = rng.normal(size=(4, 7))
+  damping = np.array([1e-3, 1e-1, 1.0, 10.0])
+  jt = np.swapaxes(jac, -1, -2)
+  normal = jt @ jac
+  diag = np.diagonal(normal, axis1=-2, axis2=-1)
+  lhs = normal + (damping[:, None] * (diag + 1e-9))[..., None] * np.eye(12)
+  expected = np.linalg.solve(lhs, -(jt @ r[..., None]))[..., 0]
+  dz = jax.jit(damped_step)(*(jnp.asarray(v, jnp.float32) for v in (jac, r, damping)))
+  np.testing.assert_allclose(dz, expected, atol=SOLVE_TOLERANCE * np.abs(expected).max())
+  assert np.all(np.asarray(dz)[:, 9:] == 0)
 
 
 def _synthetic_space(seed=0):
@@ -199,6 +246,16 @@ def test_solver_factories(factory):
   np.testing.assert_array_equal(a.x, b.x)
 
 
+def test_hybrid_costs_are_the_evaluated_costs():
+  """hybrid prices polished candidates from their residuals: the weighted cost."""
+  pr = make_problem(OBJ, np.array([0.5, 0.0, 0.0]), np.array([0.7, 0.1, 0.5]), model="energy",
+                    max_pokes=2)
+  result = jax.jit(hybrid(num_samples=8, num_elites=4, iterations=1, num_polished=2,
+                          polish_steps=2).solve)(pr, jax.random.key(0))
+  cost, _ = P.evaluate(pr, result.x_per_k, P.poke_masks(2))
+  np.testing.assert_allclose(result.cost_per_k, cost, rtol=COST_TOLERANCE)
+
+
 def test_coupled_model_plans():
   p = plan(OBJ, [0.5, 0.0, 0.0], [0.62, 0.05, 0.3], max_pokes=2, model="coupled",
            method="random", budget=dict(num_samples=16))
@@ -217,6 +274,16 @@ def test_accuracy_on_reachable_goals(plans):
   assert ok.mean() >= SUCCESS_RATE, (t[~ok], r[~ok])
   reachable = np.array([bool(p.reachable) for p in plans])
   np.testing.assert_array_equal(reachable, ok & np.array([float(p.violation) == 0 for p in plans]))
+
+
+def test_gpu_budget_accuracy_on_reachable_goals(problems):
+  starts, goals = problems
+  ok = []
+  for i, (s, g) in enumerate(zip(starts, goals)):
+    p = plan(OBJ, s, g, key=jax.random.key(i), budget=GPU_BUDGET)
+    ok.append(float(p.translation_error) <= TRANSLATION_TOLERANCE
+              and float(p.rotation_error) <= ROTATION_TOLERANCE)
+  assert np.mean(ok) >= SUCCESS_RATE
 
 
 def test_pokes_on_contour_in_cone_inside_workspace(plans):

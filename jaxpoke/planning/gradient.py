@@ -6,7 +6,10 @@
   of `problem.residuals` (goal error and violations). The goal is 3
   equations in 3k unknowns, so near a solution the Gauss-Newton step
   converges quadratically where Adam creeps: it is what takes a CEM elite to
-  sub-millimetre error in a few iterations (`hybrid`).
+  sub-millimetre error in a few iterations (`hybrid`). Its damped normal
+  equations are small (3 + K unknowns in the residual space) and solved by
+  `cholesky_solve` in element ops, not a library call: on a GPU the
+  polish's latency is its count of sequential kernels, not its FLOPs.
 """
 
 from __future__ import annotations
@@ -22,10 +25,10 @@ from jaxpoke.friction import slide
 from jaxpoke.impact import impulse_to_twist
 from jaxpoke.planning.cem import Solver
 from jaxpoke.planning.problem import (SMOOTHING, Problem, Rollout, SolverResult, best_per_k,
-                                      bounded_to_unbounded, choose_k, evaluate, from_bounded,
-                                      poke_masks, rotation_error, sample_bounded,
+                                      bounded_to_unbounded, chain_poses, choose_k, evaluate,
+                                      from_bounded, poke_masks, rotation_error, sample_bounded,
                                       unbounded_to_bounded, violations)
-from jaxpoke.rollout import body_points_to_world, body_to_world
+from jaxpoke.rollout import body_points_to_world
 
 
 def adam_polish(problem: Problem, z: jax.Array, steps: int, learning_rate: float,
@@ -95,10 +98,7 @@ def _poke_parts(problem: Problem, z: jax.Array, mask: jax.Array) -> jax.Array:
 
 def _chain_residuals(problem: Problem, parts: jax.Array, mask: jax.Array) -> jax.Array:
   """`residuals` from the per-poke parts (K, 5 or 9) of `_poke_parts`."""
-  poses = [problem.start]
-  for j in range(parts.shape[0]):
-    poses.append(body_to_world(poses[-1], parts[j, :3]))
-  poses = jnp.stack(poses)
+  poses = chain_poses(problem.start, parts[:, :3])
   points = parts[:, 3:5]
   if problem.impulse_space is None:  # only the poke points enter the constraints
     impulses = normals = jnp.zeros_like(points)
@@ -128,9 +128,55 @@ def residuals_and_jacobian(problem: Problem, z: jax.Array, mask: jax.Array):
       _poke_parts(problem, zj, mj)), has_aux=True))(z, mask)  # (K, P, 3), (K, P)
   chain = lambda p: (lambda r: (r, r))(_chain_residuals(problem, p, mask))  # noqa: E731
   jac_chain, r = jax.jacfwd(chain, has_aux=True)(parts)  # (R, K, P), (R,)
-  jac = jnp.einsum("rkp,kpc->rkc", jac_chain, jac_parts).reshape(r.shape[0], n)
+  # The chain rule as a product and a sum (one fused reduction), not a
+  # batched matmul: a cuBLAS call of its own on a GPU.
+  jac = jnp.sum(jac_chain[..., None] * jac_parts, -2).reshape(r.shape[0], n)
   ok = jnp.all(jnp.isfinite(r)) & jnp.all(jnp.isfinite(jac))
   return jnp.where(ok, r, 1e3), jnp.where(ok, jac, 0.0)
+
+
+def cholesky_solve(a: jax.Array, b: jax.Array) -> jax.Array:
+  """x (..., n) with a x = b, for symmetric positive definite a (..., n, n), b (..., n).
+
+  Cholesky and both substitutions unrolled into element ops on the (...,)
+  entries, n^3 / 6 multiply-adds, for the small (n <= 10 or so) systems of
+  `gauss_newton_polish`: XLA fuses them with each other, where
+  jnp.linalg.solve is a pivoted LU and two triangular solves, each a library
+  call (LAPACK; cuSolver and cuBLAS on a GPU), and on a CPU a pivot loop.
+  A matrix that is not positive definite gives NaN.
+  """
+  n = a.shape[-1]
+  low = [[None] * n for _ in range(n)]  # a = L L^T, L below the diagonal
+  inv = [None] * n  # 1 / L_jj: n reciprocal square roots are the only costly ops
+  for j in range(n):
+    inv[j] = jax.lax.rsqrt(a[..., j, j] - sum(low[j][k] * low[j][k] for k in range(j)))
+    for i in range(j + 1, n):
+      low[i][j] = (a[..., i, j] - sum(low[i][k] * low[j][k] for k in range(j))) * inv[j]
+  y = []
+  for i in range(n):
+    y.append((b[..., i] - sum(low[i][k] * y[k] for k in range(i))) * inv[i])
+  x = [None] * n
+  for i in reversed(range(n)):
+    x[i] = (y[i] - sum(low[k][i] * x[k] for k in range(i + 1, n))) * inv[i]
+  return jnp.stack(x, -1)
+
+
+def damped_step(jac: jax.Array, r: jax.Array, damping: jax.Array,
+                solve=cholesky_solve) -> jax.Array:
+  """The Levenberg-Marquardt step dz (..., n) of J (..., R, n), r (..., R):
+  (J^T J + damping (diag J^T J + 1e-9)) dz = -J^T r.
+
+  Solved in the residual space, R = 3 + K < n = 3K unknowns: with
+  D = diag J^T J + 1e-9 and J' = J D^-1/2, dz = -D^-1/2 J'^T (J' J'^T +
+  damping I)^-1 r, whose R x R matrix is positive definite; `solve(a, b)`
+  solves it (`cholesky_solve`, or jnp.linalg.solve to compare).
+  """
+  scale = jax.lax.rsqrt(jnp.sum(jac * jac, -2) + 1e-9)  # D^-1/2, (..., n)
+  scaled = jac * scale[..., None, :]
+  gram = jnp.sum(scaled[..., :, None, :] * scaled[..., None, :, :], -1)
+  gram = gram + damping[..., None, None] * jnp.eye(r.shape[-1], dtype=r.dtype)
+  w = solve(gram, r)
+  return -scale * jnp.sum(scaled * w[..., :, None], -2)
 
 
 class _LMState(NamedTuple):
@@ -141,13 +187,16 @@ class _LMState(NamedTuple):
 
 
 def gauss_newton_polish(problem: Problem, z: jax.Array, iterations: int,
-                        damping: float = 1e-3) -> jax.Array:
+                        damping: float = 1e-3, unroll: int | bool = 1,
+                        return_residuals: bool = False, linear_solve=cholesky_solve):
   """Levenberg-Marquardt on candidates z (K, M, K, 3), row i with k = i + 1.
 
-  Each iteration takes one damped Gauss-Newton step
-  (J^T J + lambda (diag J^T J + 1e-9)) dz = -J^T r, keeps it if the sum of
-  squares fell (lambda / 3) and rejects it otherwise (lambda * 10). Returns
-  the polished z.
+  Each iteration takes one damped Gauss-Newton step (`damped_step`, which
+  solves with `linear_solve`), keeps it if the sum of squares fell
+  (lambda / 3) and rejects it otherwise (lambda * 10). `unroll`: iterations
+  per loop trip of the scan (True: no loop; more to compile, fewer
+  loop-carried copies). Returns the polished z, and with `return_residuals`
+  also its residuals (K, M, 3 + K).
   """
   K = problem.max_pokes
   n = 3 * K
@@ -162,12 +211,8 @@ def gauss_newton_polish(problem: Problem, z: jax.Array, iterations: int,
                    jnp.full(z.shape[:2], damping, z.dtype))
 
   def step(state, _):
-    jt = jnp.swapaxes(state.jac, -1, -2)
-    normal = jt @ state.jac
-    diag = jnp.diagonal(normal, axis1=-2, axis2=-1)
-    lhs = normal + (state.damping[..., None] * (diag + 1e-9))[..., None] * jnp.eye(n, dtype=z.dtype)
-    rhs = -(jt @ jnp.where(jnp.isfinite(state.r), state.r, 0.0)[..., None])[..., 0]
-    dz = jnp.linalg.solve(lhs, rhs[..., None])[..., 0]
+    dz = damped_step(state.jac, jnp.where(jnp.isfinite(state.r), state.r, 0.0), state.damping,
+                     linear_solve)
     dz = jnp.where(jnp.isfinite(dz), dz, 0.0)
     z_try = state.z + dz.reshape(state.z.shape)
     r_try, jac_try = batched(z_try, masks)
@@ -179,5 +224,5 @@ def gauss_newton_polish(problem: Problem, z: jax.Array, iterations: int,
     return _LMState(pick(z_try, state.z), pick(r_try, state.r), pick(jac_try, state.jac),
                     damping_next), None
 
-  state, _ = jax.lax.scan(step, state, None, length=iterations + 1)
-  return state.z
+  state, _ = jax.lax.scan(step, state, None, length=iterations + 1, unroll=unroll)
+  return (state.z, state.r) if return_residuals else state.z

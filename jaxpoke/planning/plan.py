@@ -19,7 +19,7 @@ import numpy as np
 from jaxpoke.objects import PlanarObject
 from jaxpoke.planning.cem import cem, random_search
 from jaxpoke.planning.gradient import gradient
-from jaxpoke.planning.hybrid import hybrid
+from jaxpoke.planning.hybrid import GPU_BUDGET, hybrid
 from jaxpoke.planning.problem import (DEFAULT_TOLERANCE, Problem, Weights, choose_k,
                                       cost_terms, from_bounded, make_problem, poke_masks,
                                       simulate)
@@ -231,7 +231,8 @@ def plan(obj: PlanarObject, start, goal, max_pokes: int = 4, method: str = "hybr
     symmetry: orientation symmetry order (2: a box's goal modulo pi).
     max_impulse: [N s] impulse bound (default from eq. 15, see problem.py).
     tolerance: (translation [m], rotation [rad]) for `Plan.reachable`.
-    budget: solver options overriding DEFAULT_BUDGETS[method].
+    budget: solver options overriding DEFAULT_BUDGETS[method] (None on a GPU
+      with method "hybrid": `jaxpoke.planning.hybrid.GPU_BUDGET`).
     pokes_left: the plan takes at most this many pokes, 1..max_pokes (None:
       max_pokes); a closed loop passes its remaining poke budget. Changing it
       does not recompile.
@@ -246,6 +247,10 @@ def plan(obj: PlanarObject, start, goal, max_pokes: int = 4, method: str = "hybr
     ValueError: bad input (NaN poses, max_pokes < 1, unknown method or model,
       negative weights, ...).
   """
+  if budget is None and method == "hybrid" and jax.default_backend() == "gpu":
+    # One plan on a GPU is latency-bound by sequential kernels: one wide
+    # round instead of several narrow ones (GPU_BUDGET).
+    budget = GPU_BUDGET
   budget, key, tol = _check(method, budget, key, tolerance)
   left = _pokes_left(pokes_left, max_pokes)
   problem = make_problem(obj, start, goal, max_pokes, model, weights, workspace, table_bounds,

@@ -27,6 +27,7 @@ table bounds. The goal may lie outside W.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, NamedTuple
 
@@ -35,11 +36,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxpoke.contour import contour_point, impulse_from_angle
-from jaxpoke.friction import MODELS, SlideTable, slide_table_for
-from jaxpoke.impact import delivered_impulse, tool_velocity_for_impulse
+from jaxpoke.friction import MODELS, SlideTable, slide, slide_table_for
+from jaxpoke.impact import delivered_impulse, impulse_to_twist, tool_velocity_for_impulse
 from jaxpoke.impulse_space import ImpulseSpace
 from jaxpoke.objects import PlanarObject
-from jaxpoke.rollout import body_points_to_world, body_vectors_to_world, rollout
+from jaxpoke.rollout import body_points_to_world, body_to_world, body_vectors_to_world
 from jaxpoke.workspace import AnnulusSector, GridWorkspace
 
 # Impulse space (eq. 28) until the robot module supplies the real one: the
@@ -164,6 +165,13 @@ def _leaves_as(tree, dtype):
   return jax.tree.map(lambda x: np.asarray(x, dtype), tree)
 
 
+@functools.lru_cache(maxsize=4)
+def _default_workspace(dtype: np.dtype) -> AnnulusSector:
+  # Once: building AnnulusSector() dispatches device ops, half of
+  # make_problem's time per plan on a CPU (and a round trip on a GPU).
+  return _leaves_as(AnnulusSector(), dtype)
+
+
 def make_problem(obj: PlanarObject, start, goal, max_pokes: int = 4, model="fast",
                  weights=Weights(), workspace: Any = "default", table_bounds=None,
                  symmetry: int = 1, max_impulse=None,
@@ -223,7 +231,7 @@ def make_problem(obj: PlanarObject, start, goal, max_pokes: int = 4, model="fast
     if workspace != "default":
       raise ValueError(f"workspace must be 'default', an AnnulusSector, a GridWorkspace or "
                        f"None, got {workspace!r}")
-    workspace = AnnulusSector()
+    workspace = _default_workspace(np.dtype(dtype))
   elif workspace is not None and not isinstance(workspace, (AnnulusSector, GridWorkspace)):
     raise ValueError(f"workspace must be an AnnulusSector, a GridWorkspace or None, got "
                      f"{type(workspace).__name__}")
@@ -334,13 +342,27 @@ class Terms(NamedTuple):
   violation: jax.Array  # [m] summed constraint violations
 
 
+def chain_poses(start: jax.Array, deltas: jax.Array) -> jax.Array:
+  """World poses (..., K + 1, 3) from a start (..., 3) and K body-frame rest
+  displacements (..., K, 3), one per poke: `rollout` with the slides given."""
+  poses = [jnp.broadcast_to(start, jnp.broadcast_shapes(start.shape[:-1], deltas.shape[:-2])
+                            + (3,))]
+  for j in range(deltas.shape[-2]):
+    poses.append(body_to_world(poses[-1], deltas[..., j, :]))
+  return jnp.stack(poses, -2)
+
+
 def simulate(problem: Problem, pokes: Pokes, mask: jax.Array) -> Rollout:
   """Runs the model on candidates; `mask` (..., K) switches pokes off."""
   obj = problem.obj
   points, normals = contour_point(obj, pokes.u, problem.corner_margin)
   impulses = impulse_from_angle(normals, pokes.magnitude * mask, pokes.alpha)
   model = problem.table if problem.model == "fast" else problem.model
-  poses = rollout(obj, problem.start, points, impulses, model)
+  # Every poke starts from rest, so its slide does not depend on the pose:
+  # the K slides run as one batch (not `rollout`'s scan of K model calls,
+  # each a round of kernel launches on a GPU) and only the SE(2) chain is
+  # sequential.
+  poses = chain_poses(problem.start, slide(obj, impulse_to_twist(obj, points, impulses), model))
   world = body_points_to_world(poses[..., :-1, :], points)
   return Rollout(points * mask[..., None], impulses, poses, world, normals)
 
