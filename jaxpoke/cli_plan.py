@@ -17,6 +17,11 @@ def add_parser(sub) -> None:
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--json", action="store_true", help="print JSON")
   p.add_argument("--plot", default=None, help="write a PNG of the planned footprints")
+  p.add_argument(
+      "--robot", action="store_true",
+      help="plan as `jaxpoke demo` does: within the Panda's impulse space at the poke height "
+      "(where and along which directions it pokes how hard), the episode's cone fraction "
+      "and solver budget")
   p.set_defaults(run=run)
 
 
@@ -31,22 +36,28 @@ def run(args) -> int:
   start = _floats(args.start, 3, "start")
   goal = _floats(args.goal, 3, "goal")
   key = jax.random.PRNGKey(args.seed)
+  options = dict(max_pokes=args.max_pokes, method=args.method, model=args.model)
   began = time.perf_counter()
   try:
-    result = plan(obj, np.array(start), np.array(goal), max_pokes=args.max_pokes,
-                  method=args.method, model=args.model, key=key)
+    if args.robot:
+      from jaxpoke.sim.episode import EpisodeConfig, planner_options
+
+      options = planner_options(obj, EpisodeConfig(max_pokes=args.max_pokes,
+                                                   plan_method=args.method,
+                                                   plan_model=args.model))
+    result = plan(obj, np.array(start), np.array(goal), key=key, **options)
     jax.block_until_ready(result.cost)
   except ValueError as e:
     raise SystemExit(f"error: {e}")
   first = time.perf_counter() - began
   # A second call of the same shapes is what a replanning loop pays.
   began = time.perf_counter()
-  jax.block_until_ready(plan(obj, np.array(start), np.array(goal), max_pokes=args.max_pokes,
-                             method=args.method, model=args.model, key=key).cost)
+  jax.block_until_ready(plan(obj, np.array(start), np.array(goal), key=key, **options).cost)
   solve = time.perf_counter() - began
   k = int(result.k)
   out = dict(
       object=args.object, start=start, goal=goal, method=args.method, model=args.model,
+      robot=bool(args.robot),
       k=k, points=np.asarray(result.points)[:k].tolist(),
       impulses=np.asarray(result.impulses)[:k].tolist(),
       poses=np.asarray(result.poses)[:k + 1].tolist(),

@@ -86,6 +86,37 @@ def test_plan_json_reaches_a_goal_and_plots(capsys, tmp_path):
   assert png.stat().st_size > 1000
 
 
+def test_plan_robot_keeps_every_poke_within_the_impulse_space(capsys):
+  from jaxpoke.contour import contour_point
+  from jaxpoke.impact import tool_velocity_for_impulse
+  from jaxpoke.sim.episode import EpisodeConfig, planner_options
+
+  code, out = run(capsys, "plan", "--object", "box1", "--start", "0.45,-0.1,0", "--goal",
+                  "0.6,0.1,0.8", "--robot", "--json")
+  assert code == 0
+  result = json.loads(out.out)
+  assert result["robot"] and result["reachable"], result["message"]
+  obj = jp.TABLE_I["box1"]
+  space = planner_options(obj, EpisodeConfig())["impulse_space"]
+  for i in range(result["k"]):
+    pose = np.array(result["poses"][i])
+    point = np.array(result["points"][i])
+    impulse = np.array(result["impulses"][i])
+    # The body-frame normal at the poke point: the nearest contour sample's.
+    us = np.linspace(0, 1, 4000, endpoint=False)
+    pts, normals = contour_point(obj, jnp.asarray(us), 0.01)
+    n = np.asarray(normals)[np.argmin(np.linalg.norm(np.asarray(pts) - point, axis=1))]
+    v = np.asarray(tool_velocity_for_impulse(obj, jnp.asarray(point), jnp.asarray(n),
+                                             jnp.asarray(impulse), space.restitution,
+                                             space.directional_mass))
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    rot = np.array([[c, -s], [s, c]])
+    world_v = rot @ v
+    limit = float(space.max_speed(jnp.asarray(pose[:2] + rot @ point),
+                                  jnp.arctan2(world_v[1], world_v[0])))
+    assert np.linalg.norm(v) <= limit * 1.001, (i, np.linalg.norm(v), limit)
+
+
 def test_plan_refuses_nan_goal():
   with pytest.raises(SystemExit, match="finite"):
     main(["plan", "--goal", "0.6,nan,0"])
