@@ -236,7 +236,11 @@ def _poke_segments(state, poke: JointState, speed: float, limits, strike_distanc
       duration = float(np.clip(strike_distance / max(speed, 1e-6), *STRIKE_DURATION))
       try:
         strike = strike_segment(target, duration, limits)
-        return [plan_segment(state, strike.start, limits, label="poke"), strike]
+        into = plan_segment(state, strike.start, limits, label="poke")
+        # Into a moving strike start Ruckig can overshoot a joint's range
+        # (joint 4 near its end): then strike without it.
+        check_joint_range(sample([into]).q, limits, "poke")
+        return [into, strike]
       except ValueError as e:
         error = e
     try:
