@@ -278,9 +278,7 @@ def plan_poke_motion(
   transit_height [m]: tool height of the retract and avoid waypoints (None:
   the poke height); above the object, joint-space moves between them cannot
   sweep the tool or hand through it. A tool more than LIFT_MIN below it
-  first lifts straight up (waypoint "lift"). With a transit height, an
-  unreachable retract or avoid waypoint is left out (the motion has no such
-  segment and waypoint) instead of failing the poke.
+  first lifts straight up (waypoint "lift").
   strike_distance [m]: the tool covers about this much before the impact in
   a "strike" segment at the poke state's constant joint acceleration
   (`strike_segment`; 0: none), so an object a few millimetres nearer or
@@ -324,10 +322,6 @@ def plan_poke_motion(
     try:
       q = _nearest_rest_ik(target, u, np.asarray(state.q, float))
     except ValueError as error:
-      if transit_height is not None and label != "launch":
-        # Above the object a transit waypoint only steers the path; go on
-        # without it (the caller checks the path's clearance from the object).
-        continue
       raise ValueError(f"{label} point {target} unreachable: {error}") from error
     segments.append(plan_segment(state, JointState(q), limits, label=label))
     waypoints[label] = target
