@@ -1,10 +1,11 @@
 """Accuracy of poking episodes in MuJoCo, open and closed loop, per Table I object.
 
     python experiments/accuracy_table.py --episodes 20 --out experiments/results --seed 0
+    python experiments/accuracy_table.py --workers 14 ...   # episodes in parallel
 
-Each episode draws a start and a goal pose (0.15-0.25 m apart, rotation
-within +-0.8 rad) inside the Panda's poking region, runs
-jaxpoke.sim.episode.run_episode, and records the true final error, the pokes
+Episode e of an object draws, from the seed (seed, e), a start and a goal
+pose (0.15-0.25 m apart, rotation within +-0.8 rad) inside the Panda's poking
+region, runs jaxpoke.sim.episode.run_episode, and records the true final error, the pokes
 used, planning time and limit violations. Reported beside the paper's
 0.05 m / 0.2 rad and the closed-loop target 5 mm / 0.02 rad.
 
@@ -108,62 +109,133 @@ def main():
     default=True,
     help="keep only problems the planner reaches under the robot's impulse space",
   )
+  parser.add_argument(
+    "--workers",
+    type=int,
+    default=1,
+    help="episodes run in this many processes at once (each single-threaded)",
+  )
+  parser.add_argument(
+    "--config",
+    default="{}",
+    help="JSON of extra EpisodeConfig fields, e.g. '{\"poke_budget\": 6}'",
+  )
   args = parser.parse_args()
+  extra = json.loads(args.config)
+
+  t0 = time.perf_counter()
+  jobs = [(name, mode, e) for name in args.objects for mode in args.modes
+          for e in range(args.episodes)]
+  raw = {f"{name}/{mode}": [] for name in args.objects for mode in args.modes}
+  table = {}
+
+  def collect(key, row):
+    raw[key].append(row)
+    raw[key].sort(key=lambda r: r["episode"])
+    _write(args, table, raw, partial=True)
+    print(
+      f"{key:16s} episode {row['episode']:2d}: {row['error_m'] * 1e3:6.1f} mm "
+      f"{row['error_rad']:.3f} rad, {row['pokes']} pokes, {row['wall']:.0f} s",
+      flush=True,
+    )
+
+  settings = (args.seed, args.impact_model, args.reachable, extra)
+  if args.workers <= 1:
+    for job in jobs:
+      if args.time_budget and time.perf_counter() - t0 > args.time_budget:
+        break
+      collect(f"{job[0]}/{job[1]}", run_one(job, settings))
+  else:
+    import concurrent.futures as futures
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")
+    with futures.ProcessPoolExecutor(
+      args.workers, mp_context=context, initializer=_single_threaded
+    ) as pool:
+      pending = {pool.submit(run_one, job, settings): job for job in jobs}
+      for done in futures.as_completed(pending):
+        job = pending[done]
+        collect(f"{job[0]}/{job[1]}", done.result())
+  for key, rows in raw.items():
+    if not rows:
+      continue
+    table[key] = summarise(rows)
+    s = table[key]
+    print(
+      f"{key:16s} n={s['n']:2d}  trans {s['translation_median'] * 1e3:6.1f}/"
+      f"{s['translation_p90'] * 1e3:6.1f} mm  rot {s['rotation_median']:.3f}/"
+      f"{s['rotation_p90']:.3f} rad  pokes {s['pokes_mean']:.1f}  "
+      f"ok(5mm,0.02) {s['success_target']:.0%} ok(paper) {s['success_paper']:.0%}  "
+      f"viol {s['violations']}",
+      flush=True,
+    )
+  _write(args, table, {k: v for k, v in raw.items() if v}, partial=False)
+
+
+def _single_threaded():
+  # Parallel episodes: one core each (XLA's CPU thread pool would oversubscribe).
+  os.environ["JAX_PLATFORMS"] = "cpu"
+  os.environ["XLA_FLAGS"] = (
+    os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false"
+  ).strip()
+  for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[name] = "1"
+
+
+def run_one(job, settings) -> dict:
+  """One episode: (object, mode, episode index) -> its row. Problem e of an
+  object is drawn from seed (seed, e), the same in both modes and for any
+  number of workers."""
   from jaxpoke import TABLE_I
   from jaxpoke.sim.episode import EpisodeConfig, run_episode
 
-  t0 = time.perf_counter()
-  table = {}
-  raw = {}
-  for name in args.objects:
-    for mode in args.modes:
-      rng = np.random.default_rng(args.seed)
-      rows = []
-      config = EpisodeConfig(closed_loop=mode == "closed", impact_model=args.impact_model)
-      for e in range(args.episodes):
-        if args.time_budget and time.perf_counter() - t0 > args.time_budget:
-          break
-        draws = 1
-        if args.reachable:
-          start, goal, draws = draw_reachable_problem(rng, TABLE_I[name], config)
-        else:
-          start, goal = draw_problem(rng)
-        res = run_episode(TABLE_I[name], start, goal, config, seed=args.seed + e)
-        v = res.violations
-        rows.append(
-          dict(
-            episode=e,
-            start=start.tolist(),
-            goal=goal.tolist(),
-            draws=draws,
-            error_m=float(res.final_error[0]),
-            error_rad=float(res.final_error[1]),
-            pokes=len(res.pokes),
-            plan_time=float(np.sum(res.plan_times)),
-            violations=v.position + v.torque + v.velocity,
-            velocity_ticks=v.velocity,
-            notes=res.notes,
-            wall=res.wall_time,
-            sim=res.sim_time,
-            real_time_factor=res.real_time_factor,
-            qp_tick_us=_tick_percentiles(res.qp_timings),
-            violation_ticks=dataclasses.asdict(v),
-          )
-        )
-        _write(args, table, {**raw, f"{name}/{mode}": rows}, partial=True)
-      if rows:
-        table[f"{name}/{mode}"] = summarise(rows)
-        raw[f"{name}/{mode}"] = rows
-        s = table[f"{name}/{mode}"]
-        print(
-          f"{name:9s} {mode:6s} n={s['n']:2d}  trans {s['translation_median'] * 1e3:6.1f}/"
-          f"{s['translation_p90'] * 1e3:6.1f} mm  rot {s['rotation_median']:.3f}/"
-          f"{s['rotation_p90']:.3f} rad  pokes {s['pokes_mean']:.1f}  "
-          f"ok(5mm,0.02) {s['success_target']:.0%} ok(paper) {s['success_paper']:.0%}  "
-          f"viol {s['violations']}",
-          flush=True,
-        )
-  _write(args, table, raw, partial=False)
+  name, mode, e = job
+  seed, impact_model, reachable, extra = settings
+  rng = np.random.default_rng([seed, e])
+  config = EpisodeConfig(closed_loop=mode == "closed", impact_model=impact_model, **extra)
+  draws = 1
+  if reachable:
+    start, goal, draws = draw_reachable_problem(rng, TABLE_I[name], config)
+  else:
+    start, goal = draw_problem(rng)
+  res = run_episode(TABLE_I[name], start, goal, config, seed=seed + e)
+  v = res.violations
+  return dict(
+    episode=e,
+    start=start.tolist(),
+    goal=goal.tolist(),
+    draws=draws,
+    error_m=float(res.final_error[0]),
+    error_rad=float(res.final_error[1]),
+    pokes=len(res.pokes),
+    plan_time=float(np.sum(res.plan_times)),
+    violations=v.position + v.torque + v.velocity,
+    velocity_ticks=v.velocity,
+    notes=res.notes,
+    wall=res.wall_time,
+    sim=res.sim_time,
+    real_time_factor=res.real_time_factor,
+    qp_tick_us=_tick_percentiles(res.qp_timings),
+    violation_ticks=dataclasses.asdict(v),
+    per_poke=[
+      dict(
+        planned_impulse=float(np.linalg.norm(r.planned_impulse)),
+        reconstructed_impulse=float(np.linalg.norm(r.reconstructed_impulse)),
+        momentum_change=float(np.linalg.norm(r.momentum_change)),
+        travel_m=float(np.linalg.norm(r.true_pose[:2] - r.pose_before[:2])),
+        predicted_minus_true_m=float(np.linalg.norm(r.predicted_pose[:2] - r.true_pose[:2])),
+        predicted_minus_true_rad=float(
+          abs(np.angle(np.exp(1j * (r.predicted_pose[2] - r.true_pose[2]))))
+        ),
+        turn_rad=float(abs(r.true_pose[2] - r.pose_before[2])),
+        contact_segment=r.contact_segment,
+        error_m=float(r.error[0]),
+        error_rad=float(r.error[1]),
+      )
+      for r in res.pokes
+    ],
+  )
 
 
 def _tick_percentiles(timings) -> dict:

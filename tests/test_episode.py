@@ -5,11 +5,13 @@ import numpy as np
 
 from jaxpoke import TABLE_I
 from jaxpoke.logs import load_log, save_log
-from jaxpoke.sim.episode import EpisodeConfig, run_episode
+from jaxpoke.sim.episode import CONTACT_TIME_PRIOR, GRAVITY, EpisodeConfig, run_episode
 
 # Reconstructed (tactile) impulse against the tool's impulse on the object,
 # m dv minus the table's friction impulse over the contact window [relative].
 _IMPULSE_TOLERANCE = 0.10
+# Measured tool speed just before contact against the planned one [relative].
+_SPEED_TOLERANCE = 0.05
 
 
 def test_short_closed_loop_episode(tmp_path):
@@ -30,6 +32,14 @@ def test_short_closed_loop_episode(tmp_path):
   assert len(result.pokes) == 1, result.notes
   rec = result.pokes[0]
   assert rec.contact
+  # The tool meets the object in the strike or at the planned impact, not
+  # before it, at the planned speed (the tracker keeps up with the reference).
+  assert rec.contact_segment in ("strike", "brake"), rec.contact_segment
+  assert abs(rec.measured_tool_speed - rec.tool_speed) <= _SPEED_TOLERANCE * rec.tool_speed
+  # The first poke adds the table's friction over the prior contact centroid.
+  friction = float(obj.mass * obj.mu_d) * GRAVITY
+  np.testing.assert_allclose(rec.contact_loss, friction * CONTACT_TIME_PRIOR / 2, rtol=1e-6)
+  assert 0.005 < rec.contact_duration < 0.1
   tool_impulse = rec.momentum_change - rec.table_impulse
   rel = np.linalg.norm(rec.reconstructed_impulse - tool_impulse) / np.linalg.norm(tool_impulse)
   assert rel <= _IMPULSE_TOLERANCE, (rec.reconstructed_impulse, tool_impulse)
@@ -70,3 +80,15 @@ def test_tool_velocity_for_impulse_rigid_impact():
   # The restitution estimate inverts it (lambda -> infinity).
   e_hat = _restitution_rigid(obj, r, j, normal, 1e12, v[0])
   np.testing.assert_allclose(e_hat, e, rtol=1e-5)
+
+
+def test_tool_solref_out_of_range_is_refused():
+  import pytest
+
+  from jaxpoke.sim.episode import episode_mjcf
+
+  obj = TABLE_I["box1"]
+  for bad in ((0.001, 1.0), (0.005, 0.0), (float("nan"), 1.0), (0.005,)):
+    with pytest.raises(ValueError, match="tool_solref must be"):
+      episode_mjcf(obj, tool_solref=bad)
+  assert 'solref="0.005 1"' in episode_mjcf(obj, tool_solref=(0.005, 1.0))

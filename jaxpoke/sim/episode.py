@@ -98,10 +98,13 @@ def object_body_mjcf(obj, pose=(0.55, 0.0, 0.0), name: str = "object") -> tuple[
   return asset, body
 
 
-def episode_mjcf(obj, pose=(0.55, 0.0, 0.0), timestep: float = DT) -> str:
+def episode_mjcf(obj, pose=(0.55, 0.0, 0.0), timestep: float = DT, tool_solref=None) -> str:
   """The episode scene as one MJCF string: panda.xml + table + the object at `pose`.
 
   The tool tip's friction is set to obj.mu_s (tool-object friction, eq. 26).
+  tool_solref: (time constant [s], damping ratio) of the tool tip's contacts
+  with SOLIMP (None: panda.xml's, MuJoCo's default 0.02 s, which MuJoCo
+  averages with the object's SOLREF to a 12.5 ms time constant).
   """
   text = PANDA_XML.read_text()
   asset, body = object_body_mjcf(obj, pose)
@@ -109,7 +112,18 @@ def episode_mjcf(obj, pose=(0.55, 0.0, 0.0), timestep: float = DT) -> str:
   tip = 'friction="0.1 0.005 0.0001"'
   if tip not in text:
     raise ValueError("panda.xml changed: tool_tip_col friction attribute not found")
-  text = text.replace(tip, f'friction="{mu_s:.9g} 0.005 0.0001"', 1)
+  contact = f'friction="{mu_s:.9g} 0.005 0.0001"'
+  if tool_solref is not None:
+    solref = np.asarray(tool_solref, float)
+    if solref.shape != (2,) or not np.all(np.isfinite(solref)) or solref[0] < 2 * timestep or (
+      solref[1] <= 0
+    ):
+      raise ValueError(
+        f"tool_solref must be (time constant >= 2 timesteps = {2 * timestep:g} s, "
+        f"damping ratio > 0), got {tool_solref!r}"
+      )
+    contact += f' solref="{_vec(solref)}" solimp="{_vec(SOLIMP)}"'
+  text = text.replace(tip, contact, 1)
   head = '<compiler angle="radian" autolimits="true"/>'
   option = (
     f'{head}\n  <option timestep="{timestep:.9g}" cone="elliptic" '
@@ -131,17 +145,25 @@ def episode_mjcf(obj, pose=(0.55, 0.0, 0.0), timestep: float = DT) -> str:
 # --------------------------------------------------------------------------
 # The episode.
 
-POKE_WINDOW_SEGMENTS = ("poke", "brake")  # tool tip and rod may touch the object here
+POKE_WINDOW_SEGMENTS = ("poke", "strike", "brake")  # tool tip and rod may touch the object here
 TOOL_EXEMPT = frozenset({"tool_tip", "tool_rod"})
 REST_SPEED = 2e-3  # [m/s] object speed below which it counts as resting
 REST_SPIN = 1e-2  # [rad/s]
 REST_HOLD = 0.05  # [s] resting this long before the camera is read
 MAX_SLIDE_TIME = 4.0  # [s] give up waiting for rest after this
 IMPULSE_RETRIES = (1.0, 0.8, 0.6, 0.4)  # impulse scales tried when a poke is infeasible
+INFEASIBLE_ATTEMPTS = 2  # closed loop: extra planning rounds when a poke is infeasible
 GRAVITY = 9.81  # [m/s^2]
 # Tool deceleration at impact, in units of the object's mu_d g: the tool must
 # fall behind the sliding object at once or it catches up and pushes it.
 IMPACT_DECELERATION = 2.5
+# [s] the deceleration at the impact changes the tool speed by 5% in 5 ms
+# (speed / STRIKE_SPEED_TIME): slow pokes at the full IMPACT_DECELERATION
+# met an object 2-3 mm early at 1.5 times the planned speed.
+STRIKE_SPEED_TIME = 0.1
+# [s] prior of the tool-object contact window (EpisodeConfig.contact_loss):
+# Box 1's windows in the episode scene were 30-40 ms.
+CONTACT_TIME_PRIOR = 0.03
 # [m] the retract and avoid waypoints are this far above the object's top.
 TRANSIT_CLEARANCE = 0.05
 # The planner's impulse space: its tool speeds scaled by IMPULSE_SPACE_MARGIN
@@ -242,6 +264,20 @@ class EpisodeConfig:
     small feasible set, which 24 x 3 CEM samples mostly miss: on 64 random
     Box 1 problems 23% were planned reachable against 80% with EPISODE_BUDGET).
   record_timings: keep every QP tick's timings.
+  contact_loss: add mu_d m g t_bar to each poke's impulse, t_bar the running
+    mean of half the tactile contact windows (prior CONTACT_TIME_PRIOR / 2 as
+    one pseudo-observation). The planner's impulse is the object's momentum
+    right after an instantaneous impact; MuJoCo's tool contact lasts 10-40 ms
+    while the table's friction acts. A tool impulse J spread over a pulse
+    whose force centroid is t_bar after the first contact slides the object
+    J^2 / (2 m^2 mu g) - t_bar J / m, as far as an instantaneous J - mu m g t_bar
+    to first order (t_bar about half the window for a symmetric pulse).
+  tool_solref: the tool tip's contact solref (`episode_mjcf`): the scene's
+    stiffness, not the controller's; None keeps panda.xml's.
+  restitution_update: update e_r from each poke's tactile impulse (else the
+    prior `restitution` throughout).
+  plan_pokes_left: each planning call allows only the pokes left in the
+    budget (jaxpoke.planning.plan's pokes_left), else max_pokes.
   """
 
   closed_loop: bool = True
@@ -268,6 +304,10 @@ class EpisodeConfig:
   plan_budget: tuple | None = None
   key_seed: int = 0
   record_timings: bool = True
+  contact_loss: bool = True
+  tool_solref: tuple | None = None
+  restitution_update: bool = True
+  plan_pokes_left: bool = True
 
 
 @dataclasses.dataclass
@@ -287,7 +327,11 @@ class PokeRecord:
   with; restitution_estimate: e_r after this poke;
   impact_error [m] |tool tip - planned| at the planned impact time;
   plan_time [s] planning call; motion_time [s] IK + Ruckig; impulse_scale: 1 unless retried;
-  contact: whether the tool touched the object.
+  contact: whether the tool touched the object; contact_duration [s] of the
+  tactile contact window; contact_loss [N s] added to the planned impulse for
+  the table's friction during the contact (EpisodeConfig.contact_loss);
+  contact_segment: the motion segment of the first contact ("strike" or
+  "brake" as planned; "poke" or earlier: the tool met the object before the strike).
   """
 
   index: int
@@ -316,6 +360,9 @@ class PokeRecord:
   t_rest: float
   force_trace: np.ndarray = dataclasses.field(repr=False, default=None)
   pose_track: np.ndarray = dataclasses.field(repr=False, default=None)
+  contact_duration: float = math.nan
+  contact_loss: float = 0.0
+  contact_segment: str = ""
 
   def row(self) -> dict:
     """A flat dict for tables (JSON-ready floats)."""
@@ -414,7 +461,9 @@ class EpisodeSim:
     from jaxpoke.sim.sensors import PoseCamera, TactileSensor
 
     self.obj, self.config = obj, config
-    self.model = mujoco.MjModel.from_xml_string(episode_mjcf(obj, start))
+    self.model = mujoco.MjModel.from_xml_string(
+      episode_mjcf(obj, start, tool_solref=config.tool_solref)
+    )
     self.data = mujoco.MjData(self.model)
     m = self.model
     self.object_body = m.body("object").id
@@ -573,10 +622,13 @@ def default_poke_height(obj) -> float:
   return float(np.clip(height - 0.02, 0.04, 0.1))
 
 
-def _poke_motion(sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=IMPULSE_RETRIES):
+def _poke_motion(
+  sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=IMPULSE_RETRIES, loss=0.0
+):
   """IK + Ruckig for poke j of plan p at pose_ref; (motion or None, impulse scale, reasons).
 
-  scales: impulse scales tried in turn while the impulse is what fails."""
+  scales: impulse scales tried in turn while the impulse is what fails.
+  loss [N s]: added to the impulse's magnitude (friction during the contact)."""
   import jax.numpy as jnp
 
   from jaxpoke.contour import contour_point
@@ -586,6 +638,9 @@ def _poke_motion(sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales
   point_body = np.asarray(p.points[j], float)
   impulse_body = np.asarray(p.impulses[j], float)
   magnitude = float(np.linalg.norm(impulse_body))
+  if magnitude > 0 and loss > 0:
+    impulse_body = impulse_body * (magnitude + loss) / magnitude
+    magnitude += loss
   _, normal_body = contour_point(obj, float(p.u[j]), 0.01)
   rot = _rot(float(pose_ref[2]))
   world_point = pose_ref[:2] + rot @ point_body
@@ -608,8 +663,14 @@ def _poke_motion(sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales
     magnitude = speed * (1.0 + e_r) * float(obj.mass)
   q_now, _ = sim.robot_state()
   tool_xy = tool_pose(q_now).position[:2]
-  # The tool leaves the object decelerating faster than friction stops it.
-  deceleration = IMPACT_DECELERATION * float(obj.mu_d) * GRAVITY
+  # The tool leaves the object decelerating faster than friction stops it,
+  # but slowly enough that meeting the object a few ms early or late hardly
+  # changes the speed (STRIKE_SPEED_TIME).
+  # Without eq. (15)'s 1 / lambda term: at most the planned speed.
+  tool_speed = magnitude / ((1.0 + e_r) * float(obj.mass))
+  deceleration = min(
+    IMPACT_DECELERATION * float(obj.mu_d) * GRAVITY, tool_speed / STRIKE_SPEED_TIME
+  )
   transit = float(np.asarray(obj.size)[2]) + TRANSIT_CLEARANCE
   reasons = []
   for z in (height, min(height + 0.015, float(np.asarray(obj.size)[2]) - 0.012)):
@@ -814,9 +875,18 @@ def run_episode(
   initial_observed = observed.copy()
   e_r_estimates: list[float] = []
   e_r = float(config.restitution)
+  contact_centroids: list[float] = []  # [s] half of each tactile contact window
+  friction_force = mass * float(obj.mu_d) * GRAVITY  # [N] table friction while sliding
+
+  def contact_loss() -> float:
+    if not config.contact_loss:
+      return 0.0
+    return friction_force * float(np.mean([CONTACT_TIME_PRIOR / 2] + contact_centroids))
 
   if config.workspace is None:
-    regions = [("default", 1.0)]
+    # The impulse space knows the region; replans lower the impulse bound
+    # (a slower poke launches from nearer, where the arm reaches).
+    regions = [("default", row[3]) for row in REPLAN_SCHEDULE]
   else:
     regions = [(poking_workspace(*config.workspace), 1.0)]
     regions += [(poking_workspace(*row[:3]), row[3]) for row in REPLAN_SCHEDULE[1:]]
@@ -824,21 +894,41 @@ def run_episode(
   options.pop("workspace")  # per call: replans may narrow the region
 
   def plan_call(pose, workspace, bound, plan_key):
+    # A closed loop plans with the pokes it has left: a 3-poke plan with one
+    # poke left would execute a first poke that leads nowhere near the goal.
+    left = config.poke_budget - len(records) if config.closed_loop else config.poke_budget
+    if not config.plan_pokes_left:
+      left = config.max_pokes
     return jax.tree.map(
       np.asarray,
-      plan_pokes(obj, pose, goal, key=plan_key, max_impulse=bound, workspace=workspace, **options),
+      plan_pokes(
+        obj,
+        pose,
+        goal,
+        key=plan_key,
+        max_impulse=bound,
+        workspace=workspace,
+        pokes_left=int(np.clip(left, 1, config.max_pokes)),
+        **options,
+      ),
     )
 
   plans, plan_times, records = [], [], []
   first_plan = None
   traces_before = None
-  for i in range(config.poke_budget):
-    fraction = i / config.poke_budget
+  # A poke the robot cannot make after its replans costs an attempt, not a
+  # poke of the budget: the next attempt plans again with new keys.
+  attempts = config.poke_budget + (INFEASIBLE_ATTEMPTS if config.closed_loop else 0)
+  for i in range(attempts):
+    if len(records) >= config.poke_budget:
+      break
+    fraction = len(records) / config.poke_budget
+    n = len(records) + 1  # the poke being planned
     if config.closed_loop:
       err = pose_error(observed, goal, config.symmetry)
       if err[0] <= tol_t and err[1] <= tol_r:
         break
-    report("plan", fraction, f"planning poke {i + 1}")
+    report("plan", fraction, f"planning poke {n}")
     t_plan = time.perf_counter()
     if config.closed_loop or first_plan is None:
       if traces_before is None and plans:
@@ -865,7 +955,7 @@ def run_episode(
         # The model puts the object at the goal already: no poke to execute
         # (a zero impulse would still drive the tool at 0.1 m/s into it).
         notes.append(
-          f"poke {i + 1}: the plan has no poke (k = 0: at the goal for the "
+          f"poke {n}: the plan has no poke (k = 0: at the goal for the "
           "model, or nothing feasible in the region)"
         )
         break
@@ -874,13 +964,14 @@ def run_episode(
       if j >= int(p.k):
         break
       pose_ref = np.asarray(p.poses[j], float)
-    report("motion", fraction, f"IK and Ruckig for poke {i + 1}")
+    report("motion", fraction, f"IK and Ruckig for poke {n}")
     t_motion = time.perf_counter()
     # At the planned impulse first: a scaled-down poke leaves the object short
     # of the plan, so replanning (new key, narrower region, lower bound) comes
     # before scaling.
+    loss = contact_loss()
     motion, scale, reasons = _poke_motion(
-      sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=(1.0,)
+      sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=(1.0,), loss=loss
     )
     candidates, first_j = [p], j
     for attempt in range(config.replans if config.closed_loop else 0):
@@ -899,7 +990,7 @@ def run_episode(
       if jp is None:
         continue
       motion, scale, more = _poke_motion(
-        sim, obj, p, jp, pose_ref, height, diagonal, e_r, limits, scales=(1.0,)
+        sim, obj, p, jp, pose_ref, height, diagonal, e_r, limits, scales=(1.0,), loss=loss
       )
       reasons += more
       if motion is not None:
@@ -907,19 +998,29 @@ def run_episode(
     if motion is None:  # last resort: the first plan's poke, scaled down
       p, j = candidates[0], first_j
       motion, scale, more = _poke_motion(
-        sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=IMPULSE_RETRIES[1:]
+        sim,
+        obj,
+        p,
+        j,
+        pose_ref,
+        height,
+        diagonal,
+        e_r,
+        limits,
+        scales=IMPULSE_RETRIES[1:],
+        loss=loss,
       )
       reasons += more
     if len(candidates) > 1 and motion is not None and scale == 1.0:
-      notes.append(f"poke {i + 1}: feasible after {len(candidates) - 1} replan(s)")
+      notes.append(f"poke {n}: feasible after {len(candidates) - 1} replan(s)")
     motion_time = time.perf_counter() - t_motion
     if motion is None:
-      notes.append(f"poke {i + 1} infeasible for the robot: {reasons[-1][:200]}")
+      notes.append(f"poke {n} infeasible for the robot: {reasons[-1][:200]}")
       if config.closed_loop:
         continue
       break
     if scale != 1.0:
-      notes.append(f"poke {i + 1}: impulse scaled by {scale} to be feasible")
+      notes.append(f"poke {n}: impulse scaled by {scale} to be feasible")
     point_body = np.asarray(p.points[j], float)
     impulse_body = np.asarray(p.impulses[j], float)
     direction = _rot(float(pose_ref[2])) @ impulse_body / max(np.linalg.norm(impulse_body), 1e-12)
@@ -930,7 +1031,7 @@ def run_episode(
     lam = float(motion.solution.directional_mass)
     e_r_used = e_r  # the estimate this poke's tool speed was planned with
 
-    report("execute", fraction, f"executing poke {i + 1}")
+    report("execute", fraction, f"executing poke {n}")
     traj = motion.trajectory
     labels = [s.label for s in motion.segments]
     exempt_mask = np.array([labels[k] in POKE_WINDOW_SEGMENTS for k in traj.segment])
@@ -966,9 +1067,14 @@ def run_episode(
     friction_world = np.zeros(2)
     tool_speed_measured = math.nan
     t_impact = t_start + motion.impact_time
+    duration, segment = math.nan, ""
     if contact:
       t0, t1 = sim.contact_times[0], sim.contact_times[-1]
       t_impact = t0
+      duration = t1 - t0 + DT
+      contact_centroids.append(duration / 2)
+      k0 = min(max(int(round((t0 - t_start) / DT)) - 1, 0), len(traj.t) - 1)
+      segment = labels[traj.segment[k0]]
       recon_world = sim.tactile.impulse(t0 - 2 * DT, t1 + DT)[:2]
       ticks = sorted(buffer)
       before = [k for k in ticks if buffer[k][3] < t0 - 0.5 * DT]
@@ -996,10 +1102,11 @@ def run_episode(
         else:
           e_hat = _restitution_eq33(object_speed, tool_speed_measured, mass, lam)
         e_r_estimates.append(float(np.clip(e_hat, 0.0, 1.0)))
-        # Running mean with the prior as one pseudo-observation.
-        e_r = float(np.mean([config.restitution] + e_r_estimates))
+        if config.restitution_update:
+          # Running mean with the prior as one pseudo-observation.
+          e_r = float(np.mean([config.restitution] + e_r_estimates))
     else:
-      notes.append(f"poke {i + 1}: the tool never touched the object")
+      notes.append(f"poke {n}: the tool never touched the object")
     rot_before = _rot(float(pose_before_obs[2]))
     to_body = lambda v: rot_before.T @ v
     force = sim.tactile.trace(t_start, sim.data.time)
@@ -1037,6 +1144,9 @@ def run_episode(
         t_rest=t_rest,
         force_trace=force_body,
         pose_track=track,
+        contact_duration=duration,
+        contact_loss=loss,
+        contact_segment=segment,
       )
     )
     if identifier is not None and contact:
