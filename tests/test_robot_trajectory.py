@@ -173,3 +173,27 @@ def test_low_tool_lifts_straight_up_before_the_transit():
   assert tips[-1, 2] == pytest.approx(0.15, abs=2e-3)
   # Joint-space, so not exactly vertical, but it does not sweep sideways.
   assert np.max(np.linalg.norm(tips[:, :2] - tips[0, :2], axis=1)) < 0.03
+
+
+def test_unreachable_retract_falls_back_to_the_mirrored_candidate(monkeypatch):
+  import jaxpoke.robot.feasibility as feasibility
+
+  start = np.array([0.35, 0.0])
+  points = transition_points((0.55, 0.1), (1.0, 0.0), start, 0.31, 0.1)
+  real = feasibility._nearest_rest_ik
+  refused = []
+
+  def no_first_retract(target, u, previous_q):
+    if not refused and np.allclose(target[:2], points.retract):
+      refused.append(target)
+      raise ValueError("no IK solution (test)")
+    return real(target, u, previous_q)
+
+  monkeypatch.setattr(feasibility, "_nearest_rest_ik", no_first_retract)
+  motion = plan_poke_motion(
+    JointState(Q_HOME), start, np.array([0.55, 0.1, 0.1]), (1.0, 0.0), 0.3, 0.9, 0.5,
+    box_diagonal=0.31, transit_height=0.15,
+  )
+  assert refused, "the retract waypoint was never asked for"
+  np.testing.assert_allclose(motion.waypoints["retract"][:2], 2 * start - points.retract)
+  assert motion.waypoints["retract"][2] == pytest.approx(0.15)

@@ -278,7 +278,9 @@ def plan_poke_motion(
   transit_height [m]: tool height of the retract and avoid waypoints (None:
   the poke height); above the object, joint-space moves between them cannot
   sweep the tool or hand through it. A tool more than LIFT_MIN below it
-  first lifts straight up (waypoint "lift").
+  first lifts straight up (waypoint "lift"). An unreachable retract or avoid
+  waypoint is replaced by the transition policy's other candidate (mirrored)
+  before the poke is refused.
   strike_distance [m]: the tool covers about this much before the impact in
   a "strike" segment at the poke state's constant joint acceleration
   (`strike_segment`; 0: none), so an object a few millimetres nearer or
@@ -316,13 +318,25 @@ def plan_poke_motion(
         state = JointState(q)
       except ValueError:
         pass  # no vertical lift here: go to the retract waypoint directly
+  start_xy = np.asarray(start_point, float)[:2]
+  # Sec. V-C's other candidates: the retract on the other side of the start,
+  # the avoid point on the other side of the launch-start chord.
+  mirrored = {"retract": 2 * start_xy - points.retract,
+              "avoid": points.launch + start_xy - points.avoid}
   for label, xy in zip(("retract", "avoid", "launch"), points):
     z = point[2] if transit_height is None or label == "launch" else transit_height
     target = np.array([xy[0], xy[1], z])
     try:
       q = _nearest_rest_ik(target, u, np.asarray(state.q, float))
     except ValueError as error:
-      raise ValueError(f"{label} point {target} unreachable: {error}") from error
+      if label not in mirrored:
+        raise ValueError(f"{label} point {target} unreachable: {error}") from error
+      other = np.array([*mirrored[label], z])
+      try:
+        q = _nearest_rest_ik(other, u, np.asarray(state.q, float))
+        target = other
+      except ValueError:
+        raise ValueError(f"{label} point {target} unreachable: {error}") from error
     segments.append(plan_segment(state, JointState(q), limits, label=label))
     waypoints[label] = target
     state = JointState(q)

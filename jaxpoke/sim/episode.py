@@ -153,6 +153,12 @@ REST_HOLD = 0.05  # [s] resting this long before the camera is read
 MAX_SLIDE_TIME = 4.0  # [s] give up waiting for rest after this
 IMPULSE_RETRIES = (1.0, 0.8, 0.6, 0.4)  # impulse scales tried when a poke is infeasible
 INFEASIBLE_ATTEMPTS = 2  # closed loop: extra planning rounds when a poke is infeasible
+# [m] a poke whose tool is this far behind its reference when the poke
+# segment begins is aborted (the QP's collision avoidance held it back above
+# the object: in one Box 1 episode 80 mm, and it then struck the object from
+# above and pinned it); the robot holds ABORT_HOLD [s] and the loop replans.
+TRACKING_ABORT = 0.01
+ABORT_HOLD = 0.3
 GRAVITY = 9.81  # [m/s^2]
 # Tool deceleration at impact, in units of the object's mu_d g: the tool must
 # fall behind the sliding object at once or it catches up and pushes it.
@@ -833,7 +839,7 @@ def run_episode(
   from jaxpoke.control import Reference, tracking_planning_limits
   from jaxpoke.planning import plan as plan_pokes
   from jaxpoke.planning import trace_count
-  from jaxpoke.robot.dynamics import translational_jacobian
+  from jaxpoke.robot.dynamics import tool_pose, translational_jacobian
 
   wall0 = time.perf_counter()
   start = np.asarray(start, float)
@@ -1042,8 +1048,17 @@ def run_episode(
     impact_error = math.nan
     buffer = {}  # tick -> (q, dq, object velocity) around the impact
     pose_before_obs = observed.copy()
+    lag = 0.0
     for k in range(len(traj.t)):
       ref = Reference(traj.q[k], traj.dq[k], traj.ddq[k])
+      if exempt_mask[k] and (k == 0 or not exempt_mask[k - 1]):
+        # Entering the poke: a tool far behind its reference (collision
+        # avoidance held it back) would catch up at any speed and hit the
+        # object from above; stop and plan again instead.
+        tip = tool_pose(traj.q[k]).position
+        lag = float(np.linalg.norm(sim.data.site("tool_tip").xpos - tip))
+        if lag > TRACKING_ABORT:
+          break
       if abs(k - k_impact) < 60 or sim.contact_times:
         q, dq = sim.robot_state()
         buffer[k] = (
@@ -1057,6 +1072,15 @@ def run_episode(
         impact_error = float(
           np.linalg.norm(sim.data.site("tool_tip").xpos - motion.waypoints["poke"])
         )
+    if lag > TRACKING_ABORT:
+      notes.append(
+        f"poke {n} aborted: the tool was {lag * 1e3:.0f} mm behind its reference "
+        "when the poke began; planned again"
+      )
+      q_stop, _ = sim.robot_state()
+      sim.hold(q_stop, ABORT_HOLD)
+      observed, _ = sim.observe(sim.robot_state()[0])
+      continue
     observed, t_rest = sim.observe(traj.q[-1])
     true_pose = sim.object_pose()
 
