@@ -149,6 +149,15 @@ def test_integrator_converged():
 # --- fast model ------------------------------------------------------------
 
 
+def slide_scale_errors(obj, twists, rest, ref):
+  """|translation| and |rotation| errors as shares of the slide scale rho^2 / (2 g mu_d)."""
+  k = float(F.gyration_radius(obj))
+  twists = np.asarray(twists)
+  scale = (np.sum(twists[:, :2]**2, 1) + k**2 * twists[:, 2]**2) / (2 * G * float(obj.mu_d))
+  return (np.linalg.norm(np.asarray(rest)[:, :2] - np.asarray(ref)[:, :2], axis=1) / scale,
+          np.abs(np.asarray(rest)[:, 2] - np.asarray(ref)[:, 2]) / (scale / k))
+
+
 @pytest.mark.parametrize("name", ["box1", "cylinder"])
 def test_fast_model_agrees_with_integrator(name):
   obj = jp.TABLE_I[name]
@@ -157,25 +166,12 @@ def test_fast_model_agrees_with_integrator(name):
       [1.4, 1.4, 6.0])
   ref = np.asarray(jp.slide(obj, twists, "coupled"))
   fast = np.asarray(jp.slide(obj, twists, table))
-  k = float(F.gyration_radius(obj))
-  rho2 = np.sum(np.asarray(twists[:, :2])**2, 1) + k**2 * np.asarray(twists[:, 2])**2
-  travel_scale = rho2 / (2 * G * float(obj.mu_d))
-  err_t = np.linalg.norm(fast[:, :2] - ref[:, :2], axis=1) / travel_scale
-  err_r = np.abs(fast[:, 2] - ref[:, 2]) / (travel_scale / k)
+  err_t, err_r = slide_scale_errors(obj, twists, fast, ref)
   assert np.percentile(err_t, 95) < _FAST_TOL and np.percentile(err_r, 95) < _FAST_TOL
   # Against each case's own travel and turn, the median is within 1% too.
   own_t = np.linalg.norm(fast[:, :2] - ref[:, :2], axis=1) / np.linalg.norm(ref[:, :2], axis=1)
   own_r = np.abs(fast[:, 2] - ref[:, 2]) / np.maximum(np.abs(ref[:, 2]), 1e-3)
   assert np.median(own_t) < _FAST_TOL and np.median(own_r) < _FAST_TOL
-
-
-def slide_scale_errors(obj, twists, rest, ref):
-  """|translation| and |rotation| errors as shares of the slide scale rho^2 / (2 g mu_d)."""
-  k = float(F.gyration_radius(obj))
-  twists = np.asarray(twists)
-  scale = (np.sum(twists[:, :2]**2, 1) + k**2 * twists[:, 2]**2) / (2 * G * float(obj.mu_d))
-  return (np.linalg.norm(np.asarray(rest)[:, :2] - np.asarray(ref)[:, :2], axis=1) / scale,
-          np.abs(np.asarray(rest)[:, 2] - np.asarray(ref)[:, 2]) / (scale / k))
 
 
 @pytest.mark.parametrize("name", ["box1", "cylinder"])

@@ -239,7 +239,9 @@ def _poke_segments(state, poke: JointState, speed: float, limits, strike_distanc
         into = plan_segment(state, strike.start, limits, label="poke")
         # Into a moving strike start Ruckig can overshoot a joint's range
         # (joint 4 near its end): then strike without it.
-        check_joint_range(sample([into]).q, limits, "poke")
+        extrema = into.ruckig_trajectory.position_extrema  # no sampling needed
+        check_joint_range(np.array([[x.min for x in extrema], [x.max for x in extrema]]),
+                          limits, "poke")
         return [into, strike]
       except ValueError as e:
         error = e
