@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from jaxpoke.robot import dynamics
-from jaxpoke.robot.kinematics import tool_kinematics
+from jaxpoke.robot.kinematics import joint_frames, tool_kinematics
 from jaxpoke.robot.model import (
   DQ_MAX,
   PANDA_XML,
@@ -58,6 +58,41 @@ def test_batched_kinematics_matches_pinocchio():
     np.testing.assert_allclose(axis[k], pose.axis, atol=_BATCH_TOLERANCE)
     np.testing.assert_allclose(jac_pos[k], jac[:3], atol=_BATCH_TOLERANCE)
     np.testing.assert_allclose(jac_axis[k], np.cross(jac[3:].T, pose.axis).T, atol=_BATCH_TOLERANCE)
+
+
+def test_joint_frames_match_pinocchio():
+  import pinocchio as pin
+
+  panda = default_panda()
+  q = _random_q(10, seed=2)
+  rotations, origins = joint_frames(q)
+  for k in range(len(q)):
+    pin.forwardKinematics(panda.pin_model, panda.pin_data, q[k])
+    for i in range(7):
+      placement = panda.pin_data.oMi[i + 1]
+      np.testing.assert_allclose(origins[k, i], placement.translation, atol=_BATCH_TOLERANCE)
+      np.testing.assert_allclose(rotations[k, i], placement.rotation, atol=_BATCH_TOLERANCE)
+
+
+def test_capsule_heights_match_mujoco_geoms(mj):
+  from jaxpoke.robot.feasibility import table_clearance
+  from jaxpoke.robot.kinematics import arm_capsules, capsule_heights
+
+  m, d = mj
+  capsules = arm_capsules()
+  assert "link5_wrist_col" in capsules.names and "tool_tip_col" in capsules.names
+  q = _random_q(10, seed=3)
+  heights = capsule_heights(q)
+  for k in range(len(q)):
+    d.qpos[:] = q[k]
+    mujoco.mj_kinematics(m, d)
+    for g, name in enumerate(capsules.names):
+      geom = m.geom(name).id
+      half = m.geom_size[geom, 1] if m.geom_type[geom] == mujoco.mjtGeom.mjGEOM_CAPSULE else 0
+      axis_z = d.geom_xmat[geom].reshape(3, 3)[2, 2]
+      lowest = d.geom_xpos[geom, 2] - abs(half * axis_z) - m.geom_size[geom, 0]
+      assert heights[k, g] == pytest.approx(lowest, abs=_BATCH_TOLERANCE), name
+  np.testing.assert_allclose(table_clearance(q), heights.min(axis=1))
 
 
 def test_limits_match_the_mjcf(mj):

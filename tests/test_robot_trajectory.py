@@ -197,3 +197,75 @@ def test_unreachable_retract_falls_back_to_the_mirrored_candidate(monkeypatch):
   assert refused, "the retract waypoint was never asked for"
   np.testing.assert_allclose(motion.waypoints["retract"][:2], 2 * start - points.retract)
   assert motion.waypoints["retract"][2] == pytest.approx(0.15)
+
+
+def test_a_move_that_dips_into_the_table_is_split_above_it():
+  from jaxpoke.robot.feasibility import (
+    TABLE_CLEARANCE,
+    _nearest_rest_ik,
+    clear_segments,
+    table_clearance,
+  )
+  from jaxpoke.robot.trajectory import planning_limits
+
+  limits = planning_limits()
+  # Two horizontal-tool rest poses 15 cm above the table whose headings differ by 3 rad.
+  q_a = _nearest_rest_ik(np.array([0.5, 0.0, 0.15]), np.array([np.cos(1.5), np.sin(1.5), 0]),
+                         Q_HOME)
+  q_b = _nearest_rest_ik(np.array([0.35, -0.2, 0.15]),
+                         np.array([np.cos(-1.5), np.sin(-1.5), 0]), q_a)
+  plain = sample([plan_segment(JointState(q_a), JointState(q_b))])
+  assert table_clearance(plain.q).min() < 0.0, "the joint-space move should dip (test premise)"
+  segments = clear_segments(JointState(q_a), q_b, limits, "retract")
+  assert len(segments) > 1
+  traj = sample(segments)
+  need = min(TABLE_CLEARANCE, table_clearance(np.stack([q_a, q_b])).min() - 1e-3)
+  assert table_clearance(traj.q).min() >= need - 1e-3  # 1 kHz, against 10 ms checks
+  _check_limits(traj)
+  np.testing.assert_allclose(traj.q[-1], q_b, atol=1e-9)
+  np.testing.assert_allclose(traj.dq[-1], 0.0, atol=_STATE_TOLERANCE)
+  for a, b in zip(segments[:-1], segments[1:]):
+    np.testing.assert_allclose(a.end.q, b.start.q, atol=1e-12)
+
+
+def test_clearance_measures_every_geom_and_can_leave_the_tool_out():
+  from jaxpoke.robot.dynamics import tool_pose
+  from jaxpoke.robot.feasibility import clearance, table_clearance
+
+  q = Q_HOME[None]
+  tip = tool_pose(Q_HOME).position
+  # A point obstacle at the tool tip: the tip sphere (15 mm) contains it.
+  at_tip = lambda centres, radii: np.linalg.norm(centres - tip, axis=1) - radii
+  assert clearance(q, at_tip)[0] == pytest.approx(-0.015, abs=1e-9)
+  # Without the tip and rod the nearest geom is the tool mount (3 cm radius),
+  # 0.14 m behind the tip along the tool axis (or the table, if nearer).
+  expected = min(0.14 - 0.03, table_clearance(q)[0])
+  assert clearance(q, at_tip, tool=False)[0] == pytest.approx(expected, abs=1e-9)
+  assert clearance(q)[0] == pytest.approx(table_clearance(q)[0])
+
+
+def test_poke_motion_keeps_the_arm_off_the_table_and_the_object():
+  from jaxpoke.control.collision import ObjectGeometry, object_distances
+  from jaxpoke.robot.feasibility import TABLE_CLEARANCE, clearance
+  from jaxpoke.robot.ik import poking_ik
+
+  # A 10 cm cube whose -x side the tool pokes at (0.55, 0.1), 8 cm up, from
+  # a rest low beside its -y side, as after a poke.
+  box = ObjectGeometry(
+    contour=np.array([[-0.05, -0.05], [0.05, -0.05], [0.05, 0.05], [-0.05, 0.05]]),
+    radius=0.0, centre=np.zeros(2), height=0.1, bound=0.0708,
+  )
+  pose = np.array([0.615, 0.1, 0.0])
+  obstacle = lambda c, r: object_distances(box, pose, c, r)[0]
+  rest = poking_ik(np.array([0.615, 0.02, 0.08]), np.array([0.0, 1.0, 0.0]),
+                   num_random_seeds=8)[0].q
+  motion = plan_poke_motion(
+    JointState(rest), (0.615, 0.02), np.array([0.55, 0.1, 0.08]), (1.0, 0.0),
+    0.2, 0.5, 0.3, box_diagonal=0.2, transit_height=0.15, obstacle=obstacle,
+  )
+  traj = motion.trajectory
+  before = traj.t <= motion.impact_time - 0.02
+  gaps = clearance(traj.q[before], obstacle, tool=False)
+  ends = clearance(np.stack([traj.q[0], motion.solution.q]), obstacle, tool=False)
+  assert gaps.min() >= min(TABLE_CLEARANCE, ends.min() - 1e-3) - 2e-3
+  assert clearance(traj.q).min() >= min(TABLE_CLEARANCE, clearance(traj.q[[0, -1]]).min()) - 2e-3

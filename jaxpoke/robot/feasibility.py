@@ -7,7 +7,7 @@ builds the full Sec. V-C chain (retract, avoid, launch, poke, brake) sampled at 
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -38,6 +38,16 @@ LIFT_MIN = 0.02
 # observed poses are 1-2 mm off, and contacts came up to 6 ms early.
 STRIKE_DISTANCE = 0.025
 STRIKE_DURATION = (0.01, 0.08)
+# [m] least planned gap between the arm's collision geoms and the table where
+# the segment's ends allow it: the tracker's damper starts braking its witness
+# spheres at 3 cm and stops them at 2 mm, so a joint-space path that dips
+# lower is held back (the tool then lagged its reference by up to 1.5 rad of
+# joint error), and the wrist capsule, which has no witness, hit the table.
+TABLE_CLEARANCE = 0.01
+CLEARANCE_STEP = 0.01  # [s] sampling of a segment for the table check
+# A rest-to-rest move that dips is split at its joint-space midpoint, lifted to
+# its ends' height, this many times at most (up to 2**SPLIT_DEPTH moves).
+SPLIT_DEPTH = 3
 
 
 class PokeFeasibility(NamedTuple):
@@ -225,6 +235,122 @@ def _nearest_rest_ik(point, u, previous_q) -> np.ndarray:
   return min(solutions, key=lambda s: np.max(np.abs(s.q - previous_q))).q
 
 
+def table_clearance(q) -> np.ndarray:
+  """(N,) [m] gap between the table (z = 0) and the lowest collision geom of
+  the arm and tool (models/panda.xml capsules, exact) for q (N, 7)."""
+  from jaxpoke.robot.kinematics import capsule_heights
+
+  return np.min(capsule_heights(np.atleast_2d(np.asarray(q, float))), axis=1)
+
+
+# The tool's tip and rod touch the object by design from the run-up on (the
+# episode checks their approach); the rest of the arm never may.
+TOOL_GEOMS = ("tool_tip_col", "tool_rod_col")
+
+
+def clearance(q, obstacle: Callable | None = None, tool: bool = True) -> np.ndarray:
+  """(N,) [m] least gap of the arm's collision geoms to the table and the obstacle.
+
+  q: (N, 7) [rad]. obstacle(centres (M, 3) [m], radii (M,) [m]) -> (M,) [m]
+  signed sphere distances (e.g. the object's, jaxpoke.control.collision
+  .object_distances), checked with the spheres of `arm_spheres`; None: the
+  table alone. tool: False leaves the tool's tip and rod out of the obstacle check.
+  """
+  from jaxpoke.robot.kinematics import arm_capsules, arm_spheres, sphere_centres
+
+  q = np.atleast_2d(np.asarray(q, float))
+  gap = table_clearance(q)
+  if obstacle is None:
+    return gap
+  spheres = arm_spheres()
+  if not tool:
+    names = arm_capsules().names
+    keep = np.array([names[g] not in TOOL_GEOMS for g in spheres.geom])
+    spheres = spheres._replace(**{f: getattr(spheres, f)[keep] for f in spheres._fields})
+  centres = sphere_centres(q, spheres)
+  n, m = centres.shape[:2]
+  distance = np.asarray(obstacle(centres.reshape(-1, 3), np.tile(spheres.radius, n)), float)
+  return np.minimum(gap, distance.reshape(n, m).min(axis=1))
+
+
+def segment_clearance(
+  segment: Segment, obstacle: Callable | None = None, tool: bool = True,
+  step: float = CLEARANCE_STEP,
+) -> float:
+  """[m] least `clearance` along a segment, sampled every `step` [s] and at its ends."""
+  t = np.append(np.arange(0.0, segment.duration, step), segment.duration)
+  q = np.array([segment.ruckig_trajectory.at_time(float(x))[0] for x in t])
+  return float(np.min(clearance(q, obstacle, tool)))
+
+
+def _required_clearance(q_a, q_b, obstacle, tool) -> float:
+  # Low pokes put link 6 within millimetres of the table at the poke state
+  # itself, and a lift starts at the object it poked: a move may come as
+  # near as its ends, not nearer.
+  ends = clearance(np.stack([q_a, q_b]), obstacle, tool)
+  return min(TABLE_CLEARANCE, float(np.min(ends)) - 1e-3)
+
+
+def check_clearance(segment: Segment, obstacle: Callable | None = None, tool: bool = True):
+  """Raises ValueError when `segment` passes nearer the table or the obstacle
+  than TABLE_CLEARANCE, or than its ends where they are nearer."""
+  gap = segment_clearance(segment, obstacle, tool)
+  need = _required_clearance(segment.start.q, segment.end.q, obstacle, tool)
+  if gap < need:
+    raise ValueError(
+      f"{segment.label}: the joint-space path passes {gap * 1e3:.0f} mm from the table "
+      f"or the object (needs {need * 1e3:.0f} mm)"
+    )
+
+
+def clear_segments(
+  state: JointState, q_goal, limits: JointLimits, label: str,
+  obstacle: Callable | None = None, depth: int = SPLIT_DEPTH,
+) -> list[Segment]:
+  """Segments from `state` to rest at q_goal that keep clear of the table and the obstacle.
+
+  One Ruckig segment where it clears them (`check_clearance`); else the move
+  is split at its joint-space midpoint, whose tool tip is raised to the
+  higher end's height and its tool axis levelled (IK nearest the midpoint),
+  and each half is planned again, `depth` times at most. Why: a joint-space
+  move between two horizontal-tool configurations that turn the tool far
+  about the vertical can sweep the tool or the wrist through the table
+  (17 of 36 planned motions in six Box 1 episodes dipped, to -0.17 m) or
+  swing link 6 through the object.
+  Raises ValueError when no split clears it.
+  """
+  from jaxpoke.robot.kinematics import tool_kinematics
+
+  q_goal = np.asarray(q_goal, float)
+  segment = plan_segment(state, JointState(q_goal), limits, label=label)
+  gap = segment_clearance(segment, obstacle)
+  need = _required_clearance(segment.start.q, q_goal, obstacle, True)
+  if gap >= need:
+    return [segment]
+  if depth == 0:
+    raise ValueError(
+      f"{label}: the joint-space path passes {gap * 1e3:.0f} mm from the table or the "
+      f"object (needs {need * 1e3:.0f} mm) after {SPLIT_DEPTH} splits"
+    )
+  q_a = np.asarray(state.q, float)
+  tips, axes = tool_kinematics(np.stack([q_a, 0.5 * (q_a + q_goal), q_goal]))[:2]
+  heading = axes[1, :2]
+  if np.linalg.norm(heading) < 0.3:  # tool nearly vertical at the midpoint
+    heading = axes[0, :2] + axes[2, :2]
+  if np.linalg.norm(heading) < 1e-6:
+    heading = axes[2, :2]
+  via_point = np.array([tips[1, 0], tips[1, 1], max(tips[1, 2], tips[0, 2], tips[2, 2])])
+  try:
+    q_via = _nearest_rest_ik(via_point, np.array([*heading, 0.0]), 0.5 * (q_a + q_goal))
+  except ValueError as error:
+    raise ValueError(
+      f"{label}: the joint-space path passes {gap * 1e3:.0f} mm from the table or the "
+      f"object and its midpoint {np.round(via_point, 3)} is unreachable: {error}"
+    ) from error
+  first = clear_segments(state, q_via, limits, label, obstacle, depth - 1)
+  return first + clear_segments(JointState(q_via), q_goal, limits, label, obstacle, depth - 1)
+
+
 def _poke_segments(state, poke: JointState, speed: float, limits, strike_distance: float):
   """launch state -> poke state: [Ruckig "poke" segment, "strike" segment], or
   the Ruckig segment alone where no strike fits; decelerating at the poke
@@ -267,6 +393,7 @@ def plan_poke_motion(
   impact_deceleration: float = 0.0,
   transit_height: float | None = None,
   strike_distance: float = STRIKE_DISTANCE,
+  obstacle: Callable | None = None,
 ) -> PokeMotion:
   """Plans current -> [lift ->] retract -> avoid -> launch -> poke -> brake (Sec. V-C).
 
@@ -287,6 +414,10 @@ def plan_poke_motion(
   a "strike" segment at the poke state's constant joint acceleration
   (`strike_segment`; 0: none), so an object a few millimetres nearer or
   farther than planned is met at nearly the planned speed.
+  obstacle: sphere distances to the object (`clearance`); every segment keeps
+  the arm clear of it and of the table (`clear_segments` splits the transit
+  moves that do not; the run-up and the brake, which move at their ends, are
+  refused; the tool's tip and rod are left to meet the object from the run-up on).
   Raises ValueError with the reason if any step is infeasible.
   """
   limits = planning_limits() if limits is None else limits
@@ -305,6 +436,7 @@ def plan_poke_motion(
   )
   segments, waypoints = [], {}
   state = current
+  lift = None
   if transit_height is not None:
     # Straight up first when the tool is low: the joint-space move to the
     # retract waypoint rises while it moves sideways and can sweep the tool
@@ -315,9 +447,7 @@ def plan_poke_motion(
       target = np.array([now.position[0], now.position[1], transit_height])
       try:
         q = _nearest_rest_ik(target, np.array([*axis, 0.0]), np.asarray(state.q, float))
-        segments.append(plan_segment(state, JointState(q), limits, label="lift"))
-        waypoints["lift"] = target
-        state = JointState(q)
+        lift = (target, q)
       except ValueError:
         pass  # no vertical lift here: go to the retract waypoint directly
   start_xy = np.asarray(start_point, float)[:2]
@@ -325,30 +455,43 @@ def plan_poke_motion(
   # the avoid point on the other side of the launch-start chord.
   mirrored = {"retract": 2 * start_xy - points.retract,
               "avoid": points.launch + start_xy - points.avoid}
-  for label, xy in zip(("retract", "avoid", "launch"), points):
+  # Waypoints solved backwards from the poke configuration: the launch (and
+  # the fast run-up from it) then stays on the poke's IK branch, and a turn of
+  # the tool happens in the transit, high above the table, where a dipping
+  # move can be split (clear_segments).
+  rest_q = {}
+  nearer = np.asarray(sol.q, float)
+  for label, xy in reversed(list(zip(("retract", "avoid", "launch"), points))):
     z = point[2] if transit_height is None or label == "launch" else transit_height
     target = np.array([xy[0], xy[1], z])
     try:
-      q = _nearest_rest_ik(target, u, np.asarray(state.q, float))
+      q = _nearest_rest_ik(target, u, nearer)
     except ValueError as error:
       if label not in mirrored:
         raise ValueError(f"{label} point {target} unreachable: {error}") from error
       other = np.array([*mirrored[label], z])
       try:
-        q = _nearest_rest_ik(other, u, np.asarray(state.q, float))
+        q = _nearest_rest_ik(other, u, nearer)
         target = other
       except ValueError:
         raise ValueError(f"{label} point {target} unreachable: {error}") from error
-    segments.append(plan_segment(state, JointState(q), limits, label=label))
+    rest_q[label], nearer = q, q
     waypoints[label] = target
-    state = JointState(q)
+  order = (["lift"] if lift is not None else []) + ["retract", "avoid", "launch"]
+  if lift is not None:
+    waypoints["lift"], rest_q["lift"] = lift
+  for label in order:
+    segments += clear_segments(state, rest_q[label], limits, label, obstacle)
+    state = JointState(rest_q[label])
+  waypoints = {label: waypoints[label] for label in order}
   ddq_poke = np.zeros(7)
   if impact_deceleration > 0:
     ddq_poke, _ = decelerating_acceleration(
       sol.q, sol.joint_velocity, u, impact_deceleration, limits
     )
-  segments += _poke_segments(state, JointState(sol.q, sol.joint_velocity, ddq_poke), sol.speed,
-                             limits, strike_distance)
+  run_up = _poke_segments(state, JointState(sol.q, sol.joint_velocity, ddq_poke), sol.speed,
+                          limits, strike_distance)
+  segments += run_up
   ddq_poke = segments[-1].end.ddq
   waypoints["poke"] = point
   impact_time = sum(s.duration for s in segments)
@@ -359,6 +502,9 @@ def plan_poke_motion(
       synchronize=impact_deceleration <= 0,
     )
   )
+  # The run-up ends moving and the brake starts moving: no split helps them.
+  for segment in run_up + segments[-1:]:
+    check_clearance(segment, obstacle, tool=False)
   trajectory = sample(segments, dt)
   # A segment between states near a range end can overshoot it, and the
   # tracker then stalls that joint at the limit and arrives late and slow.

@@ -158,6 +158,10 @@ INFEASIBLE_ATTEMPTS = 2  # closed loop: extra planning rounds when a poke is inf
 # the object: in one Box 1 episode 80 mm, and it then struck the object from
 # above and pinned it); the robot holds ABORT_HOLD [s] and the loop replans.
 TRACKING_ABORT = 0.01
+# [rad] outside the poke window a motion is stopped the same way when a joint
+# is this far from its reference (the tracker stays within ~0.01 rad; a
+# held-back arm that catches up later does so at its velocity limits).
+TRANSIT_ABORT = 0.1
 ABORT_HOLD = 0.3
 GRAVITY = 9.81  # [m/s^2]
 # Tool deceleration at impact, in units of the object's mu_d g: the tool must
@@ -638,6 +642,7 @@ def _poke_motion(
   import jax.numpy as jnp
 
   from jaxpoke.contour import contour_point
+  from jaxpoke.control.collision import object_distances
   from jaxpoke.impact import tool_velocity_for_impulse
   from jaxpoke.robot import JointState, plan_poke_motion, tool_pose
 
@@ -678,6 +683,8 @@ def _poke_motion(
     IMPACT_DECELERATION * float(obj.mu_d) * GRAVITY, tool_speed / STRIKE_SPEED_TIME
   )
   transit = float(np.asarray(obj.size)[2]) + TRANSIT_CLEARANCE
+  geometry, pose_now = sim.geometry, np.asarray(pose_ref, float)
+  obstacle = lambda centres, radii: object_distances(geometry, pose_now, centres, radii)[0]
   reasons = []
   for z in (height, min(height + 0.015, float(np.asarray(obj.size)[2]) - 0.012)):
     target = np.array([*(world_point + TOOL_TIP_RADIUS * normal), z])
@@ -698,6 +705,7 @@ def _poke_motion(
             limits=limits,
             impact_deceleration=deceleration,
             transit_height=transit,
+            obstacle=obstacle,
           )
           clearance = approach_clearance(obj, pose_ref, motion)
           if clearance < APPROACH_CLEARANCE:
@@ -1048,7 +1056,7 @@ def run_episode(
     impact_error = math.nan
     buffer = {}  # tick -> (q, dq, object velocity) around the impact
     pose_before_obs = observed.copy()
-    lag = 0.0
+    lag, abort = 0.0, ""
     for k in range(len(traj.t)):
       ref = Reference(traj.q[k], traj.dq[k], traj.ddq[k])
       if exempt_mask[k] and (k == 0 or not exempt_mask[k - 1]):
@@ -1058,6 +1066,15 @@ def run_episode(
         tip = tool_pose(traj.q[k]).position
         lag = float(np.linalg.norm(sim.data.site("tool_tip").xpos - tip))
         if lag > TRACKING_ABORT:
+          abort = f"the tool was {lag * 1e3:.0f} mm behind its reference when the poke began"
+          break
+      elif not exempt_mask[k]:
+        joint_lag = float(np.max(np.abs(sim.data.qpos[:7] - traj.q[k])))
+        if joint_lag > TRANSIT_ABORT:
+          abort = (
+            f"a joint was {joint_lag:.2f} rad from its reference in the "
+            f"{labels[traj.segment[k]]} segment"
+          )
           break
       if abs(k - k_impact) < 60 or sim.contact_times:
         q, dq = sim.robot_state()
@@ -1072,11 +1089,8 @@ def run_episode(
         impact_error = float(
           np.linalg.norm(sim.data.site("tool_tip").xpos - motion.waypoints["poke"])
         )
-    if lag > TRACKING_ABORT:
-      notes.append(
-        f"poke {n} aborted: the tool was {lag * 1e3:.0f} mm behind its reference "
-        "when the poke began; planned again"
-      )
+    if abort:
+      notes.append(f"poke {n} aborted: {abort}; planned again")
       q_stop, _ = sim.robot_state()
       sim.hold(q_stop, ABORT_HOLD)
       observed, _ = sim.observe(sim.robot_state()[0])
