@@ -201,7 +201,8 @@ def test_unreachable_retract_falls_back_to_the_mirrored_candidate(monkeypatch):
 
 def test_a_move_that_dips_into_the_table_is_split_above_it():
   from jaxpoke.robot.feasibility import (
-    TABLE_CLEARANCE,
+    CLEARANCE_SLACK,
+    PATH_CLEARANCE,
     _nearest_rest_ik,
     clear_segments,
     table_clearance,
@@ -219,7 +220,7 @@ def test_a_move_that_dips_into_the_table_is_split_above_it():
   segments = clear_segments(JointState(q_a), q_b, limits, "retract")
   assert len(segments) > 1
   traj = sample(segments)
-  need = min(TABLE_CLEARANCE, table_clearance(np.stack([q_a, q_b])).min() - 1e-3)
+  need = min(PATH_CLEARANCE, table_clearance(np.stack([q_a, q_b])).min() - CLEARANCE_SLACK)
   assert table_clearance(traj.q).min() >= need - 1e-3  # 1 kHz, against 10 ms checks
   _check_limits(traj)
   np.testing.assert_allclose(traj.q[-1], q_b, atol=1e-9)
@@ -246,7 +247,7 @@ def test_clearance_measures_every_geom_and_can_leave_the_tool_out():
 
 def test_poke_motion_keeps_the_arm_off_the_table_and_the_object():
   from jaxpoke.control.collision import ObjectGeometry, object_distances
-  from jaxpoke.robot.feasibility import TABLE_CLEARANCE, clearance
+  from jaxpoke.robot.feasibility import CLEARANCE_SLACK, PATH_CLEARANCE, clearance
   from jaxpoke.robot.ik import poking_ik
 
   # A 10 cm cube whose -x side the tool pokes at (0.55, 0.1), 8 cm up, from
@@ -267,5 +268,6 @@ def test_poke_motion_keeps_the_arm_off_the_table_and_the_object():
   before = traj.t <= motion.impact_time - 0.02
   gaps = clearance(traj.q[before], obstacle, tool=False)
   ends = clearance(np.stack([traj.q[0], motion.solution.q]), obstacle, tool=False)
-  assert gaps.min() >= min(TABLE_CLEARANCE, ends.min() - 1e-3) - 2e-3
-  assert clearance(traj.q).min() >= min(TABLE_CLEARANCE, clearance(traj.q[[0, -1]]).min()) - 2e-3
+  assert gaps.min() >= min(PATH_CLEARANCE, ends.min() - CLEARANCE_SLACK) - 1e-3
+  table_ends = clearance(traj.q[[0, -1]]).min()
+  assert clearance(traj.q).min() >= min(PATH_CLEARANCE, table_ends - CLEARANCE_SLACK) - 1e-3

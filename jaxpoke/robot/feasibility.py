@@ -38,16 +38,28 @@ LIFT_MIN = 0.02
 # observed poses are 1-2 mm off, and contacts came up to 6 ms early.
 STRIKE_DISTANCE = 0.025
 STRIKE_DURATION = (0.01, 0.08)
-# [m] least planned gap between the arm's collision geoms and the table where
-# the segment's ends allow it: the tracker's damper starts braking its witness
-# spheres at 3 cm and stops them at 2 mm, so a joint-space path that dips
-# lower is held back (the tool then lagged its reference by up to 1.5 rad of
-# joint error), and the wrist capsule, which has no witness, hit the table.
+# [m] least planned gap between the arm's collision geoms and the table or
+# the object: TABLE_CLEARANCE at the transit waypoints' rest configurations,
+# PATH_CLEARANCE along a move (where its ends allow it). Joint-space moves
+# swept the tool and wrist through the table and the QP's damper (3 cm
+# influence, 2 mm stop, witness spheres only) held the arm back until it
+# caught up at its velocity limits; the wrist capsule has no witness and hit.
 TABLE_CLEARANCE = 0.01
+PATH_CLEARANCE = 0.003
 CLEARANCE_STEP = 0.01  # [s] sampling of a segment for the table check
 # A rest-to-rest move that dips is split at its joint-space midpoint, lifted to
 # its ends' height, this many times at most (up to 2**SPLIT_DEPTH moves).
 SPLIT_DEPTH = 3
+# A move may come this much nearer than its nearer end (never into contact
+# where both ends are clear): joint-space moves are not straight lines, and
+# a lift that starts at the object it poked moves within millimetres of it.
+CLEARANCE_SLACK = 0.004
+# Run-up lengths tried, in units of launch_distance_for(speed).
+LAUNCH_FACTORS = (1.0, 0.7, 0.5)
+# [m] transit waypoints (lift, retract, avoid) are raised by the first of
+# these whose configuration clears the table and the object: with the tool
+# level at the transit height, link 6 can hang over the object's top.
+TRANSIT_RAISE = (0.0, 0.04, 0.08)
 
 
 class PokeFeasibility(NamedTuple):
@@ -285,15 +297,35 @@ def segment_clearance(
 
 def _required_clearance(q_a, q_b, obstacle, tool) -> float:
   # Low pokes put link 6 within millimetres of the table at the poke state
-  # itself, and a lift starts at the object it poked: a move may come as
-  # near as its ends, not nearer.
-  ends = clearance(np.stack([q_a, q_b]), obstacle, tool)
-  return min(TABLE_CLEARANCE, float(np.min(ends)) - 1e-3)
+  # itself, and a lift starts at the object it poked: a move may come
+  # CLEARANCE_SLACK nearer than its ends, but not into contact (unless it
+  # starts there: the robot is where it is).
+  start, goal = clearance(np.stack([q_a, q_b]), obstacle, tool)
+  return min(PATH_CLEARANCE, max(min(start, goal) - CLEARANCE_SLACK, min(start, 0.0)))
+
+
+def _clear_rest_ik(target, u, nearer, obstacle, raises=TRANSIT_RAISE):
+  """(tool-tip point (3,), q (7,)): the rest configuration at target (raised
+  by the first of `raises` [m] that works) whose arm clears the table by
+  TABLE_CLEARANCE and the obstacle (raises == (0,): by 0)."""
+  need = TABLE_CLEARANCE if any(raises) else 0.0
+  best = -np.inf
+  for dz in raises:
+    point = np.asarray(target, float) + np.array([0.0, 0.0, dz])
+    q = _nearest_rest_ik(point, u, nearer)
+    gap = float(clearance(q[None], obstacle)[0])
+    if gap >= need:
+      return point, q
+    best = max(best, gap)
+  raise ValueError(
+    f"no rest configuration at {np.round(target, 3)} clears the table and the object "
+    f"(best gap {best * 1e3:.0f} mm, needs {need * 1e3:.0f} mm)"
+  )
 
 
 def check_clearance(segment: Segment, obstacle: Callable | None = None, tool: bool = True):
   """Raises ValueError when `segment` passes nearer the table or the obstacle
-  than TABLE_CLEARANCE, or than its ends where they are nearer."""
+  than PATH_CLEARANCE, or than CLEARANCE_SLACK nearer than its ends where they are nearer."""
   gap = segment_clearance(segment, obstacle, tool)
   need = _required_clearance(segment.start.q, segment.end.q, obstacle, tool)
   if gap < need:
@@ -339,14 +371,21 @@ def clear_segments(
     heading = axes[0, :2] + axes[2, :2]
   if np.linalg.norm(heading) < 1e-6:
     heading = axes[2, :2]
-  via_point = np.array([tips[1, 0], tips[1, 1], max(tips[1, 2], tips[0, 2], tips[2, 2])])
-  try:
-    q_via = _nearest_rest_ik(via_point, np.array([*heading, 0.0]), 0.5 * (q_a + q_goal))
-  except ValueError as error:
+  top = max(tips[1, 2], tips[0, 2], tips[2, 2])
+  # The joint-space midpoint's tip, else the ends' Cartesian midpoint, raised.
+  candidates = [np.array([tips[1, 0], tips[1, 1], top]),
+                np.array([*(0.5 * (tips[0, :2] + tips[2, :2])), top + 0.04])]
+  for via_point in candidates:
+    try:
+      q_via = _nearest_rest_ik(via_point, np.array([*heading, 0.0]), 0.5 * (q_a + q_goal))
+      break
+    except ValueError as error:
+      via_error = error
+  else:
     raise ValueError(
       f"{label}: the joint-space path passes {gap * 1e3:.0f} mm from the table or the "
-      f"object and its midpoint {np.round(via_point, 3)} is unreachable: {error}"
-    ) from error
+      f"object and its midpoint {np.round(via_point, 3)} is unreachable: {via_error}"
+    )
   first = clear_segments(state, q_via, limits, label, obstacle, depth - 1)
   return first + clear_segments(JointState(q_via), q_goal, limits, label, obstacle, depth - 1)
 
@@ -427,13 +466,24 @@ def plan_poke_motion(
   if not check.feasible:
     raise ValueError(f"poke infeasible: {check.reason}")
   sol = check.solution
-  points = transition_points(
-    point[:2],
-    u[:2],
-    np.asarray(start_point, float)[:2],
-    box_diagonal,
-    launch_distance_for(sol.speed),
-  )
+  # The launch point on the poke's IK branch; nearer the poke point where the
+  # full run-up starts out of reach (far from the base, pokes across the arm).
+  for factor in LAUNCH_FACTORS:
+    points = transition_points(
+      point[:2],
+      u[:2],
+      np.asarray(start_point, float)[:2],
+      box_diagonal,
+      factor * launch_distance_for(sol.speed),
+    )
+    launch = np.array([*points.launch, point[2]])
+    try:
+      _, q_launch = _clear_rest_ik(launch, u, np.asarray(sol.q, float), obstacle, (0.0,))
+      break
+    except ValueError as error:
+      launch_error = error
+  else:
+    raise ValueError(f"launch point {launch} unreachable: {launch_error}")
   segments, waypoints = [], {}
   state = current
   lift = None
@@ -446,8 +496,8 @@ def plan_poke_motion(
       axis = now.axis[:2] if np.linalg.norm(now.axis[:2]) > 0.5 else u[:2]
       target = np.array([now.position[0], now.position[1], transit_height])
       try:
-        q = _nearest_rest_ik(target, np.array([*axis, 0.0]), np.asarray(state.q, float))
-        lift = (target, q)
+        lift = _clear_rest_ik(target, np.array([*axis, 0.0]), np.asarray(state.q, float),
+                              obstacle)
       except ValueError:
         pass  # no vertical lift here: go to the retract waypoint directly
   start_xy = np.asarray(start_point, float)[:2]
@@ -459,20 +509,18 @@ def plan_poke_motion(
   # the fast run-up from it) then stays on the poke's IK branch, and a turn of
   # the tool happens in the transit, high above the table, where a dipping
   # move can be split (clear_segments).
-  rest_q = {}
-  nearer = np.asarray(sol.q, float)
-  for label, xy in reversed(list(zip(("retract", "avoid", "launch"), points))):
-    z = point[2] if transit_height is None or label == "launch" else transit_height
+  rest_q = {"launch": q_launch}
+  waypoints["launch"] = launch
+  nearer = q_launch
+  for label, xy in (("avoid", points.avoid), ("retract", points.retract)):
+    z = point[2] if transit_height is None else transit_height
     target = np.array([xy[0], xy[1], z])
     try:
-      q = _nearest_rest_ik(target, u, nearer)
+      target, q = _clear_rest_ik(target, u, nearer, obstacle)
     except ValueError as error:
-      if label not in mirrored:
-        raise ValueError(f"{label} point {target} unreachable: {error}") from error
       other = np.array([*mirrored[label], z])
       try:
-        q = _nearest_rest_ik(other, u, nearer)
-        target = other
+        target, q = _clear_rest_ik(other, u, nearer, obstacle)
       except ValueError:
         raise ValueError(f"{label} point {target} unreachable: {error}") from error
     rest_q[label], nearer = q, q
