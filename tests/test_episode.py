@@ -92,3 +92,23 @@ def test_tool_solref_out_of_range_is_refused():
     with pytest.raises(ValueError, match="tool_solref must be"):
       episode_mjcf(obj, tool_solref=bad)
   assert 'solref="0.005 1"' in episode_mjcf(obj, tool_solref=(0.005, 1.0))
+
+
+def test_the_planner_weighs_rotation_as_the_episode_tolerance_does():
+  import pytest
+
+  from jaxpoke.planning import plan
+  from jaxpoke.sim.episode import planner_options
+
+  box = TABLE_I["box1"]
+  options = planner_options(box, EpisodeConfig(tolerance=(0.005, 0.02)))
+  assert options["weights"] == pytest.approx((1.0, 0.25, 1e-3))
+  assert planner_options(box, EpisodeConfig(plan_weights=(1.0, 0.1, 0.0)))["weights"] == (
+    1.0, 0.1, 0.0)
+  with pytest.raises(ValueError, match="tolerance"):
+    planner_options(box, EpisodeConfig(tolerance=(0.005, 0.0)))
+  # The planner takes them: a heavier rotation weight costs the same plan more.
+  start, goal = np.array([0.5, 0.0, 0.0]), np.array([0.6, 0.05, 0.4])
+  light = plan(box, start, goal, **{**options, "weights": (1.0, 0.1, 1e-3)})
+  heavy = plan(box, start, goal, **{**options, "weights": (1.0, 10.0, 1e-3)})
+  assert float(heavy.rotation_error) <= float(light.rotation_error) + 1e-3

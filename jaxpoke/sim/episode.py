@@ -288,6 +288,11 @@ class EpisodeConfig:
     prior `restitution` throughout).
   plan_pokes_left: each planning call allows only the pokes left in the
     budget (jaxpoke.planning.plan's pokes_left), else max_pokes.
+  plan_weights: the planner's (translation [1/m], rotation [1/rad], pokes
+    [1/poke]) weights; None: rotation weighed as the tolerance weighs it
+    (1, tol_t / tol_r, 1e-3). The planner's default (1, 0.1, 1e-3) values
+    0.01 rad like 1 mm, so at a 5 mm / 0.02 rad tolerance it traded 2.5 times
+    too much rotation for translation.
   """
 
   closed_loop: bool = True
@@ -318,6 +323,7 @@ class EpisodeConfig:
   tool_solref: tuple | None = None
   restitution_update: bool = True
   plan_pokes_left: bool = True
+  plan_weights: tuple | None = None
 
 
 @dataclasses.dataclass
@@ -804,6 +810,12 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
     margin = float(config.impulse_space_margin)
     space = dataclasses.replace(space, values=margin * np.asarray(space.values))
   budget = dict(config.plan_budget) if config.plan_budget is not None else None
+  weights = config.plan_weights
+  if weights is None:
+    tol_t, tol_r = (float(v) for v in config.tolerance)
+    if not (tol_t > 0 and tol_r > 0):
+      raise ValueError(f"tolerance must be two numbers > 0 ([m], [rad]), got {config.tolerance}")
+    weights = (1.0, tol_t / tol_r, 1e-3)
   if budget is None and config.plan_method == "hybrid":
     budget = dict(EPISODE_BUDGET)
   return dict(
@@ -818,6 +830,7 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
     workspace="default" if config.workspace is None else poking_workspace(*config.workspace),
     impulse_space=space,
     budget=budget,
+    weights=tuple(float(w) for w in weights),
   )
 
 
