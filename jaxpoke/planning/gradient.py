@@ -7,7 +7,8 @@
   equations in 3k unknowns, so near a solution the Gauss-Newton step
   converges quadratically where Adam creeps: it is what takes a CEM elite to
   sub-millimetre error in a few iterations (`hybrid`). Its damped normal
-  equations are small (3 + K unknowns in the residual space) and solved by
+  equations are small (3 + K unknowns in the residual space, 6 + K with an
+  execution spread) and solved by
   `cholesky_solve` in element ops, not a library call: on a GPU the
   polish's latency is its count of sequential kernels, not its FLOPs.
 """
@@ -26,8 +27,8 @@ from jaxpoke.impact import impulse_to_twist
 from jaxpoke.planning.cem import Solver
 from jaxpoke.planning.problem import (SMOOTHING, Problem, Rollout, SolverResult, best_per_k,
                                       bounded_to_unbounded, chain_poses, choose_k, evaluate,
-                                      from_bounded, poke_masks, rotation_error, sample_bounded,
-                                      unbounded_to_bounded, violations)
+                                      from_bounded, goal_residuals, goal_rows, poke_masks,
+                                      sample_bounded, unbounded_to_bounded, violations)
 from jaxpoke.rollout import body_points_to_world
 
 
@@ -106,11 +107,8 @@ def _chain_residuals(problem: Problem, parts: jax.Array, mask: jax.Array) -> jax
     impulses, normals = parts[:, 5:7], parts[:, 7:9]
   sim = Rollout(points * mask[:, None], impulses, poses,
                 body_points_to_world(poses[:-1], points), normals)
-  final = poses[-1]
-  w = problem.weights
-  goal = jnp.concatenate([w[0] * (problem.goal[:2] - final[:2]),
-                          w[1] * rotation_error(problem, final[2])[None]])
-  return jnp.concatenate([goal, problem.penalty * violations(problem, sim, mask)])
+  return jnp.concatenate([goal_residuals(problem, poses, mask),
+                          problem.penalty * violations(problem, sim, mask)])
 
 
 def residuals_and_jacobian(problem: Problem, z: jax.Array, mask: jax.Array):
@@ -166,7 +164,7 @@ def damped_step(jac: jax.Array, r: jax.Array, damping: jax.Array,
   """The Levenberg-Marquardt step dz (..., n) of J (..., R, n), r (..., R):
   (J^T J + damping (diag J^T J + 1e-9)) dz = -J^T r.
 
-  Solved in the residual space, R = 3 + K < n = 3K unknowns: with
+  Solved in the residual space, R = 3 + K (6 + K) rows against n = 3K unknowns: with
   D = diag J^T J + 1e-9 and J' = J D^-1/2, dz = -D^-1/2 J'^T (J' J'^T +
   damping I)^-1 r, whose R x R matrix is positive definite; `solve(a, b)`
   solves it (`cholesky_solve`, or jnp.linalg.solve to compare).
@@ -196,7 +194,7 @@ def gauss_newton_polish(problem: Problem, z: jax.Array, iterations: int,
   (lambda / 3) and rejects it otherwise (lambda * 10). `unroll`: iterations
   per loop trip of the scan (True: no loop; more to compile, fewer
   loop-carried copies). Returns the polished z, and with `return_residuals`
-  also its residuals (K, M, 3 + K).
+  also its residuals (K, M, goal_rows + K).
   """
   K = problem.max_pokes
   n = 3 * K
@@ -205,7 +203,7 @@ def gauss_newton_polish(problem: Problem, z: jax.Array, iterations: int,
   batched = jax.vmap(jax.vmap(lambda z, m: residuals_and_jacobian(problem, z, m)))
   # The first iteration's zero step evaluates the start (an infinite sum of
   # squares accepts it): one copy of the model in the compiled program.
-  R = 3 + K
+  R = goal_rows(problem) + K
   state = _LMState(z, jnp.full(z.shape[:2] + (R,), jnp.inf, z.dtype),
                    jnp.zeros(z.shape[:2] + (R, n), z.dtype),
                    jnp.full(z.shape[:2], damping, z.dtype))

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 from jaxpoke.planning.cem import Solver, cem
 from jaxpoke.planning.gradient import adam_polish, cholesky_solve, gauss_newton_polish
 from jaxpoke.planning.problem import (Problem, SolverResult, best_per_k, bounded_to_unbounded,
-                                      choose_k, unbounded_to_bounded)
+                                      choose_k, goal_rows, unbounded_to_bounded)
 
 POLISHERS = ("gauss_newton", "adam")
 # A budget for a GPU, where one plan's latency is its count of sequential
@@ -68,8 +68,13 @@ def hybrid(num_samples: int = 24, num_elites: int = 6, iterations: int = 3,
 
 
 def _cost_from_residuals(problem: Problem, r: jax.Array) -> jax.Array:
-  """The weighted cost (K, M) of candidates from their `problem.residuals` (K, M, 3 + K)."""
+  """The weighted cost (K, M) of candidates from their `problem.residuals` (K, M, R)."""
   k = jnp.arange(1, problem.max_pokes + 1, dtype=r.dtype)[:, None]
-  # r = (w1 dx, w1 dy, w2 dtheta, penalty * violation_j), violations >= 0.
-  return (jnp.sqrt(r[..., 0] ** 2 + r[..., 1] ** 2) + jnp.abs(r[..., 2])
-          + problem.weights[2] * k + jnp.sum(r[..., 3:], -1))
+  # r = (goal_residuals, penalty * violation_j), violations >= 0; the goal
+  # rows come in (x, y, theta) triples: the final error, then the last
+  # poke's priced step.
+  g = goal_rows(problem)
+  cost = problem.weights[2] * k + jnp.sum(r[..., g:], -1)
+  for i in range(0, g, 3):
+    cost = cost + jnp.sqrt(r[..., i] ** 2 + r[..., i + 1] ** 2) + jnp.abs(r[..., i + 2])
+  return cost

@@ -108,6 +108,11 @@ class Problem:
       tool velocity, jaxpoke.impact.tool_velocity_for_impulse, within the
       largest tool speed at that point along that world direction: eq. 16
       and 28), or None (only max_impulse).
+    execution_spread: (2,) (translation, rotation) error of an executed poke
+      as a fraction of its travel and turn, or None. A closed loop corrects
+      every poke's error but the last one's, so with it set the cost adds
+      w1 s_t |travel| + w2 s_r |turn| of the plan's last poke: among plans
+      that reach the goal it prefers big early pokes and a short last one.
     max_pokes: K, static.
     model: "energy", "coupled" or "fast", static.
   """
@@ -126,6 +131,7 @@ class Problem:
   penalty: jax.Array
   table: Any
   impulse_space: Any = None
+  execution_spread: Any = None
   max_pokes: int = dataclasses.field(default=4, metadata=dict(static=True))
   model: str = dataclasses.field(default="fast", metadata=dict(static=True))
 
@@ -179,7 +185,8 @@ def make_problem(obj: PlanarObject, start, goal, max_pokes: int = 4, model="fast
                  corner_margin: float = DEFAULT_CORNER_MARGIN,
                  workspace_margin: float = DEFAULT_WORKSPACE_MARGIN,
                  penalty: float = DEFAULT_PENALTY, validate: bool = True,
-                 impulse_space: ImpulseSpace | None = None) -> Problem:
+                 impulse_space: ImpulseSpace | None = None,
+                 execution_spread=None) -> Problem:
   """Builds a `Problem`, validating the input on the host.
 
   Args:
@@ -202,6 +209,10 @@ def make_problem(obj: PlanarObject, start, goal, max_pokes: int = 4, model="fast
       within the tool speed the robot reaches at that point along that
       direction; max_impulse (default: what the space's peak speed delivers
       through the CoM, eq. 15) still bounds every magnitude.
+    execution_spread: None or (s_t, s_r), each in [0, 1): the relative error
+      of an executed poke's travel and turn; the cost prices the last poke's
+      (`Problem.execution_spread`). About (0.1, 0.1) for the simulated Panda
+      (experiments/results/accuracy_table_box1_closed.json, per poke).
 
   Raises:
     ValueError: naming the bad argument and what is allowed.
@@ -262,6 +273,12 @@ def make_problem(obj: PlanarObject, start, goal, max_pokes: int = 4, model="fast
       raise ValueError(f"{name} must be a finite number >= 0 [m], got {value!r}")
   if not (math.isfinite(penalty) and penalty > 0):
     raise ValueError(f"penalty must be a finite number > 0 [1/m], got {penalty!r}")
+  if execution_spread is not None:
+    spread = np.asarray(execution_spread, dtype=float)
+    if spread.shape != (2,) or not np.all(np.isfinite(spread)) or np.any(spread < 0) or np.any(
+        spread >= 1):
+      raise ValueError(f"execution_spread must be None or two numbers in [0, 1) (translation, "
+                       f"rotation), got {execution_spread!r}")
   dtype = np.dtype(dtype)
   f = lambda x: np.asarray(x, dtype)  # noqa: E731
   return Problem(
@@ -270,7 +287,8 @@ def make_problem(obj: PlanarObject, start, goal, max_pokes: int = 4, model="fast
       symmetry=f(symmetry), workspace=None if workspace is None else _leaves_as(workspace, dtype),
       workspace_margin=f(workspace_margin), table_bounds=table_bounds, penalty=f(penalty),
       table=table, max_pokes=int(max_pokes), model=model,
-      impulse_space=None if impulse_space is None else _leaves_as(impulse_space, dtype))
+      impulse_space=None if impulse_space is None else _leaves_as(impulse_space, dtype),
+      execution_spread=None if execution_spread is None else f(execution_spread))
 
 
 # --------------------------------------------------------------------------
@@ -340,6 +358,10 @@ class Terms(NamedTuple):
   rotation: jax.Array  # [rad] |wrap(theta_goal - theta_final)| under the symmetry
   pokes: jax.Array  # k
   violation: jax.Array  # [m] summed constraint violations
+  # The last active poke's |travel| [m] and |turn| [rad]; 0 unless the
+  # problem has an execution_spread.
+  last_travel: jax.Array = 0.0
+  last_turn: jax.Array = 0.0
 
 
 def chain_poses(start: jax.Array, deltas: jax.Array) -> jax.Array:
@@ -415,6 +437,26 @@ def tool_speed_excess(problem: Problem, sim: Rollout) -> jax.Array:
   return IMPULSE_VIOLATION_SCALE * jax.nn.relu(speed - limit) / peak
 
 
+def last_poke_step(poses: jax.Array, mask: jax.Array) -> jax.Array:
+  """World step (..., 3) of the last active poke: poses (..., K + 1, 3), masks (..., K).
+
+  Masks are prefixes (`poke_masks`), so the last active poke is where the
+  mask drops from 1 to 0; no active poke gives zeros."""
+  steps = poses[..., 1:, :] - poses[..., :-1, :]
+  following = jnp.concatenate([mask[..., 1:], jnp.zeros_like(mask[..., :1])], -1)
+  return jnp.sum(steps * (mask - following)[..., None], -2)
+
+
+def _norm(v: jax.Array, smoothing: float) -> jax.Array:
+  """|v| over the last axis; sqrt(|v|^2 + eps^2) - eps with smoothing > 0, else with
+  a finite gradient (0) at v = 0."""
+  squared = jnp.sum(v * v, -1)
+  if smoothing > 0:
+    return jnp.sqrt(squared + smoothing * smoothing) - smoothing
+  positive = squared > 0
+  return jnp.where(positive, jnp.sqrt(jnp.where(positive, squared, 1.0)), 0.0)
+
+
 def cost_terms(problem: Problem, sim: Rollout, mask: jax.Array, smoothing: float = 0.0) -> Terms:
   """Cost terms; `smoothing` > 0 replaces |.| by sqrt(x^2 + eps^2) - eps."""
   final = sim.poses[..., -1, :]
@@ -428,13 +470,41 @@ def cost_terms(problem: Problem, sim: Rollout, mask: jax.Array, smoothing: float
     translation = jnp.linalg.norm(dxy, axis=-1)
     rotation = jnp.abs(dtheta)
   k = jnp.sum(mask, -1) * jnp.ones_like(translation)
-  return Terms(translation, rotation, k, jnp.sum(violations(problem, sim, mask), -1))
+  terms = Terms(translation, rotation, k, jnp.sum(violations(problem, sim, mask), -1))
+  if problem.execution_spread is None:  # static: no extra work for open-loop plans
+    return terms
+  step = last_poke_step(sim.poses, mask)
+  return terms._replace(last_travel=_norm(step[..., :2], smoothing),
+                        last_turn=_norm(step[..., 2:], smoothing))
 
 
 def weighted_cost(problem: Problem, terms: Terms) -> jax.Array:
   w = problem.weights
-  return (w[0] * terms.translation + w[1] * terms.rotation + w[2] * terms.pokes
+  cost = (w[0] * terms.translation + w[1] * terms.rotation + w[2] * terms.pokes
           + problem.penalty * terms.violation)
+  if problem.execution_spread is None:
+    return cost
+  s = problem.execution_spread
+  return cost + w[0] * s[0] * terms.last_travel + w[1] * s[1] * terms.last_turn
+
+
+def goal_rows(problem: Problem) -> int:
+  """How many leading rows of `residuals` price the goal: 3, or 6 with an execution_spread."""
+  return 3 if problem.execution_spread is None else 6
+
+
+def goal_residuals(problem: Problem, poses: jax.Array, mask: jax.Array) -> jax.Array:
+  """(w1 dx, w1 dy, w2 dtheta) of the final pose, and with an execution_spread
+  (w1 s_t, w1 s_t, w2 s_r) times the last poke's world step: (goal_rows,)."""
+  final = poses[-1]
+  w = problem.weights
+  goal = jnp.concatenate([w[0] * (problem.goal[:2] - final[:2]),
+                          w[1] * rotation_error(problem, final[2])[None]])
+  if problem.execution_spread is None:
+    return goal
+  s = problem.execution_spread
+  scale = jnp.stack([w[0] * s[0], w[0] * s[0], w[1] * s[1]])
+  return jnp.concatenate([goal, scale * last_poke_step(poses, mask)])
 
 
 def evaluate(problem: Problem, x: jax.Array, mask: jax.Array, smoothing: float = 0.0):
@@ -445,17 +515,14 @@ def evaluate(problem: Problem, x: jax.Array, mask: jax.Array, smoothing: float =
 
 
 def residuals(problem: Problem, z: jax.Array, mask: jax.Array) -> jax.Array:
-  """Least-squares residuals (3 + K,) of one unbounded candidate z (K, 3).
+  """Least-squares residuals (goal_rows + K,) of one unbounded candidate z (K, 3).
 
-  (w1 dx, w1 dy, w2 dtheta, penalty * violation_j): the sum of squares is a
-  smooth stand-in for the weighted cost (whose k term is constant here).
+  (`goal_residuals`, penalty * violation_j): the sum of squares is a smooth
+  stand-in for the weighted cost (whose k term is constant here).
   """
   sim = simulate(problem, from_bounded(problem, unbounded_to_bounded(z)), mask)
-  final = sim.poses[-1]
-  w = problem.weights
-  goal = jnp.concatenate([w[0] * (problem.goal[:2] - final[:2]),
-                          w[1] * rotation_error(problem, final[2])[None]])
-  return jnp.concatenate([goal, problem.penalty * violations(problem, sim, mask)])
+  return jnp.concatenate([goal_residuals(problem, sim.poses, mask),
+                          problem.penalty * violations(problem, sim, mask)])
 
 
 # --------------------------------------------------------------------------
