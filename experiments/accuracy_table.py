@@ -53,7 +53,9 @@ def draw_reachable_problem(rng, obj, config, tries: int = 50):
   from jaxpoke.planning import plan
   from jaxpoke.sim.episode import planner_options
 
-  options = planner_options(obj, config)
+  # Drawn without the closed loop's execution spread, so runs that differ
+  # only in it face the same problems.
+  options = planner_options(obj, dataclasses.replace(config, execution_spread=None))
   for n in range(1, tries + 1):
     start, goal = draw_problem(rng)
     if bool(plan(obj, start, goal, key=jax.random.key(n), **options).reachable):
@@ -229,6 +231,15 @@ def run_one(job, settings) -> dict:
           abs(np.angle(np.exp(1j * (r.predicted_pose[2] - r.true_pose[2]))))
         ),
         turn_rad=float(abs(r.true_pose[2] - r.pose_before[2])),
+        # Signed errors need the poses: before (observed), predicted, true.
+        pose_before=[float(v) for v in r.pose_before],
+        predicted_pose=[float(v) for v in r.predicted_pose],
+        true_pose=[float(v) for v in r.true_pose],
+        tool_speed=float(r.tool_speed),
+        measured_tool_speed=float(r.measured_tool_speed),
+        restitution_used=float(r.restitution_used),
+        contact_duration_s=float(r.contact_duration),
+        contact_loss=float(r.contact_loss),
         contact_segment=r.contact_segment,
         error_m=float(r.error[0]),
         error_rad=float(r.error[1]),

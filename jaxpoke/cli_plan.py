@@ -44,7 +44,8 @@ def run(args) -> int:
 
       options = planner_options(obj, EpisodeConfig(max_pokes=args.max_pokes,
                                                    plan_method=args.method,
-                                                   plan_model=args.model))
+                                                   plan_model=args.model,
+                                                   execution_spread=None))
     result = plan(obj, np.array(start), np.array(goal), key=key, **options)
     jax.block_until_ready(result.cost)
   except ValueError as e:

@@ -293,6 +293,17 @@ class EpisodeConfig:
     (1, tol_t / tol_r, 1e-3). The planner's default (1, 0.1, 1e-3) values
     0.01 rad like 1 mm, so at a 5 mm / 0.02 rad tolerance it traded 2.5 times
     too much rotation for translation.
+  execution_spread: (translation, rotation) error of an executed poke as a
+    fraction of its travel and turn, priced on each plan's last poke
+    (jaxpoke.planning make_problem's execution_spread) in a closed loop with
+    two or more pokes left: feedback corrects every poke but the last, so
+    the planner prefers big early pokes and a short last one. (0.1, 0.1) is
+    what Box 1's closed-loop pokes missed by (0.094 of travel + 1.4 mm, 0.097
+    of turn + 0.006 rad over 148 pokes). Off (None) by default: on the same
+    20 Box 1 problems it reached 5 mm / 0.02 rad in 25% of episodes against
+    45% without. The plans it chose deferred their big poke rather than
+    shrinking the last one, and misses scatter with the delivered impulse
+    (+-10% at the planned tool speed) more than with a poke's length.
   """
 
   closed_loop: bool = True
@@ -324,6 +335,7 @@ class EpisodeConfig:
   restitution_update: bool = True
   plan_pokes_left: bool = True
   plan_weights: tuple | None = None
+  execution_spread: tuple | None = None
 
 
 @dataclasses.dataclass
@@ -831,6 +843,11 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
     impulse_space=space,
     budget=budget,
     weights=tuple(float(w) for w in weights),
+    execution_spread=(
+      tuple(float(v) for v in config.execution_spread)
+      if config.closed_loop and config.execution_spread is not None
+      else None
+    ),
   )
 
 
@@ -926,6 +943,10 @@ def run_episode(
     left = config.poke_budget - len(records) if config.closed_loop else config.poke_budget
     if not config.plan_pokes_left:
       left = config.max_pokes
+    spread = options["execution_spread"]
+    if spread is not None and left <= 1:
+      # One poke left: nothing to trade; zeros keep the compiled planner.
+      spread = (0.0, 0.0)
     return jax.tree.map(
       np.asarray,
       plan_pokes(
@@ -936,7 +957,7 @@ def run_episode(
         max_impulse=bound,
         workspace=workspace,
         pokes_left=int(np.clip(left, 1, config.max_pokes)),
-        **options,
+        **{**options, "execution_spread": spread},
       ),
     )
 
