@@ -54,6 +54,8 @@ SPLIT_DEPTH = 3
 # where both ends are clear): joint-space moves are not straight lines, and
 # a lift that starts at the object it poked moves within millimetres of it.
 CLEARANCE_SLACK = 0.004
+# [m] a move that starts within CLEARANCE_SLACK of contact may touch this much.
+CONTACT_SLACK = 0.002
 # Run-up lengths tried, in units of launch_distance_for(speed).
 LAUNCH_FACTORS = (1.0, 0.7, 0.5)
 # [m] transit waypoints (lift, retract, avoid) are raised by the first of
@@ -298,10 +300,13 @@ def segment_clearance(
 def _required_clearance(q_a, q_b, obstacle, tool) -> float:
   # Low pokes put link 6 within millimetres of the table at the poke state
   # itself, and a lift starts at the object it poked: a move may come
-  # CLEARANCE_SLACK nearer than its ends, but not into contact (unless it
-  # starts there: the robot is where it is).
+  # CLEARANCE_SLACK nearer than its ends, but not into contact, unless it
+  # starts within CLEARANCE_SLACK of it: the robot is where it is, and
+  # leaving may touch by CONTACT_SLACK (a prism episode stalled when every
+  # lift from 0.3 mm dipped 1 mm into contact on its way up).
   start, goal = clearance(np.stack([q_a, q_b]), obstacle, tool)
-  return min(PATH_CLEARANCE, max(min(start, goal) - CLEARANCE_SLACK, min(start, 0.0)))
+  leaving = min(start, 0.0) - (CONTACT_SLACK if start < CLEARANCE_SLACK else 0.0)
+  return min(PATH_CLEARANCE, max(min(start, goal) - CLEARANCE_SLACK, leaving))
 
 
 def _clear_rest_ik(target, u, nearer, obstacle, raises=TRANSIT_RAISE):
