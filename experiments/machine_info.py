@@ -19,8 +19,16 @@ def describe(**extra) -> dict:
   except (OSError, StopIteration):
     pass
   devices = jax.local_devices()
+  versions = {}
+  for name in ("mujoco", "mujoco_mjx"):  # MJX changes behaviour between releases
+    try:
+      from importlib.metadata import version
+
+      versions[name] = version(name.replace("_", "-"))
+    except Exception:  # not installed
+      pass
   return dict(host=socket.gethostname(), cpu=cpu, cores=os.cpu_count(),
               platform=platform.platform(), python=platform.python_version(),
-              jax=jax.__version__, backend=jax.default_backend(),
+              jax=jax.__version__, **versions, backend=jax.default_backend(),
               device=str(devices[0].device_kind), n_devices=len(devices),
               load_average=os.getloadavg(), **extra)

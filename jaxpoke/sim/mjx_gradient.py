@@ -21,6 +21,12 @@ calls are harmless: `jp.sqrt(m.opt.impratio)` is of a positive constant,
 `dmag = 2 * jp.sqrt(rows_0 * rows_2)` only feeds comparisons, and
 `math.norm` already guards x = 0.
 
+mujoco-mjx 4.1 guards that sqrt itself but rewrote the line search and the
+cone's force: tangents are NaN again as a box comes to rest (the solver
+stage; tangential forces t -> 0 and terms such as force / t and n / t reach
+inf times a zero mask). Not worked around yet: pyproject.toml keeps
+mujoco and mujoco-mjx below 4.1.
+
 The workaround, `safe_solver_sqrt()`: while a function is traced, the
 solver module's `jp` is a view of jax.numpy whose sqrt has the same value
 everywhere (0 at 0, NaN below) but derivative 0 where x <= 0 (the double
