@@ -278,15 +278,22 @@ def test_poke_motion_keeps_the_arm_off_the_table_and_the_object():
     (0.05, 0.04, 0.003),  # both ends clear: PATH_CLEARANCE
     (0.005, 0.02, 0.001),  # a near end: CLEARANCE_SLACK below it
     (0.03, 0.001, 0.0),  # but never into contact where the start is clear
-    (0.001, 0.02, -0.002),  # a start within CLEARANCE_SLACK: may touch by CONTACT_SLACK
+    (0.002, 0.02, 0.0),  # nor from a start 2 mm off (not TOUCHING)
+    (0.0005, 0.02, -0.002),  # a start TOUCHING: may touch by CONTACT_SLACK
     (-0.001, 0.02, -0.003),  # a start in contact: CONTACT_SLACK below it
 ])
 def test_required_clearance_of_a_move(monkeypatch, start, goal, expected):
-  """What a move must clear, from its ends' clearances (the closed form)."""
+  """What a move must clear, from its ends' clearances (the closed form), with
+  CONTACT_SLACK as the episode asks for it when no clear lift exists."""
   from jaxpoke.robot import feasibility
 
-  assert (feasibility.PATH_CLEARANCE, feasibility.CLEARANCE_SLACK,
-          feasibility.CONTACT_SLACK) == (0.003, 0.004, 0.002)
+  assert (feasibility.PATH_CLEARANCE, feasibility.CLEARANCE_SLACK, feasibility.TOUCHING,
+          feasibility.CONTACT_SLACK) == (0.003, 0.004, 0.001, 0.002)
   monkeypatch.setattr(feasibility, "clearance", lambda q, obstacle, tool: np.array([start, goal]))
-  need = feasibility._required_clearance(np.zeros(7), np.ones(7), None, True)
+  need = feasibility._required_clearance(np.zeros(7), np.ones(7), None, True,
+                                         feasibility.CONTACT_SLACK)
   assert need == pytest.approx(expected)
+  # Without the slack (plan_poke_motion's default) no move goes into contact
+  # but one that starts there.
+  strict = feasibility._required_clearance(np.zeros(7), np.ones(7), None, True)
+  assert strict == pytest.approx(max(expected, min(start, 0.0)))

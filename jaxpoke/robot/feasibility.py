@@ -54,7 +54,12 @@ SPLIT_DEPTH = 3
 # where both ends are clear): joint-space moves are not straight lines, and
 # a lift that starts at the object it poked moves within millimetres of it.
 CLEARANCE_SLACK = 0.004
-# [m] a move that starts within CLEARANCE_SLACK of contact may touch this much.
+# [m] a start within TOUCHING of contact is touching; plan_poke_motion's
+# contact_slack lets a move from there touch by up to that much as it leaves.
+# The episode asks for CONTACT_SLACK only when no clear motion exists: a
+# prism episode stalled when every lift from 0.3 mm dipped 1 mm into contact,
+# and allowed at once, a Box 2 episode's arm touched the box for 164 ms.
+TOUCHING = 0.001
 CONTACT_SLACK = 0.002
 # Run-up lengths tried, in units of launch_distance_for(speed).
 LAUNCH_FACTORS = (1.0, 0.7, 0.5)
@@ -297,15 +302,14 @@ def segment_clearance(
   return float(np.min(clearance(q, obstacle, tool)))
 
 
-def _required_clearance(q_a, q_b, obstacle, tool) -> float:
+def _required_clearance(q_a, q_b, obstacle, tool, contact_slack: float = 0.0) -> float:
   # Low pokes put link 6 within millimetres of the table at the poke state
   # itself, and a lift starts at the object it poked: a move may come
   # CLEARANCE_SLACK nearer than its ends, but not into contact, unless it
-  # starts within CLEARANCE_SLACK of it: the robot is where it is, and
-  # leaving may touch by CONTACT_SLACK (a prism episode stalled when every
-  # lift from 0.3 mm dipped 1 mm into contact on its way up).
+  # starts within TOUCHING of it: the robot is where it is, and leaving may
+  # then touch by contact_slack (`plan_poke_motion`).
   start, goal = clearance(np.stack([q_a, q_b]), obstacle, tool)
-  leaving = min(start, 0.0) - (CONTACT_SLACK if start < CLEARANCE_SLACK else 0.0)
+  leaving = min(start, 0.0) - (contact_slack if start < TOUCHING else 0.0)
   return min(PATH_CLEARANCE, max(min(start, goal) - CLEARANCE_SLACK, leaving))
 
 
@@ -328,11 +332,13 @@ def _clear_rest_ik(target, u, nearer, obstacle, raises=TRANSIT_RAISE):
   )
 
 
-def check_clearance(segment: Segment, obstacle: Callable | None = None, tool: bool = True):
+def check_clearance(segment: Segment, obstacle: Callable | None = None, tool: bool = True,
+                    contact_slack: float = 0.0):
   """Raises ValueError when `segment` passes nearer the table or the obstacle
-  than PATH_CLEARANCE, or than CLEARANCE_SLACK nearer than its ends where they are nearer."""
+  than PATH_CLEARANCE, or than CLEARANCE_SLACK nearer than its ends where they
+  are nearer (contact_slack [m]: into contact, from a start touching it)."""
   gap = segment_clearance(segment, obstacle, tool)
-  need = _required_clearance(segment.start.q, segment.end.q, obstacle, tool)
+  need = _required_clearance(segment.start.q, segment.end.q, obstacle, tool, contact_slack)
   if gap < need:
     raise ValueError(
       f"{segment.label}: the joint-space path passes {gap * 1e3:.0f} mm from the table "
@@ -342,7 +348,7 @@ def check_clearance(segment: Segment, obstacle: Callable | None = None, tool: bo
 
 def clear_segments(
   state: JointState, q_goal, limits: JointLimits, label: str,
-  obstacle: Callable | None = None, depth: int = SPLIT_DEPTH,
+  obstacle: Callable | None = None, depth: int = SPLIT_DEPTH, contact_slack: float = 0.0,
 ) -> list[Segment]:
   """Segments from `state` to rest at q_goal that keep clear of the table and the obstacle.
 
@@ -361,7 +367,7 @@ def clear_segments(
   q_goal = np.asarray(q_goal, float)
   segment = plan_segment(state, JointState(q_goal), limits, label=label)
   gap = segment_clearance(segment, obstacle)
-  need = _required_clearance(segment.start.q, q_goal, obstacle, True)
+  need = _required_clearance(segment.start.q, q_goal, obstacle, True, contact_slack)
   if gap >= need:
     return [segment]
   if depth == 0:
@@ -391,8 +397,9 @@ def clear_segments(
       f"{label}: the joint-space path passes {gap * 1e3:.0f} mm from the table or the "
       f"object and its midpoint {np.round(via_point, 3)} is unreachable: {via_error}"
     )
-  first = clear_segments(state, q_via, limits, label, obstacle, depth - 1)
-  return first + clear_segments(JointState(q_via), q_goal, limits, label, obstacle, depth - 1)
+  first = clear_segments(state, q_via, limits, label, obstacle, depth - 1, contact_slack)
+  return first + clear_segments(JointState(q_via), q_goal, limits, label, obstacle, depth - 1,
+                                contact_slack)
 
 
 def _poke_segments(state, poke: JointState, speed: float, limits, strike_distance: float):
@@ -438,6 +445,7 @@ def plan_poke_motion(
   transit_height: float | None = None,
   strike_distance: float = STRIKE_DISTANCE,
   obstacle: Callable | None = None,
+  contact_slack: float = 0.0,
 ) -> PokeMotion:
   """Plans current -> [lift ->] retract -> avoid -> launch -> poke -> brake (Sec. V-C).
 
@@ -462,6 +470,8 @@ def plan_poke_motion(
   the arm clear of it and of the table (`clear_segments` splits the transit
   moves that do not; the run-up and the brake, which move at their ends, are
   refused; the tool's tip and rod are left to meet the object from the run-up on).
+  contact_slack [m]: a move that starts touching the table or the object
+  (within TOUCHING) may touch it by this much as it leaves; 0: never.
   Raises ValueError with the reason if any step is infeasible.
   """
   limits = planning_limits() if limits is None else limits
@@ -534,7 +544,8 @@ def plan_poke_motion(
   if lift is not None:
     waypoints["lift"], rest_q["lift"] = lift
   for label in order:
-    segments += clear_segments(state, rest_q[label], limits, label, obstacle)
+    segments += clear_segments(state, rest_q[label], limits, label, obstacle,
+                               contact_slack=contact_slack)
     state = JointState(rest_q[label])
   waypoints = {label: waypoints[label] for label in order}
   ddq_poke = np.zeros(7)
@@ -557,7 +568,7 @@ def plan_poke_motion(
   )
   # The run-up ends moving and the brake starts moving: no split helps them.
   for segment in run_up + segments[-1:]:
-    check_clearance(segment, obstacle, tool=False)
+    check_clearance(segment, obstacle, tool=False, contact_slack=contact_slack)
   trajectory = sample(segments, dt)
   # A segment between states near a range end can overshoot it, and the
   # tracker then stalls that joint at the limit and arrives late and slow.
