@@ -284,7 +284,7 @@ def test_poke_motion_keeps_the_arm_off_the_table_and_the_object():
 ])
 def test_required_clearance_of_a_move(monkeypatch, start, goal, expected):
   """What a move must clear, from its ends' clearances (the closed form), with
-  CONTACT_SLACK as the episode asks for it when no clear lift exists."""
+  CONTACT_SLACK as plan_poke_motion asks for it when no clear lift exists."""
   from jaxpoke.robot import feasibility
 
   assert (feasibility.PATH_CLEARANCE, feasibility.CLEARANCE_SLACK, feasibility.TOUCHING,

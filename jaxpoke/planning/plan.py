@@ -237,7 +237,7 @@ def plan(obj: PlanarObject, start, goal, max_pokes: int = 4, method: str = "hybr
       max_pokes); a closed loop passes its remaining poke budget. Changing it
       does not recompile.
     **problem_options: cone_fraction, corner_margin, workspace_margin,
-      penalty (see `make_problem`).
+      penalty, execution_spread (see `make_problem`).
 
   Returns:
     `Plan`; if the goal cannot be met within `tolerance`, the best reachable

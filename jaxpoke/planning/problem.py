@@ -426,9 +426,8 @@ def tool_speed_excess(problem: Problem, sim: Rollout) -> jax.Array:
   outside W (IMPULSE_VIOLATION_SCALE)."""
   space = problem.impulse_space
   velocity = tool_velocity(problem, sim)
-  squared = jnp.sum(velocity * velocity, -1)
-  moving = squared > 0
-  speed = jnp.where(moving, jnp.sqrt(jnp.where(moving, squared, 1.0)), 0.0)
+  speed = _norm(velocity, 0.0)
+  moving = speed > 0
   # atan2 has no gradient at a zero velocity (an inactive poke): a dummy there.
   angle = jnp.arctan2(jnp.where(moving, velocity[..., 1], 0.0),
                       jnp.where(moving, velocity[..., 0], 1.0))

@@ -54,9 +54,8 @@ SPLIT_DEPTH = 3
 # where both ends are clear): joint-space moves are not straight lines, and
 # a lift that starts at the object it poked moves within millimetres of it.
 CLEARANCE_SLACK = 0.004
-# [m] a start within TOUCHING of contact is touching; plan_poke_motion's
-# contact_slack lets a move from there touch by up to that much as it leaves.
-# The episode asks for CONTACT_SLACK only when no clear motion exists: a
+# [m] a start within TOUCHING of contact is touching; a lift from there that
+# cannot leave cleanly may touch by up to CONTACT_SLACK (plan_poke_motion): a
 # prism episode stalled when every lift from 0.3 mm dipped 1 mm into contact,
 # and allowed at once, a Box 2 episode's arm touched the box for 164 ms.
 TOUCHING = 0.001
@@ -307,7 +306,7 @@ def _required_clearance(q_a, q_b, obstacle, tool, contact_slack: float = 0.0) ->
   # itself, and a lift starts at the object it poked: a move may come
   # CLEARANCE_SLACK nearer than its ends, but not into contact, unless it
   # starts within TOUCHING of it: the robot is where it is, and leaving may
-  # then touch by contact_slack (`plan_poke_motion`).
+  # then touch by contact_slack (CONTACT_SLACK for a lift, `plan_poke_motion`).
   start, goal = clearance(np.stack([q_a, q_b]), obstacle, tool)
   leaving = min(start, 0.0) - (contact_slack if start < TOUCHING else 0.0)
   return min(PATH_CLEARANCE, max(min(start, goal) - CLEARANCE_SLACK, leaving))
@@ -445,7 +444,6 @@ def plan_poke_motion(
   transit_height: float | None = None,
   strike_distance: float = STRIKE_DISTANCE,
   obstacle: Callable | None = None,
-  contact_slack: float = 0.0,
 ) -> PokeMotion:
   """Plans current -> [lift ->] retract -> avoid -> launch -> poke -> brake (Sec. V-C).
 
@@ -470,8 +468,8 @@ def plan_poke_motion(
   the arm clear of it and of the table (`clear_segments` splits the transit
   moves that do not; the run-up and the brake, which move at their ends, are
   refused; the tool's tip and rod are left to meet the object from the run-up on).
-  contact_slack [m]: a move that starts touching the table or the object
-  (within TOUCHING) may touch it by this much as it leaves; 0: never.
+  A lift that starts touching the table or the object (within TOUCHING) and
+  cannot leave it cleanly may touch it by CONTACT_SLACK on its way up.
   Raises ValueError with the reason if any step is infeasible.
   """
   limits = planning_limits() if limits is None else limits
@@ -544,8 +542,13 @@ def plan_poke_motion(
   if lift is not None:
     waypoints["lift"], rest_q["lift"] = lift
   for label in order:
-    segments += clear_segments(state, rest_q[label], limits, label, obstacle,
-                               contact_slack=contact_slack)
+    try:
+      segments += clear_segments(state, rest_q[label], limits, label, obstacle)
+    except ValueError:
+      if label != "lift":
+        raise
+      segments += clear_segments(state, rest_q[label], limits, label, obstacle,
+                                 contact_slack=CONTACT_SLACK)
     state = JointState(rest_q[label])
   waypoints = {label: waypoints[label] for label in order}
   ddq_poke = np.zeros(7)
@@ -568,7 +571,7 @@ def plan_poke_motion(
   )
   # The run-up ends moving and the brake starts moving: no split helps them.
   for segment in run_up + segments[-1:]:
-    check_clearance(segment, obstacle, tool=False, contact_slack=contact_slack)
+    check_clearance(segment, obstacle, tool=False)
   trajectory = sample(segments, dt)
   # A segment between states near a range end can overshoot it, and the
   # tracker then stalls that joint at the limit and arrives late and slow.

@@ -41,7 +41,6 @@ import numpy as np
 
 from jaxpoke.control import Obstacle
 from jaxpoke.robot.model import PANDA_XML, Q_HOME, TOOL_TIP_RADIUS
-from jaxpoke.robot.feasibility import CONTACT_SLACK
 from jaxpoke.sim.free_object import SOLIMP, SOLREF
 
 DT = 1e-3  # [s] physics and control period
@@ -712,7 +711,7 @@ def _poke_motion(
       # height), so a shorter offset still clears it.
       for diag in (diagonal, 0.7 * diagonal, 0.4 * diagonal):
         try:
-          plan = lambda slack: plan_poke_motion(  # noqa: E731
+          motion = plan_poke_motion(
             JointState(q_now, np.zeros(7)),
             tool_xy,
             target,
@@ -725,16 +724,7 @@ def _poke_motion(
             impact_deceleration=deceleration,
             transit_height=transit,
             obstacle=obstacle,
-            contact_slack=slack,
           )
-          try:
-            motion = plan(0.0)
-          except ValueError as error:
-            if not str(error).startswith("lift:"):
-              raise
-            # The arm rests touching what it poked and no lift leaves it
-            # cleanly: let it touch by CONTACT_SLACK on its way up.
-            motion = plan(CONTACT_SLACK)
           clearance = approach_clearance(obj, pose_ref, motion)
           if clearance < APPROACH_CLEARANCE:
             raise ValueError(
