@@ -297,3 +297,12 @@ def test_required_clearance_of_a_move(monkeypatch, start, goal, expected):
   # but one that starts there.
   strict = feasibility._required_clearance(np.zeros(7), np.ones(7), None, True)
   assert strict == pytest.approx(max(expected, min(start, 0.0)))
+
+
+@pytest.mark.parametrize("slack", [-0.001, float("nan")])
+def test_clear_segments_refuses_a_bad_contact_slack(slack):
+  from jaxpoke.robot.feasibility import clear_segments
+  from jaxpoke.robot.trajectory import planning_limits
+
+  with pytest.raises(ValueError, match="contact_slack must be a finite number >= 0"):
+    clear_segments(JointState(Q_HOME), Q_HOME, planning_limits(), "lift", contact_slack=slack)

@@ -363,6 +363,8 @@ def clear_segments(
   """
   from jaxpoke.robot.kinematics import tool_kinematics
 
+  if not (np.isfinite(contact_slack) and contact_slack >= 0):
+    raise ValueError(f"contact_slack must be a finite number >= 0 [m], got {contact_slack!r}")
   q_goal = np.asarray(q_goal, float)
   segment = plan_segment(state, JointState(q_goal), limits, label=label)
   gap = segment_clearance(segment, obstacle)
