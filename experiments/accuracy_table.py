@@ -218,6 +218,10 @@ def run_one(job, settings) -> dict:
     wall=res.wall_time,
     sim=res.sim_time,
     real_time_factor=res.real_time_factor,
+    # The control loop alone (physics, sensors, QP tracker), without planning
+    # and motion generation between pokes.
+    loop_wall=res.loop_wall_time,
+    motion_time=float(sum(r.motion_time for r in res.pokes)),
     qp_tick_us=_tick_percentiles(res.qp_timings),
     violation_ticks=dataclasses.asdict(v),
     per_poke=[
@@ -238,6 +242,7 @@ def run_one(job, settings) -> dict:
         tool_speed=float(r.tool_speed),
         measured_tool_speed=float(r.measured_tool_speed),
         restitution_used=float(r.restitution_used),
+        impulse_scale=float(r.impulse_scale),
         directional_mass=float(r.directional_mass),
         planned_point=[float(v) for v in r.planned_point],
         planned_impulse_body=[float(v) for v in r.planned_impulse],

@@ -112,3 +112,54 @@ def test_the_planner_weighs_rotation_as_the_episode_tolerance_does():
   light = plan(box, start, goal, **{**options, "weights": (1.0, 0.1, 1e-3)})
   heavy = plan(box, start, goal, **{**options, "weights": (1.0, 10.0, 1e-3)})
   assert float(heavy.rotation_error) <= float(light.rotation_error) + 1e-3
+
+
+def test_an_undershot_poke_stops_on_the_planned_path_at_the_squared_scale():
+  # The undershoot option relies on rate-independent friction: scaling a
+  # poke's impulse by s scales its rest displacement (travel and turn) by s^2.
+  from jaxpoke.rollout import poke
+
+  obj = TABLE_I["box1"]
+  pose = jnp.array([0.5, 0.0, 0.0])
+  point, impulse = jnp.array([-0.08, -0.0995]), jnp.array([0.01, 0.06])
+  full = np.asarray(poke(obj, pose, point, impulse, "coupled")) - np.asarray(pose)
+  for s in (0.95, 0.9, 0.8):
+    short = np.asarray(poke(obj, pose, point, s * impulse, "coupled")) - np.asarray(pose)
+    np.testing.assert_allclose(short, s**2 * full, rtol=0.01, atol=1e-5)
+
+
+def test_undershoot_outside_zero_to_one_is_refused():
+  import pytest
+
+  from jaxpoke.sim.episode import planner_options
+
+  box = TABLE_I["box1"]
+  for bad in (0.0, -0.5, 1.2, float("nan")):
+    with pytest.raises(ValueError, match="undershoot must be"):
+      planner_options(box, EpisodeConfig(undershoot=bad, impulse_space=False))
+  assert planner_options(box, EpisodeConfig(undershoot=0.85, impulse_space=False))
+
+
+def test_first_poke_after_skips_zero_impulses():
+  from types import SimpleNamespace
+
+  from jaxpoke.sim.episode import _first_poke, _first_poke_after
+
+  plan = SimpleNamespace(k=4, impulses=np.array([[0, 0], [0.1, 0], [0, 0], [0, 0.2]], float))
+  assert _first_poke(plan) == 1
+  assert _first_poke_after(plan, 1) == 3
+  assert _first_poke_after(plan, 3) is None
+
+
+def test_padded_contour_distances_match_distance_to_contour():
+  from jaxpoke.contour import distance_to_contour
+  from jaxpoke.sim.episode import _contour_distances
+
+  rng = np.random.default_rng(0)
+  for name in ("box1", "cylinder", "prism"):
+    obj = TABLE_I[name]
+    for n in (1, 63, 64, 65, 200):
+      body = rng.uniform(-0.15, 0.15, (n, 2))
+      np.testing.assert_allclose(
+        _contour_distances(obj, body), np.asarray(distance_to_contour(obj, body)), atol=1e-7
+      )

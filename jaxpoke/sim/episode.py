@@ -32,6 +32,7 @@ Per poke (`run_episode`):
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from typing import Callable
@@ -304,6 +305,18 @@ class EpisodeConfig:
     45% without. The plans it chose deferred their big poke rather than
     shrinking the last one, and misses scatter with the delivered impulse
     (+-10% at the planned tool speed) more than with a poke's length.
+  reserve_correction: in a closed loop with two or more pokes left, plan
+    first with one poke fewer and keep that plan when it reaches the goal
+    (Plan.reachable): the last poke is then left to correct the others'
+    misses instead of being a long poke whose miss nothing corrects.
+  undershoot: fraction of the planned travel aimed for when the poke about to
+    be executed completes its plan while a poke is still left after it. A
+    poke's miss is mostly along its own path (std 16% of travel against 7%
+    across it on Box 1) and friction that does not depend on speed makes
+    the rest pose self-similar in the impulse (travel and turn grow as J^2),
+    so the impulse is scaled by sqrt(undershoot): the object most likely
+    stops short, where a poke in the same direction can finish, rather than
+    beyond, where the arm would have to poke from the other side. 1: off.
   """
 
   closed_loop: bool = True
@@ -336,6 +349,8 @@ class EpisodeConfig:
   plan_pokes_left: bool = True
   plan_weights: tuple | None = None
   execution_spread: tuple | None = None
+  reserve_correction: bool = False
+  undershoot: float = 1.0
 
 
 @dataclasses.dataclass
@@ -354,7 +369,8 @@ class PokeRecord:
   directional_mass [kg]; restitution_used: the e_r the tool speed was planned
   with; restitution_estimate: e_r after this poke;
   impact_error [m] |tool tip - planned| at the planned impact time;
-  plan_time [s] planning call; motion_time [s] IK + Ruckig; impulse_scale: 1 unless retried;
+  plan_time [s] planning call; motion_time [s] IK + Ruckig; impulse_scale: 1
+  unless scaled to be feasible or aimed short (undershoot);
   contact: whether the tool touched the object; contact_duration [s] of the
   tactile contact window; contact_loss [N s] added to the planned impulse for
   the table's friction during the contact (EpisodeConfig.contact_loss);
@@ -750,7 +766,6 @@ def approach_clearance(obj, pose, motion) -> float:
   lines, and a tilted approach near a corner can meet the object early
   (then the object is pushed, not poked). Negative: the path goes through it.
   """
-  from jaxpoke.contour import distance_to_contour
   from jaxpoke.robot.kinematics import tool_kinematics
 
   traj = motion.trajectory
@@ -772,8 +787,29 @@ def approach_clearance(obj, pose, motion) -> float:
     low = centre[:, 2] < top + radius
     if low.any():
       body = (centre[low, :2] - np.asarray(pose[:2], float)) @ rot  # world -> body (rows)
-      gap = min(gap, float(np.min(np.asarray(distance_to_contour(obj, body)) - radius)))
+      gap = min(gap, float(np.min(_contour_distances(obj, body)) - radius))
   return gap
+
+
+@functools.cache
+def _jitted_distance_to_contour():
+  import jax
+
+  from jaxpoke.contour import distance_to_contour
+
+  return jax.jit(distance_to_contour)
+
+
+def _contour_distances(obj, body: np.ndarray) -> np.ndarray:
+  """distance_to_contour of body points (n, 2), padded to a power of two.
+
+  Eager jnp operations compile once per input shape and every trajectory has
+  its own number of samples: unpadded, an episode spent 24 of its 42 s of
+  wall time in 300 XLA compilations."""
+  n = len(body)
+  size = max(64, 1 << max(n - 1, 0).bit_length())
+  padded = np.concatenate([body, np.repeat(body[-1:], size - n, axis=0)])
+  return np.asarray(_jitted_distance_to_contour()(obj, padded))[:n]
 
 
 def _restitution_eq33(object_speed, tool_speed, object_mass, lam) -> float:
@@ -795,9 +831,14 @@ def _restitution_rigid(obj, point, impulse, normal, lam, tool_normal_speed) -> f
 
 def _first_poke(p):
   """Index of the plan's first poke with an impulse, or None."""
-  for j in range(int(p.k)):
-    if np.linalg.norm(p.impulses[j]) >= 1e-6:
-      return j
+  return _first_poke_after(p, -1)
+
+
+def _first_poke_after(p, j):
+  """Index of the plan's first poke with an impulse after poke j, or None."""
+  for i in range(j + 1, int(p.k)):
+    if np.linalg.norm(p.impulses[i]) >= 1e-6:
+      return i
   return None
 
 
@@ -821,6 +862,9 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
     )
     margin = float(config.impulse_space_margin)
     space = dataclasses.replace(space, values=margin * np.asarray(space.values))
+  undershoot = float(config.undershoot)
+  if not 0 < undershoot <= 1:
+    raise ValueError(f"undershoot must be a fraction of the planned travel in (0, 1], got {config.undershoot!r}")
   budget = dict(config.plan_budget) if config.plan_budget is not None else None
   weights = config.plan_weights
   if weights is None:
@@ -872,12 +916,14 @@ def run_episode(
   Raises ValueError for bad input; an infeasible poke is skipped and noted.
   """
   import jax
+  import jax.numpy as jnp
 
   from jaxpoke.contour import contour_point
   from jaxpoke.control import Reference, tracking_planning_limits
   from jaxpoke.planning import plan as plan_pokes
   from jaxpoke.planning import trace_count
   from jaxpoke.robot.dynamics import tool_pose, translational_jacobian
+  from jaxpoke.rollout import poke
 
   wall0 = time.perf_counter()
   start = np.asarray(start, float)
@@ -947,19 +993,36 @@ def run_episode(
     if spread is not None and left <= 1:
       # One poke left: nothing to trade; zeros keep the compiled planner.
       spread = (0.0, 0.0)
-    return jax.tree.map(
-      np.asarray,
-      plan_pokes(
-        obj,
-        pose,
-        goal,
-        key=plan_key,
-        max_impulse=bound,
-        workspace=workspace,
-        pokes_left=int(np.clip(left, 1, config.max_pokes)),
-        **{**options, "execution_spread": spread},
-      ),
-    )
+
+    def call(pokes):
+      return jax.tree.map(
+        np.asarray,
+        plan_pokes(
+          obj,
+          pose,
+          goal,
+          key=plan_key,
+          max_impulse=bound,
+          workspace=workspace,
+          pokes_left=int(np.clip(pokes, 1, config.max_pokes)),
+          **{**options, "execution_spread": spread},
+        ),
+      )
+
+    if config.reserve_correction and config.closed_loop and left >= 2:
+      fewer = call(left - 1)
+      if bool(fewer.reachable):
+        return fewer
+    return call(left)
+
+  def aim(p, j) -> float:
+    # The impulse scale of poke j: undershoot when it completes its plan and
+    # the budget still holds a poke to finish the approach.
+    left = config.poke_budget - len(records)
+    completes = _first_poke_after(p, j) is None
+    if config.closed_loop and config.undershoot < 1 and left >= 2 and completes:
+      return math.sqrt(float(config.undershoot))
+    return 1.0
 
   plans, plan_times, records = [], [], []
   first_plan = None
@@ -1018,10 +1081,11 @@ def run_episode(
     # of the plan, so replanning (new key, narrower region, lower bound) comes
     # before scaling.
     loss = contact_loss()
+    aimed = aim(p, j) if config.closed_loop else 1.0
     motion, scale, reasons = _poke_motion(
-      sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=(1.0,), loss=loss
+      sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=(aimed,), loss=loss
     )
-    candidates, first_j = [p], j
+    candidates, first_j, first_aimed = [p], j, aimed
     for attempt in range(config.replans if config.closed_loop else 0):
       if motion is not None:
         break
@@ -1037,14 +1101,15 @@ def run_episode(
       jp = _first_poke(p)
       if jp is None:
         continue
+      aimed = aim(p, jp)
       motion, scale, more = _poke_motion(
-        sim, obj, p, jp, pose_ref, height, diagonal, e_r, limits, scales=(1.0,), loss=loss
+        sim, obj, p, jp, pose_ref, height, diagonal, e_r, limits, scales=(aimed,), loss=loss
       )
       reasons += more
       if motion is not None:
         j = jp
     if motion is None:  # last resort: the first plan's poke, scaled down
-      p, j = candidates[0], first_j
+      p, j, aimed = candidates[0], first_j, first_aimed
       motion, scale, more = _poke_motion(
         sim,
         obj,
@@ -1055,11 +1120,11 @@ def run_episode(
         diagonal,
         e_r,
         limits,
-        scales=IMPULSE_RETRIES[1:],
+        scales=tuple(aimed * r for r in IMPULSE_RETRIES[1:]),
         loss=loss,
       )
       reasons += more
-    if len(candidates) > 1 and motion is not None and scale == 1.0:
+    if len(candidates) > 1 and motion is not None and scale == aimed:
       notes.append(f"poke {n}: feasible after {len(candidates) - 1} replan(s)")
     motion_time = time.perf_counter() - t_motion
     if motion is None:
@@ -1067,10 +1132,12 @@ def run_episode(
       if config.closed_loop:
         continue
       break
-    if scale != 1.0:
-      notes.append(f"poke {n}: impulse scaled by {scale} to be feasible")
+    if scale != aimed:
+      notes.append(f"poke {n}: impulse scaled by {scale / aimed:.2g} to be feasible")
+    if aimed != 1.0:
+      notes.append(f"poke {n}: aimed at {config.undershoot:g} of its planned travel")
     point_body = np.asarray(p.points[j], float)
-    impulse_body = np.asarray(p.impulses[j], float)
+    impulse_body = scale * np.asarray(p.impulses[j], float)
     direction = _rot(float(pose_ref[2])) @ impulse_body / max(np.linalg.norm(impulse_body), 1e-12)
     # The tool moves along launch -> poke (not along the impulse, impact_model "rigid").
     tool_direction = motion.waypoints["poke"][:2] - motion.waypoints["launch"][:2]
@@ -1187,6 +1254,11 @@ def run_episode(
     )
     track = sim.camera.track(t_start + motion.impact_time - 0.1, sim.data.time)
     predicted = np.asarray(p.poses[j + 1], float)
+    if scale != 1.0:
+      # The plan's rest pose is for the unscaled impulse.
+      predicted = np.asarray(
+        poke(obj, jnp.asarray(pose_ref), jnp.asarray(point_body), jnp.asarray(impulse_body)), float
+      )
     err_true = pose_error(true_pose, goal, config.symmetry)
     records.append(
       PokeRecord(
