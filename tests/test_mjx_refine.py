@@ -194,3 +194,39 @@ def test_refined_plan_beats_the_analytic_plan_in_c_mujoco(method):
     float(result.plan.cost),
   )
   assert after <= before
+
+
+def test_held_line_search_keeps_values_and_finite_tangents_to_rest():
+  # MJX 4.1's line search gave NaN tangents as a sliding box came to rest
+  # (step 97 of this slide); the held step must change no value.
+  xml = mjx_scene.free_object_mjcf(OBJ)
+  mj_model = mujoco.MjModel.from_xml_string(xml)
+  model = mjx.put_model(mj_model)
+  d = mjx.make_data(mj_model)
+  d = d.replace(qpos=d.qpos.at[:3].set(jnp.array([0.5, 0.1, float(mj_model.body_pos[1, 2])])))
+  kick = jnp.zeros(mj_model.nv).at[0].set(0.5).at[1].set(0.1).at[5].set(2.0)
+
+  plain = jax.jit(lambda d: mjx.step(model, d))
+
+  def tangent_step(d, t):
+    def f(qpos, qvel):
+      out = mjx.step(model, d.replace(qpos=qpos, qvel=qvel))
+      return out.qpos, out.qvel
+
+    return jax.jvp(f, (d.qpos, d.qvel), t)[1]
+
+  held = jax.jit(mjx_gradient.traced_safely(lambda d: mjx.step(model, d)))
+  tangent = jax.jit(mjx_gradient.traced_safely(tangent_step))
+  for _ in range(50):
+    d = plain(d)
+  d_plain = d_held = d.replace(qvel=kick)
+  t = (jnp.zeros(mj_model.nq), kick)
+  rested_at = None
+  for i in range(160):
+    t = tangent(d_held, t)
+    d_plain, d_held = plain(d_plain), held(d_held)
+    assert np.array_equal(np.asarray(d_plain.qpos), np.asarray(d_held.qpos)), i
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in t), f"NaN tangent at step {i}"
+    if rested_at is None and np.linalg.norm(np.asarray(d_held.qvel)[:2]) < 1e-4:
+      rested_at = i
+  assert rested_at is not None and rested_at < 150, rested_at
