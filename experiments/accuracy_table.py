@@ -122,8 +122,15 @@ def main():
     default="{}",
     help="JSON of extra EpisodeConfig fields, e.g. '{\"poke_budget\": 6}'",
   )
+  parser.add_argument(
+    "--draw-config",
+    default=None,
+    help="JSON of the EpisodeConfig fields the problems are drawn with (default: --config's); "
+    "'{}' keeps the default problems when --config changes the planner",
+  )
   args = parser.parse_args()
   extra = json.loads(args.config)
+  draw_extra = extra if args.draw_config is None else json.loads(args.draw_config)
 
   t0 = time.perf_counter()
   jobs = [(name, mode, e) for name in args.objects for mode in args.modes
@@ -141,7 +148,7 @@ def main():
       flush=True,
     )
 
-  settings = (args.seed, args.impact_model, args.reachable, extra)
+  settings = (args.seed, args.impact_model, args.reachable, extra, draw_extra)
   if args.workers <= 1:
     for job in jobs:
       if args.time_budget and time.perf_counter() - t0 > args.time_budget:
@@ -193,12 +200,15 @@ def run_one(job, settings) -> dict:
   from jaxpoke.sim.episode import EpisodeConfig, run_episode
 
   name, mode, e = job
-  seed, impact_model, reachable, extra = settings
+  seed, impact_model, reachable, extra, draw_extra = settings
   rng = np.random.default_rng([seed, e])
   config = EpisodeConfig(closed_loop=mode == "closed", impact_model=impact_model, **extra)
   draws = 1
   if reachable:
-    start, goal, draws = draw_reachable_problem(rng, TABLE_I[name], config)
+    drawn_with = EpisodeConfig(
+      closed_loop=mode == "closed", impact_model=impact_model, **draw_extra
+    )
+    start, goal, draws = draw_reachable_problem(rng, TABLE_I[name], drawn_with)
   else:
     start, goal = draw_problem(rng)
   res = run_episode(TABLE_I[name], start, goal, config, seed=seed + e)

@@ -117,6 +117,17 @@ def run(args) -> int:
     f"final error {translation * 1e3:.1f} mm, {rotation:.3f} rad ({verdict}); "
     f"wall {result.wall_time:.1f} s for {result.sim_time:.1f} s simulated"
   )
+  episode = result.episode
+  if episode is not None:
+    # Where the wall time went: the 1 kHz loop against the work between pokes
+    # (the first demo in a fresh process also compiles the planner there).
+    loop = episode.loop_wall_time
+    planning = float(sum(episode.plan_times))
+    motion = float(sum(p.motion_time for p in episode.pokes))
+    print(
+      f"control loop {loop:.1f} s ({result.sim_time / max(loop, 1e-9):.1f}x real time), "
+      f"planning {planning:.1f} s, IK and trajectories {motion:.1f} s"
+    )
   limits = {k: v for k, v in result.violations.items() if v}
   print("limit violations: " + (", ".join(f"{k} {v}" for k, v in limits.items()) or "none"))
   print(f"figure: {result.plot_path}")

@@ -864,7 +864,9 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
     space = dataclasses.replace(space, values=margin * np.asarray(space.values))
   undershoot = float(config.undershoot)
   if not 0 < undershoot <= 1:
-    raise ValueError(f"undershoot must be a fraction of the planned travel in (0, 1], got {config.undershoot!r}")
+    raise ValueError(
+      f"undershoot must be a fraction of the planned travel in (0, 1], got {config.undershoot!r}"
+    )
   budget = dict(config.plan_budget) if config.plan_budget is not None else None
   weights = config.plan_weights
   if weights is None:
