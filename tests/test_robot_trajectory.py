@@ -306,3 +306,28 @@ def test_clear_segments_refuses_a_bad_contact_slack(slack):
 
   with pytest.raises(ValueError, match="contact_slack must be a finite number >= 0"):
     clear_segments(JointState(Q_HOME), Q_HOME, planning_limits(), "lift", contact_slack=slack)
+
+
+def test_stop_after_impact_falls_back_to_joints_stopping_as_fast_as_they_can():
+  # Joint 5 at 1 rad/s near its upper end while joint 1 is faster: stopping
+  # together, joint 5 travels 0.071 rad; each on its own, 0.038 rad.
+  from jaxpoke.robot.feasibility import stop_after_impact
+  from jaxpoke.robot.trajectory import JointState, plan_brake, planning_limits
+
+  limits = planning_limits()
+  q = np.array([0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0])
+  q[4] = limits.q_max[4] - 0.05
+  dq = np.zeros(7)
+  dq[4], dq[0] = 1.0, 1.9
+  state = JointState(q, dq, np.zeros(7))
+  with pytest.raises(ValueError, match="leaves joint 5's range"):
+    plan_brake(state, limits)
+  brake = stop_after_impact(state, limits)
+  times = np.linspace(0.0, brake.duration, 300)
+  positions = np.array([brake.ruckig_trajectory.at_time(float(t))[0] for t in times])
+  assert positions[:, 4].max() <= limits.q_max[4]
+  np.testing.assert_allclose(positions[-1], brake.end.q, atol=1e-9)
+  # Nothing to save: both leave the range, and the synchronised reason is kept.
+  q[4] = limits.q_max[4] - 0.01
+  with pytest.raises(ValueError, match="leaves joint 5's range"):
+    stop_after_impact(JointState(q, dq, np.zeros(7)), limits)

@@ -172,12 +172,32 @@ def check_poke(
         current, JointState(solution.q, solution.joint_velocity), limits, label="approach"
       )
       after = post_impact_velocity(solution.q, solution.joint_velocity, impulse, u)
-      brake = plan_brake(JointState(solution.q, after), limits)
+      brake = stop_after_impact(JointState(solution.q, after), limits)
     except ValueError as error:
       reasons.append(str(error))
       continue
     return PokeFeasibility(True, "", solution, approach, brake, after)
   return PokeFeasibility(False, "trajectory infeasible: " + "; ".join(reasons), best)
+
+
+def stop_after_impact(state: JointState, limits) -> Segment:
+  """The brake after an impact: joints stopping together, else each as fast as it can.
+
+  A synchronised stop slows the fast joints down to wait for the slowest,
+  so a joint near its range end travels further; unsynchronised, each joint
+  travels least. The poke motion itself brakes unsynchronised whenever it
+  decelerates through the impact (plan_poke_motion), so refusing an IK
+  solution whose synchronised stop leaves the range by a few mrad refused
+  pokes the arm could make (joint 5, 3 mrad, in Box 1 episodes).
+  Raises ValueError if both leave the range.
+  """
+  try:
+    return plan_brake(state, limits)
+  except ValueError as synchronised:
+    try:
+      return plan_brake(state, limits, synchronize=False)
+    except ValueError:
+      raise synchronised from None
 
 
 class PokeMotion(NamedTuple):
