@@ -208,24 +208,27 @@ def test_held_line_search_keeps_values_and_finite_tangents_to_rest():
 
   plain = jax.jit(lambda d: mjx.step(model, d))
 
-  def tangent_step(d, t):
+  def held_step(d, t):
+    # The step and its tangent under the held line search (two compilations
+    # in all: this and `plain`).
     def f(qpos, qvel):
       out = mjx.step(model, d.replace(qpos=qpos, qvel=qvel))
-      return out.qpos, out.qvel
+      return (out.qpos, out.qvel), out
 
-    return jax.jvp(f, (d.qpos, d.qvel), t)[1]
+    _, tangent, out = jax.jvp(f, (d.qpos, d.qvel), t, has_aux=True)
+    return out, tangent
 
-  held = jax.jit(mjx_gradient.traced_safely(lambda d: mjx.step(model, d)))
-  tangent = jax.jit(mjx_gradient.traced_safely(tangent_step))
+  held = jax.jit(mjx_gradient.traced_safely(held_step))
   for _ in range(50):
     d = plain(d)
   d_plain = d_held = d.replace(qvel=kick)
   t = (jnp.zeros(mj_model.nq), kick)
   rested_at = None
   for i in range(160):
-    t = tangent(d_held, t)
-    d_plain, d_held = plain(d_plain), held(d_held)
+    d_plain = plain(d_plain)
+    d_held, t = held(d_held, t)
     assert np.array_equal(np.asarray(d_plain.qpos), np.asarray(d_held.qpos)), i
+    assert np.array_equal(np.asarray(d_plain.qvel), np.asarray(d_held.qvel)), i
     assert all(np.all(np.isfinite(np.asarray(x))) for x in t), f"NaN tangent at step {i}"
     if rested_at is None and np.linalg.norm(np.asarray(d_held.qvel)[:2]) < 1e-4:
       rested_at = i
