@@ -129,8 +129,19 @@ def main():
     "'{}' keeps the default problems when --config changes the planner",
   )
   args = parser.parse_args()
-  extra = json.loads(args.config)
-  draw_extra = extra if args.draw_config is None else json.loads(args.draw_config)
+  def config_fields(text, flag):
+    try:
+      fields = json.loads(text)
+    except json.JSONDecodeError as error:
+      parser.error(f"{flag} must be a JSON object of EpisodeConfig fields: {error}")
+    if not isinstance(fields, dict):
+      parser.error(f"{flag} must be a JSON object of EpisodeConfig fields, got {text!r}")
+    return fields
+
+  extra = config_fields(args.config, "--config")
+  draw_extra = (
+    extra if args.draw_config is None else config_fields(args.draw_config, "--draw-config")
+  )
 
   t0 = time.perf_counter()
   jobs = [(name, mode, e) for name in args.objects for mode in args.modes

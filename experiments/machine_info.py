@@ -19,13 +19,13 @@ def describe(**extra) -> dict:
   except (OSError, StopIteration):
     pass
   devices = jax.local_devices()
+  from importlib.metadata import PackageNotFoundError, version
+
   versions = {}
   for name in ("mujoco", "mujoco_mjx"):  # MJX changes behaviour between releases
     try:
-      from importlib.metadata import version
-
       versions[name] = version(name.replace("_", "-"))
-    except Exception:  # not installed
+    except PackageNotFoundError:
       pass
   return dict(host=socket.gethostname(), cpu=cpu, cores=os.cpu_count(),
               platform=platform.platform(), python=platform.python_version(),

@@ -308,10 +308,11 @@ def test_clear_segments_refuses_a_bad_contact_slack(slack):
     clear_segments(JointState(Q_HOME), Q_HOME, planning_limits(), "lift", contact_slack=slack)
 
 
-def test_stop_after_impact_falls_back_to_joints_stopping_as_fast_as_they_can():
+def test_an_unsynchronised_brake_stays_in_range_where_a_synchronised_one_leaves_it():
   # Joint 5 at 1 rad/s near its upper end while joint 1 is faster: stopping
-  # together, joint 5 travels 0.071 rad; each on its own, 0.038 rad.
-  from jaxpoke.robot.feasibility import stop_after_impact
+  # together, joint 5 travels 0.071 rad; each on its own, 0.038 rad. check_poke
+  # plans the brake the poke executes (plan_poke_motion: unsynchronised while
+  # the tool decelerates through the impact).
   from jaxpoke.robot.trajectory import JointState, plan_brake, planning_limits
 
   limits = planning_limits()
@@ -322,12 +323,12 @@ def test_stop_after_impact_falls_back_to_joints_stopping_as_fast_as_they_can():
   state = JointState(q, dq, np.zeros(7))
   with pytest.raises(ValueError, match="leaves joint 5's range"):
     plan_brake(state, limits)
-  brake = stop_after_impact(state, limits)
+  brake = plan_brake(state, limits, synchronize=False)
   times = np.linspace(0.0, brake.duration, 300)
   positions = np.array([brake.ruckig_trajectory.at_time(float(t))[0] for t in times])
   assert positions[:, 4].max() <= limits.q_max[4]
   np.testing.assert_allclose(positions[-1], brake.end.q, atol=1e-9)
-  # Nothing to save: both leave the range, and the synchronised reason is kept.
+  # Nearer the end, both leave the range.
   q[4] = limits.q_max[4] - 0.01
   with pytest.raises(ValueError, match="leaves joint 5's range"):
-    stop_after_impact(JointState(q, dq, np.zeros(7)), limits)
+    plan_brake(JointState(q, dq, np.zeros(7)), limits, synchronize=False)

@@ -113,6 +113,7 @@ def check_poke(
   max_candidates: int = 3,
   num_library_seeds: int = 2,
   patience: int | None = 4,
+  synchronize_brake: bool = True,
 ) -> PokeFeasibility:
   """Feasibility of poking `point` (3,) [m] along `direction` with `impulse` [N s].
 
@@ -122,6 +123,10 @@ def check_poke(
   velocity-feasible, then Ruckig must reach (q, q_dot^-, 0) from `current`
   and stop from the post-impact state within the joint range.
   patience: IK iterations allowed to the other seeds once one has converged.
+  synchronize_brake: the stop is checked as the poke will brake (plan_brake's
+    synchronize): unsynchronised, each joint stops as fast as it can and
+    travels least, so a synchronised check refused IK solutions whose
+    unsynchronised brake stays in range (joint 5 by 3 mrad in Box 1 episodes).
   Raises ValueError only for malformed inputs; infeasibility is a result.
   """
   limits = planning_limits() if limits is None else limits
@@ -172,32 +177,12 @@ def check_poke(
         current, JointState(solution.q, solution.joint_velocity), limits, label="approach"
       )
       after = post_impact_velocity(solution.q, solution.joint_velocity, impulse, u)
-      brake = stop_after_impact(JointState(solution.q, after), limits)
+      brake = plan_brake(JointState(solution.q, after), limits, synchronize=synchronize_brake)
     except ValueError as error:
       reasons.append(str(error))
       continue
     return PokeFeasibility(True, "", solution, approach, brake, after)
   return PokeFeasibility(False, "trajectory infeasible: " + "; ".join(reasons), best)
-
-
-def stop_after_impact(state: JointState, limits) -> Segment:
-  """The brake after an impact: joints stopping together, else each as fast as it can.
-
-  A synchronised stop slows the fast joints down to wait for the slowest,
-  so a joint near its range end travels further; unsynchronised, each joint
-  travels least. The poke motion itself brakes unsynchronised whenever it
-  decelerates through the impact (plan_poke_motion), so refusing an IK
-  solution whose synchronised stop leaves the range by a few mrad refused
-  pokes the arm could make (joint 5, 3 mrad, in Box 1 episodes).
-  Raises ValueError if both leave the range.
-  """
-  try:
-    return plan_brake(state, limits)
-  except ValueError as synchronised:
-    try:
-      return plan_brake(state, limits, synchronize=False)
-    except ValueError:
-      raise synchronised from None
 
 
 class PokeMotion(NamedTuple):
@@ -497,7 +482,10 @@ def plan_poke_motion(
   limits = planning_limits() if limits is None else limits
   point = validate_vector(point, 3, "point", "[m]")
   u = horizontal_direction(direction)
-  check = check_poke(point, u, impulse, object_mass, restitution, current, limits=limits)
+  # The brake below is unsynchronised while the tool decelerates through the
+  # impact; the check plans the same one.
+  check = check_poke(point, u, impulse, object_mass, restitution, current, limits=limits,
+                     synchronize_brake=impact_deceleration <= 0)
   if not check.feasible:
     raise ValueError(f"poke infeasible: {check.reason}")
   sol = check.solution

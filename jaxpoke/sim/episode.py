@@ -1020,9 +1020,10 @@ def run_episode(
   def aim(p, j) -> float:
     # The impulse scale of poke j: undershoot when it completes its plan and
     # the budget still holds a poke to finish the approach.
-    left = config.poke_budget - len(records)
+    if not (config.closed_loop and config.undershoot < 1):
+      return 1.0
     completes = _first_poke_after(p, j) is None
-    if config.closed_loop and config.undershoot < 1 and left >= 2 and completes:
+    if completes and config.poke_budget - len(records) >= 2:
       return math.sqrt(float(config.undershoot))
     return 1.0
 
@@ -1083,7 +1084,7 @@ def run_episode(
     # of the plan, so replanning (new key, narrower region, lower bound) comes
     # before scaling.
     loss = contact_loss()
-    aimed = aim(p, j) if config.closed_loop else 1.0
+    aimed = aim(p, j)
     motion, scale, reasons = _poke_motion(
       sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=(aimed,), loss=loss
     )
