@@ -270,6 +270,10 @@ def run_one(job, settings) -> dict:
         contact_duration_s=float(r.contact_duration),
         contact_loss=float(r.contact_loss),
         contact_segment=r.contact_segment,
+        slide_gain=float(r.slide_gain),
+        rehearsal_gain=float(r.rehearsal_gain),
+        rehearsed_travel_m=[float(v) for v in r.rehearsed_travel],
+        contact_delay_s=float(r.contact_delay),
         error_m=float(r.error[0]),
         error_rad=float(r.error[1]),
       )

@@ -1,11 +1,12 @@
 """One short closed-loop episode in MuJoCo: impulse reconstruction, log, limits."""
 
 import jax.numpy as jnp
+import pytest
 import numpy as np
 
 from jaxpoke import TABLE_I
 from jaxpoke.logs import load_log, save_log
-from jaxpoke.sim.episode import CONTACT_TIME_PRIOR, GRAVITY, EpisodeConfig, run_episode
+from jaxpoke.sim.episode import SLIDE_GAIN_PRIOR, EpisodeConfig, run_episode
 
 # Reconstructed (tactile) impulse against the tool's impulse on the object,
 # m dv minus the table's friction impulse over the contact window [relative].
@@ -36,9 +37,15 @@ def test_short_closed_loop_episode(tmp_path):
   # before it, at the planned speed (the tracker keeps up with the reference).
   assert rec.contact_segment in ("strike", "brake"), rec.contact_segment
   assert abs(rec.measured_tool_speed - rec.tool_speed) <= _SPEED_TOLERANCE * rec.tool_speed
-  # The first poke adds the table's friction over the prior contact centroid.
-  friction = float(obj.mass * obj.mu_d) * GRAVITY
-  np.testing.assert_allclose(rec.contact_loss, friction * CONTACT_TIME_PRIOR / 2, rtol=1e-6)
+  # The first poke is scaled by the prior slide gain, with no additive loss.
+  assert rec.slide_gain == SLIDE_GAIN_PRIOR and rec.contact_loss == 0.0
+  assert abs(rec.contact_delay) < 0.02
+  # Rehearsed in the scene's copy (EpisodeConfig.rehearsals), the poke travels
+  # as far as the plan predicts (13.8% std without, 4.0% with, on Box 1).
+  assert 1 <= len(rec.rehearsed_travel) <= 2 and rec.rehearsal_gain != 1.0
+  travel = np.linalg.norm(rec.true_pose[:2] - rec.pose_before[:2])
+  planned = np.linalg.norm(rec.predicted_pose[:2] - rec.pose_before[:2])
+  assert abs(travel / planned - 1) < 0.05, (travel, planned, rec.rehearsed_travel)
   assert 0.005 < rec.contact_duration < 0.1
   tool_impulse = rec.momentum_change - rec.table_impulse
   rel = np.linalg.norm(rec.reconstructed_impulse - tool_impulse) / np.linalg.norm(tool_impulse)
@@ -163,3 +170,35 @@ def test_padded_contour_distances_match_distance_to_contour():
       np.testing.assert_allclose(
         _contour_distances(obj, body), np.asarray(distance_to_contour(obj, body)), atol=1e-7
       )
+
+
+def test_slide_gain_observation_inverts_the_square_law():
+  from jaxpoke.sim.episode import slide_gain_estimate, slide_gain_observation
+
+  # An object that slides 0.87 of the model's travel for the tool's impulse,
+  # which was 10% above the planned one: travel = 0.87 planned (1.1)^2.
+  gain, weight_long = slide_gain_observation(0.87 * 0.08 * 1.1**2, 0.08, 0.11, 0.1, 1e-3)
+  assert gain == pytest.approx(0.87, rel=1e-9)
+  # A 1 cm poke says less against 1 mm of camera noise than an 8 cm one.
+  _, weight_short = slide_gain_observation(0.0087, 0.01, 0.1, 0.1, 1e-3)
+  assert weight_short < weight_long / 3
+  # An object that hit something is an outlier, not a gain of 3.
+  assert slide_gain_observation(0.3, 0.1, 0.1, 0.1, 1e-3)[0] == 1.5
+  prior = (0.88, 0.04**-2)
+  estimate = slide_gain_estimate([prior, (0.80, weight_long)])
+  assert 0.80 < estimate < 0.84  # the long poke outweighs the prior (0.035 against 0.04)
+  assert slide_gain_estimate([prior]) == 0.88
+  with pytest.raises(ValueError, match="must be > 0"):
+    slide_gain_observation(0.01, 0.0, 0.1, 0.1, 1e-3)
+
+
+def test_slide_gain_is_checked_and_excludes_contact_loss():
+  from jaxpoke.sim.episode import planner_options
+
+  box = TABLE_I["box1"]
+  for bad in (0.0, -0.5, 3.0, float("nan"), "0.9", True):
+    with pytest.raises(ValueError, match="slide_gain must be"):
+      planner_options(box, EpisodeConfig(slide_gain=bad, impulse_space=False))
+  with pytest.raises(ValueError, match="slide_gain and contact_loss"):
+    planner_options(box, EpisodeConfig(contact_loss=True, impulse_space=False))
+  assert planner_options(box, EpisodeConfig(slide_gain=None, contact_loss=True, impulse_space=False))

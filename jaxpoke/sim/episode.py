@@ -175,6 +175,18 @@ STRIKE_SPEED_TIME = 0.1
 # [s] prior of the tool-object contact window (EpisodeConfig.contact_loss):
 # Box 1's windows in the episode scene were 30-40 ms.
 CONTACT_TIME_PRIOR = 0.03
+# Prior of EpisodeConfig.slide_gain: the rest displacement of a poke over the
+# model's displacement for its tactile impulse. In the 240-episode table
+# (jaxpoke 0.x, session 6) it was 0.83-0.90 for all six objects (median per
+# object; 0.88 for Box 1 with 3.5% scatter, whatever the poke's size), while
+# the additive contact loss left short pokes 20-35% long and long ones 10% short.
+SLIDE_GAIN_PRIOR = 0.88
+# Rehearsals stop once the impulse scale they ask for is within this of 1.
+REHEARSAL_SETTLED = 0.01
+# Relative scatter of one poke's slide gain in MuJoCo (Box 1: 0.035 in log),
+# and of the prior across objects (0.83-0.90): the online estimate's weights.
+SLIDE_GAIN_SCATTER = 0.035
+SLIDE_GAIN_PRIOR_SCATTER = 0.04
 # [m] the retract and avoid waypoints are this far above the object's top.
 TRANSIT_CLEARANCE = 0.05
 # The planner's impulse space: its tool speeds scaled by IMPULSE_SPACE_MARGIN
@@ -275,6 +287,28 @@ class EpisodeConfig:
     small feasible set, which 24 x 3 CEM samples mostly miss: on 64 random
     Box 1 problems 23% were planned reachable against 80% with EPISODE_BUDGET).
   record_timings: keep every QP tick's timings.
+  slide_gain: prior of the rest displacement of a poke over the planner
+    model's displacement for the tool's (tactile) impulse, about 0.83-0.90
+    in MuJoCo (SLIDE_GAIN_PRIOR): the tool's impulse is spread over a 30 ms
+    pulse while the object already moves and the table brakes it. Each
+    poke's impulse is scaled by 1 / sqrt(gain), since the rest displacement
+    grows as the impulse squared; None: not scaled. In a closed loop with
+    slide_gain_update, the gain is re-estimated after each poke from the
+    observed displacement and the tactile impulse (weighted by how far the
+    poke went against the camera's noise, the prior as one observation).
+    It replaces contact_loss (both on is refused): on Box 1's 73 closed-loop
+    pokes the additive loss left the displacement's log with a slope of
+    -0.22 on the impulse's log (short pokes 20-35% long), the gain with none.
+  slide_gain_update: see slide_gain.
+  rehearsals: before each poke, play its run-up, impact and brake this many
+    times in a copy of the scene with the object at the observed pose
+    (jaxpoke.sim.rehearsal) and rescale the impulse to the travel the plan
+    predicts after each; 0: off. In MuJoCo the copy is the world's own
+    model, so this is model-predictive aiming with a perfect twin. On the
+    same 20 Box 1 problems, closed loop: a poke's miss along its path fell
+    from 13.8% of its travel (std) to 4.0%, and 60% of episodes reached
+    5 mm / 0.02 rad against 45% (40% with slide_gain alone); each
+    rehearsal costs about 0.3 s of wall time.
   contact_loss: add mu_d m g t_bar to each poke's impulse, t_bar the running
     mean of half the tactile contact windows (prior CONTACT_TIME_PRIOR / 2 as
     one pseudo-observation). The planner's impulse is the object's momentum
@@ -343,7 +377,10 @@ class EpisodeConfig:
   plan_budget: tuple | None = None
   key_seed: int = 0
   record_timings: bool = True
-  contact_loss: bool = True
+  rehearsals: int = 2
+  slide_gain: float | None = SLIDE_GAIN_PRIOR
+  slide_gain_update: bool = True
+  contact_loss: bool = False
   tool_solref: tuple | None = None
   restitution_update: bool = True
   plan_pokes_left: bool = True
@@ -376,6 +413,10 @@ class PokeRecord:
   the table's friction during the contact (EpisodeConfig.contact_loss);
   contact_segment: the motion segment of the first contact ("strike" or
   "brake" as planned; "poke" or earlier: the tool met the object before the strike).
+  slide_gain: the estimate the impulse was scaled with (EpisodeConfig.slide_gain;
+  NaN when off); contact_delay [s]: first contact minus the planned impact time.
+  rehearsal_gain: the impulse scale the rehearsals chose (EpisodeConfig.rehearsals;
+  1: none or off); rehearsed_travel [m]: each rehearsal's travel in the twin.
   """
 
   index: int
@@ -407,6 +448,10 @@ class PokeRecord:
   contact_duration: float = math.nan
   contact_loss: float = 0.0
   contact_segment: str = ""
+  slide_gain: float = math.nan
+  contact_delay: float = math.nan
+  rehearsal_gain: float = 1.0
+  rehearsed_travel: tuple = ()
 
   def row(self) -> dict:
     """A flat dict for tables (JSON-ready floats)."""
@@ -667,12 +712,14 @@ def default_poke_height(obj) -> float:
 
 
 def _poke_motion(
-  sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=IMPULSE_RETRIES, loss=0.0
+  sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=IMPULSE_RETRIES, loss=0.0,
+  gain=1.0,
 ):
   """IK + Ruckig for poke j of plan p at pose_ref; (motion or None, impulse scale, reasons).
 
   scales: impulse scales tried in turn while the impulse is what fails.
-  loss [N s]: added to the impulse's magnitude (friction during the contact)."""
+  loss [N s]: added to the impulse's magnitude (friction during the contact);
+  gain: multiplies it first (1 / sqrt(slide gain))."""
   import jax.numpy as jnp
 
   from jaxpoke.contour import contour_point
@@ -683,9 +730,9 @@ def _poke_motion(
   point_body = np.asarray(p.points[j], float)
   impulse_body = np.asarray(p.impulses[j], float)
   magnitude = float(np.linalg.norm(impulse_body))
-  if magnitude > 0 and loss > 0:
-    impulse_body = impulse_body * (magnitude + loss) / magnitude
-    magnitude += loss
+  if magnitude > 0 and (loss > 0 or gain != 1.0):
+    impulse_body = impulse_body * (gain * magnitude + loss) / magnitude
+    magnitude = gain * magnitude + loss
   _, normal_body = contour_point(obj, float(p.u[j]), 0.01)
   rot = _rot(float(pose_ref[2]))
   world_point = pose_ref[:2] + rot @ point_body
@@ -812,6 +859,34 @@ def _contour_distances(obj, body: np.ndarray) -> np.ndarray:
   return np.asarray(_jitted_distance_to_contour()(obj, padded))[:n]
 
 
+def slide_gain_observation(
+  travel: float, planned_travel: float, tactile: float, planned_impulse: float, camera: float
+) -> tuple[float, float]:
+  """One poke's slide gain and its weight (EpisodeConfig.slide_gain).
+
+  travel [m]: observed displacement; planned_travel [m]: the model's for
+  planned_impulse [N s]; tactile [N s]: the impulse the tool delivered;
+  camera [m]: the noise of the observed displacement. The displacement goes as
+  the impulse squared, so the gain is (travel / planned) / (tactile / planned)^2;
+  its weight is the inverse of its log variance (SLIDE_GAIN_SCATTER and the
+  camera's noise over the planned travel), clipped to [0.5, 1.5] against
+  outliers (an object that hit the arm)."""
+  if not (planned_travel > 0 and tactile > 0 and planned_impulse > 0):
+    raise ValueError(
+      f"planned_travel, tactile and planned_impulse must be > 0, got "
+      f"{planned_travel}, {tactile}, {planned_impulse}"
+    )
+  ratio = (travel / planned_travel) / (tactile / planned_impulse) ** 2
+  weight = 1.0 / (SLIDE_GAIN_SCATTER**2 + (camera / planned_travel) ** 2)
+  return float(np.clip(ratio, 0.5, 1.5)), float(weight)
+
+
+def slide_gain_estimate(observations) -> float:
+  """Weighted mean of (gain, weight) pairs, the prior among them."""
+  gains, weights = np.asarray(observations, float).reshape(-1, 2).T
+  return float(gains @ weights / weights.sum())
+
+
 def _restitution_eq33(object_speed, tool_speed, object_mass, lam) -> float:
   """Eq. (33): e_r = (m + lambda) / lambda * v_obj / V^- - 1."""
   return (object_mass + lam) / lam * object_speed / tool_speed - 1.0
@@ -827,6 +902,21 @@ def _restitution_rigid(obj, point, impulse, normal, lam, tool_normal_speed) -> f
   r_perp = np.array([-r[1], r[0]])
   dv = j / float(obj.mass) + r_perp * float(r_perp @ j) / float(obj.inertia) + j / lam
   return float(dv @ inward) / max(float(tool_normal_speed), 1e-9) - 1.0
+
+
+def _predicted_pose(obj, p, j, pose_ref, scale: float) -> np.ndarray:
+  """The planner model's rest pose (3,) after poke j of plan p at pose_ref, its impulse scaled."""
+  if scale == 1.0:
+    return np.asarray(p.poses[j + 1], float)
+  # The plan's rest pose is for the unscaled impulse.
+  import jax.numpy as jnp
+
+  from jaxpoke.rollout import poke
+
+  impulse = scale * np.asarray(p.impulses[j], float)
+  return np.asarray(
+    poke(obj, jnp.asarray(pose_ref), jnp.asarray(p.points[j], float), jnp.asarray(impulse)), float
+  )
 
 
 def _first_poke(p):
@@ -867,6 +957,19 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
     raise ValueError(
       f"undershoot must be a fraction of the planned travel in (0, 1], got {config.undershoot!r}"
     )
+  if isinstance(config.rehearsals, bool) or not isinstance(config.rehearsals, int) or not (
+    0 <= config.rehearsals <= 5
+  ):
+    raise ValueError(f"rehearsals must be an integer in [0, 5], got {config.rehearsals!r}")
+  if config.slide_gain is not None:
+    gain = config.slide_gain
+    if isinstance(gain, bool) or not isinstance(gain, (int, float)) or not 0 < gain <= 2:
+      raise ValueError(f"slide_gain must be None or a number in (0, 2], got {gain!r}")
+    if config.contact_loss:
+      raise ValueError(
+        "slide_gain and contact_loss both correct the impulse for the contact's "
+        "duration; set slide_gain=None to use contact_loss"
+      )
   budget = dict(config.plan_budget) if config.plan_budget is not None else None
   weights = config.plan_weights
   if weights is None:
@@ -970,6 +1073,14 @@ def run_episode(
   contact_centroids: list[float] = []  # [s] half of each tactile contact window
   friction_force = mass * float(obj.mu_d) * GRAVITY  # [N] table friction while sliding
 
+  # (gain, weight) of each poke's slide-gain observation, the prior first.
+  slide_gains = []
+  if config.slide_gain is not None:
+    slide_gains.append((float(config.slide_gain), SLIDE_GAIN_PRIOR_SCATTER**-2))
+
+  def slide_gain() -> float:
+    return slide_gain_estimate(slide_gains) if slide_gains else 1.0
+
   def contact_loss() -> float:
     if not config.contact_loss:
       return 0.0
@@ -1028,6 +1139,7 @@ def run_episode(
     return 1.0
 
   plans, plan_times, records = [], [], []
+  twin = None  # the scene's copy for rehearsals (EpisodeConfig.rehearsals), made once
   first_plan = None
   traces_before = None
   # A poke the robot cannot make after its replans costs an attempt, not a
@@ -1084,9 +1196,11 @@ def run_episode(
     # of the plan, so replanning (new key, narrower region, lower bound) comes
     # before scaling.
     loss = contact_loss()
+    gain_used = slide_gain()
+    gain = 1.0 / math.sqrt(gain_used)
     aimed = aim(p, j)
     motion, scale, reasons = _poke_motion(
-      sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=(aimed,), loss=loss
+      sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=(aimed,), loss=loss, gain=gain
     )
     candidates, first_j, first_aimed = [p], j, aimed
     for attempt in range(config.replans if config.closed_loop else 0):
@@ -1106,7 +1220,8 @@ def run_episode(
         continue
       aimed = aim(p, jp)
       motion, scale, more = _poke_motion(
-        sim, obj, p, jp, pose_ref, height, diagonal, e_r, limits, scales=(aimed,), loss=loss
+        sim, obj, p, jp, pose_ref, height, diagonal, e_r, limits, scales=(aimed,), loss=loss,
+        gain=gain,
       )
       reasons += more
       if motion is not None:
@@ -1125,10 +1240,33 @@ def run_episode(
         limits,
         scales=tuple(aimed * r for r in IMPULSE_RETRIES[1:]),
         loss=loss,
+        gain=gain,
       )
       reasons += more
     if len(candidates) > 1 and motion is not None and scale == aimed:
       notes.append(f"poke {n}: feasible after {len(candidates) - 1} replan(s)")
+    rehearsal_gain, rehearsed_travel = 1.0, []
+    if motion is not None and config.rehearsals > 0:
+      from jaxpoke.sim.rehearsal import rehearse, rehearsed_scale, twin_of
+
+      if twin is None:
+        twin = twin_of(sim)
+      target = _predicted_pose(obj, p, j, pose_ref, scale)
+      for _ in range(config.rehearsals):
+        rest, touched = rehearse(twin, motion, pose_ref)
+        rehearsed_travel.append(float(np.linalg.norm(rest[:2] - np.asarray(pose_ref)[:2])))
+        factor = rehearsed_scale(pose_ref, target, rest) if touched else 1.0
+        if abs(factor - 1.0) < REHEARSAL_SETTLED:
+          break
+        better, _, more = _poke_motion(
+          sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=(scale,), loss=loss,
+          gain=gain * rehearsal_gain * factor,
+        )
+        if better is None:
+          notes.append(f"poke {n}: the rehearsed impulse scale {rehearsal_gain * factor:.3g} "
+                       f"is infeasible ({more[-1][:120]}); kept {rehearsal_gain:.3g}")
+          break
+        motion, rehearsal_gain = better, rehearsal_gain * factor
     motion_time = time.perf_counter() - t_motion
     if motion is None:
       notes.append(f"poke {n} infeasible for the robot: {reasons[-1][:200]}")
@@ -1256,13 +1394,26 @@ def run_episode(
       np.column_stack([force[:, 0], force[:, 1:3] @ rot_before]) if len(force) else np.zeros((0, 3))
     )
     track = sim.camera.track(t_start + motion.impact_time - 0.1, sim.data.time)
-    predicted = np.asarray(p.poses[j + 1], float)
-    if scale != 1.0:
-      # The plan's rest pose is for the unscaled impulse.
-      predicted = np.asarray(
-        poke(obj, jnp.asarray(pose_ref), jnp.asarray(point_body), jnp.asarray(impulse_body)), float
-      )
+    predicted = _predicted_pose(obj, p, j, pose_ref, scale)
     err_true = pose_error(true_pose, goal, config.symmetry)
+    contact_delay = t_impact - (t_start + motion.impact_time)
+    planned_travel = float(np.linalg.norm(predicted[:2] - np.asarray(pose_ref, float)[:2]))
+    tactile = float(np.linalg.norm(recon_world))
+    if (
+      config.closed_loop and config.slide_gain_update and slide_gains and contact
+      and planned_travel > 0 and tactile > 0
+    ):
+      # This poke's gain: observed over planned travel, for the impulse the
+      # tool delivered (travel ~ J^2). The camera's noise weighs short pokes less.
+      slide_gains.append(
+        slide_gain_observation(
+          float(np.linalg.norm(observed[:2] - pose_before_obs[:2])),
+          planned_travel,
+          tactile,
+          float(np.linalg.norm(impulse_body)),
+          float(config.camera_noise[0]) * math.sqrt(2.0 / config.rest_frames),
+        )
+      )
     records.append(
       PokeRecord(
         index=len(records),
@@ -1294,6 +1445,10 @@ def run_episode(
         contact_duration=duration,
         contact_loss=loss,
         contact_segment=segment,
+        slide_gain=gain_used if config.slide_gain is not None else math.nan,
+        rehearsal_gain=rehearsal_gain,
+        rehearsed_travel=tuple(rehearsed_travel),
+        contact_delay=contact_delay if contact else math.nan,
       )
     )
     if identifier is not None and contact:
