@@ -100,9 +100,11 @@ def run(args) -> int:
     f"\n{args.object}, {mode}: start ({', '.join(f'{v:g}' for v in start)}) -> goal "
     f"({', '.join(f'{v:g}' for v in goal)})"
   )
+  # rehearsed: rehearsals in the scene's copy, and the impulse scale they chose.
   print(
     f"{'poke':>4} {'planned impulse [N s]':>22} {'measured [N s]':>18} "
-    f"{'predicted x,y,th':>24} {'observed x,y,th':>24} {'error mm / rad':>16}"
+    f"{'predicted x,y,th':>24} {'observed x,y,th':>24} {'error mm / rad':>16} "
+    f"{'rehearsed':>10}"
   )
   for row in result.rows:
     imp, meas = row["impulse"], row["impulse_measured"]
@@ -111,6 +113,7 @@ def run(args) -> int:
       f"{row['poke']:>4} {imp[0]:10.4f},{imp[1]:10.4f} {meas[0]:8.4f},{meas[1]:8.4f} "
       f"{pred[0]:7.3f},{pred[1]:7.3f},{pred[2]:7.3f} {obs[0]:7.3f},{obs[1]:7.3f},{obs[2]:7.3f}"
       f" {row['error_m'] * 1e3:8.1f} / {row['error_rad']:.3f}"
+      f" {row['rehearsals']:>3}x {row['rehearsal_gain']:5.3f}"
     )
   verdict = "within tolerance" if result.success else "NOT within tolerance"
   print(
@@ -126,7 +129,7 @@ def run(args) -> int:
     motion = float(sum(p.motion_time for p in episode.pokes))
     print(
       f"control loop {loop:.1f} s ({result.sim_time / max(loop, 1e-9):.1f}x real time), "
-      f"planning {planning:.1f} s, IK and trajectories {motion:.1f} s"
+      f"planning {planning:.1f} s, IK, trajectories and rehearsals {motion:.1f} s"
     )
   limits = {k: v for k, v in result.violations.items() if v}
   print("limit violations: " + (", ".join(f"{k} {v}" for k, v in limits.items()) or "none"))

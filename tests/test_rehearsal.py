@@ -44,3 +44,57 @@ def test_rehearsals_are_checked():
   for bad in (-1, 6, 1.5, True, "2"):
     with pytest.raises(ValueError, match="rehearsals must be"):
       planner_options(box, EpisodeConfig(rehearsals=bad, impulse_space=False))
+
+
+def _model_rest(obj, pose, command):
+  from jaxpoke.sim.rehearsal import _rest_pose_jacobian
+
+  c = np.array([command.u, command.alpha, math.log(command.magnitude)])
+  return np.asarray(_rest_pose_jacobian(obj, np.asarray(pose, float), c)[0], float)
+
+
+def test_rest_pose_jacobian_matches_central_differences():
+  from jaxpoke.sim.rehearsal import _rest_pose_jacobian
+
+  obj, pose = TABLE_I["box1"], np.array([0.5, 0.0, 0.3])
+  c = np.array([0.13, 0.1, math.log(0.12)])
+  _, jac = _rest_pose_jacobian(obj, pose, c)
+  h = np.array([2e-3, 2e-3, 2e-3])  # float32: steps well above round-off
+  fd = np.stack(
+    [
+      (np.asarray(_rest_pose_jacobian(obj, pose, c + h[i] * np.eye(3)[i])[0])
+       - np.asarray(_rest_pose_jacobian(obj, pose, c - h[i] * np.eye(3)[i])[0])) / (2 * h[i])
+      for i in range(3)
+    ],
+    -1,
+  )
+  np.testing.assert_allclose(np.asarray(jac), fd, rtol=1e-2, atol=2e-4)
+
+
+def test_corrected_command_converges_when_the_twin_is_the_model():
+  from jaxpoke.sim.rehearsal import PokeCommand, corrected_command
+
+  obj, pose = TABLE_I["box1"], np.array([0.5, 0.0, 0.3])
+  wanted = PokeCommand(0.13, 0.1, 0.12)
+  target = _model_rest(obj, pose, wanted)
+  command = PokeCommand(0.125, 0.0, 0.11)  # 1 cm of travel and 0.03 rad off
+  for _ in range(3):
+    command = corrected_command(obj, pose, command, target, _model_rest(obj, pose, command), 0.23)
+  np.testing.assert_allclose(_model_rest(obj, pose, command), target, atol=1e-6)
+  np.testing.assert_allclose(command, wanted, atol=1e-4)
+
+
+def test_corrected_command_keeps_its_face_the_cone_and_the_step_bounds():
+  from jaxpoke.sim.rehearsal import MAX_POINT_SHIFT, PokeCommand, _edge_range, corrected_command
+
+  obj, pose = TABLE_I["box1"], np.array([0.5, 0.0, 0.0])
+  start = PokeCommand(0.01, 0.2, 0.1)  # near the start of the first edge
+  rest = _model_rest(obj, pose, start)
+  # A target far beyond what one step may reach, turned the other way.
+  target = rest + np.array([0.3, -0.3, -1.0])
+  step = corrected_command(obj, pose, start, target, rest, cone=0.22)
+  perimeter, low, high = _edge_range(obj, start.u)
+  assert low <= step.u <= high
+  assert abs(step.u - start.u) * perimeter <= MAX_POINT_SHIFT + 1e-12
+  assert abs(step.alpha) <= 0.22
+  assert 0.5 * start.magnitude <= step.magnitude <= 2.0 * start.magnitude

@@ -181,8 +181,11 @@ CONTACT_TIME_PRIOR = 0.03
 # object; 0.88 for Box 1 with 3.5% scatter, whatever the poke's size), while
 # the additive contact loss left short pokes 20-35% long and long ones 10% short.
 SLIDE_GAIN_PRIOR = 0.88
-# Rehearsals stop once the impulse scale they ask for is within this of 1.
+# Rehearsals stop once the impulse scale they ask for is within this of 1
+# ("travel"), or once the rehearsed rest pose is within this of the planned
+# one ([m], [rad]; "pose": a repeated poke scatters by about 1.5% of its travel).
 REHEARSAL_SETTLED = 0.01
+REHEARSAL_TOLERANCE = (0.001, 0.004)
 # Relative scatter of one poke's slide gain in MuJoCo (Box 1: 0.035 in log),
 # and of the prior across objects (0.83-0.90): the online estimate's weights.
 SLIDE_GAIN_SCATTER = 0.035
@@ -309,6 +312,12 @@ class EpisodeConfig:
     from 13.8% of its travel (std) to 4.0%, and 60% of episodes reached
     5 mm / 0.02 rad against 45% (40% with slide_gain alone); each
     rehearsal costs about 0.3 s of wall time.
+  rehearsal_correction: "travel" scales the impulse by sqrt(planned /
+    rehearsed travel) (the figures above); "pose" takes a Newton step on
+    the rehearsed rest pose (x, y, theta) in the poke's contour parameter,
+    angle and magnitude, with the planner's coupled model's Jacobian
+    (jaxpoke.sim.rehearsal.corrected_command), so the rehearsals also
+    correct the poke's miss across its path and its turn.
   contact_loss: add mu_d m g t_bar to each poke's impulse, t_bar the running
     mean of half the tactile contact windows (prior CONTACT_TIME_PRIOR / 2 as
     one pseudo-observation). The planner's impulse is the object's momentum
@@ -378,6 +387,7 @@ class EpisodeConfig:
   key_seed: int = 0
   record_timings: bool = True
   rehearsals: int = 2
+  rehearsal_correction: str = "pose"
   slide_gain: float | None = SLIDE_GAIN_PRIOR
   slide_gain_update: bool = True
   contact_loss: bool = False
@@ -470,6 +480,8 @@ class PokeRecord:
       e_r=self.restitution_estimate,
       impact_error_m=self.impact_error,
       contact=self.contact,
+      rehearsals=len(self.rehearsed_travel),
+      rehearsal_gain=float(self.rehearsal_gain),
     )
 
 
@@ -919,6 +931,17 @@ def _predicted_pose(obj, p, j, pose_ref, scale: float) -> np.ndarray:
   )
 
 
+def _with_command(obj, p, j, command):
+  """Plan p's arrays with poke j replaced by a rehearsal's PokeCommand (what
+  `_poke_motion` reads: points, impulses, u)."""
+  from types import SimpleNamespace
+
+  point, impulse = command.point_and_impulse(obj)
+  points, impulses, u = (np.array(a, float, copy=True) for a in (p.points, p.impulses, p.u))
+  points[j], impulses[j], u[j] = point, impulse, command.u
+  return SimpleNamespace(points=points, impulses=impulses, u=u)
+
+
 def _first_poke(p):
   """Index of the plan's first poke with an impulse, or None."""
   return _first_poke_after(p, -1)
@@ -961,6 +984,10 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
     0 <= config.rehearsals <= 5
   ):
     raise ValueError(f"rehearsals must be an integer in [0, 5], got {config.rehearsals!r}")
+  if config.rehearsal_correction not in ("pose", "travel"):
+    raise ValueError(
+      f"rehearsal_correction must be 'pose' or 'travel', got {config.rehearsal_correction!r}"
+    )
   if config.slide_gain is not None:
     gain = config.slide_gain
     if isinstance(gain, bool) or not isinstance(gain, (int, float)) or not 0 < gain <= 2:
@@ -1245,28 +1272,48 @@ def run_episode(
       reasons += more
     if len(candidates) > 1 and motion is not None and scale == aimed:
       notes.append(f"poke {n}: feasible after {len(candidates) - 1} replan(s)")
-    rehearsal_gain, rehearsed_travel = 1.0, []
+    rehearsal_gain, rehearsed_travel, command = 1.0, [], p
     if motion is not None and config.rehearsals > 0:
-      from jaxpoke.sim.rehearsal import rehearse, rehearsed_scale, twin_of
+      from jaxpoke.sim.rehearsal import (
+        PokeCommand,
+        corrected_command,
+        rehearse,
+        rehearsed_scale,
+        twin_of,
+      )
 
       if twin is None:
         twin = twin_of(sim)
       target = _predicted_pose(obj, p, j, pose_ref, scale)
+      cone = float(config.cone_fraction) * math.atan(float(obj.mu_s))
+      planned = PokeCommand(float(p.u[j]), float(p.alpha[j]), scale * float(p.magnitude[j]))
+      current = planned
       for _ in range(config.rehearsals):
         rest, touched = rehearse(twin, motion, pose_ref)
         rehearsed_travel.append(float(np.linalg.norm(rest[:2] - np.asarray(pose_ref)[:2])))
-        factor = rehearsed_scale(pose_ref, target, rest) if touched else 1.0
-        if abs(factor - 1.0) < REHEARSAL_SETTLED:
+        if not touched:
           break
+        if config.rehearsal_correction == "travel":
+          factor = rehearsed_scale(pose_ref, target, rest)
+          if abs(factor - 1.0) < REHEARSAL_SETTLED:
+            break
+          proposal = current._replace(magnitude=current.magnitude * factor)
+        else:
+          miss = pose_error(rest, target)
+          if miss[0] < REHEARSAL_TOLERANCE[0] and miss[1] < REHEARSAL_TOLERANCE[1]:
+            break
+          proposal = corrected_command(obj, pose_ref, current, target, rest, cone)
+        candidate = _with_command(obj, p, j, proposal)
         better, _, more = _poke_motion(
-          sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=(scale,), loss=loss,
-          gain=gain * rehearsal_gain * factor,
+          sim, obj, candidate, j, pose_ref, height, diagonal, e_r, limits, scales=(1.0,),
+          loss=loss, gain=gain,
         )
         if better is None:
-          notes.append(f"poke {n}: the rehearsed impulse scale {rehearsal_gain * factor:.3g} "
-                       f"is infeasible ({more[-1][:120]}); kept {rehearsal_gain:.3g}")
+          notes.append(f"poke {n}: the rehearsed correction is infeasible ({more[-1][:120]}); "
+                       "kept the last feasible one")
           break
-        motion, rehearsal_gain = better, rehearsal_gain * factor
+        motion, current, command = better, proposal, candidate
+      rehearsal_gain = current.magnitude / planned.magnitude
     motion_time = time.perf_counter() - t_motion
     if motion is None:
       notes.append(f"poke {n} infeasible for the robot: {reasons[-1][:200]}")
@@ -1279,11 +1326,16 @@ def run_episode(
       notes.append(f"poke {n}: aimed at {config.undershoot:g} of its planned travel")
     point_body = np.asarray(p.points[j], float)
     impulse_body = scale * np.asarray(p.impulses[j], float)
-    direction = _rot(float(pose_ref[2])) @ impulse_body / max(np.linalg.norm(impulse_body), 1e-12)
+    # What the arm was sent to do: the plan's poke, or the rehearsals' correction of it.
+    command_point = np.asarray(command.points[j], float)
+    command_impulse = np.asarray(command.impulses[j], float) * (scale if command is p else 1.0)
+    direction = _rot(float(pose_ref[2])) @ command_impulse / max(
+      np.linalg.norm(command_impulse), 1e-12
+    )
     # The tool moves along launch -> poke (not along the impulse, impact_model "rigid").
     tool_direction = motion.waypoints["poke"][:2] - motion.waypoints["launch"][:2]
     tool_direction = tool_direction / max(np.linalg.norm(tool_direction), 1e-12)
-    normal_body = np.asarray(contour_point(obj, float(p.u[j]), 0.01)[1], float)
+    normal_body = np.asarray(contour_point(obj, float(command.u[j]), 0.01)[1], float)
     lam = float(motion.solution.directional_mass)
     e_r_used = e_r  # the estimate this poke's tool speed was planned with
 
@@ -1373,7 +1425,7 @@ def run_episode(
         if config.impact_model == "rigid":
           e_hat = _restitution_rigid(
             obj,
-            point_body,
+            command_point,
             _rot(float(pose_ref[2])).T @ recon_world,
             normal_body,
             lam,
@@ -1462,7 +1514,7 @@ def run_episode(
         id_state = identifier.update(
           id_state,
           Poke(
-            point=point_body,
+            point=command_point,
             impulse=to_body(recon_world),
             tool_velocity=tool_v_body,
             directional_mass=np.asarray(lam),

@@ -17,15 +17,28 @@ model-predictive aiming: a real arm's twin would differ from it.
 
 from __future__ import annotations
 
+import functools
 import math
+from typing import NamedTuple
 
+import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
+
+from jaxpoke.contour import contour_point, impulse_from_angle
+from jaxpoke.planning.problem import DEFAULT_CORNER_MARGIN
+from jaxpoke.rollout import poke
 
 # The scale applied per rehearsal is kept within these bounds: a poke that
 # travels less than a quarter or more than four times its plan in the twin
 # has met something the plan does not know, and scaling will not fix it.
 SCALE_BOUNDS = (0.5, 2.0)
+# A pose correction moves the poke point at most this far along the contour
+# [m] and turns the impulse at most this much [rad] per rehearsal: the
+# model's Jacobian is trusted near the planned poke only.
+MAX_POINT_SHIFT = 0.015
+MAX_ANGLE_STEP = 0.15
 
 
 def twin_of(sim):
@@ -103,3 +116,84 @@ def rehearsed_scale(pose, planned_pose, rehearsed_pose, min_travel: float = 1e-3
   if planned < min_travel or rehearsed < min_travel:
     return 1.0
   return float(np.clip(math.sqrt(planned / rehearsed), *SCALE_BOUNDS))
+
+
+class PokeCommand(NamedTuple):
+  """A poke as the planner parameterises it: contour parameter u, angle alpha
+  [rad] from the inward normal, magnitude [N s] of the impulse on the object."""
+
+  u: float
+  alpha: float
+  magnitude: float
+
+  def point_and_impulse(self, obj, corner_margin: float = DEFAULT_CORNER_MARGIN):
+    """Body-frame poke point (2,) [m] and impulse (2,) [N s]."""
+    point, normal = contour_point(obj, jnp.asarray(self.u), corner_margin)
+    impulse = impulse_from_angle(normal, jnp.asarray(self.magnitude), jnp.asarray(self.alpha))
+    return np.asarray(point, float), np.asarray(impulse, float)
+
+
+@functools.partial(jax.jit, static_argnames=("corner_margin",))
+def _rest_pose_jacobian(obj, pose, command, corner_margin: float = DEFAULT_CORNER_MARGIN):
+  """The coupled model's rest pose (3,) and its Jacobian (3, 3) in (u, alpha, log magnitude)."""
+
+  def rest(c):
+    point, normal = contour_point(obj, c[0], corner_margin)
+    return poke(obj, pose, point, impulse_from_angle(normal, jnp.exp(c[2]), c[1]), "coupled")
+
+  return rest(command), jax.jacfwd(rest)(command)
+
+
+def corrected_command(
+  obj,
+  pose,
+  command: PokeCommand,
+  target,
+  rehearsed,
+  cone: float,
+  max_shift: float = MAX_POINT_SHIFT,
+  max_turn: float = MAX_ANGLE_STEP,
+  max_log_scale: float = math.log(SCALE_BOUNDS[1]),
+) -> PokeCommand:
+  """One Newton step on the rehearsed rest pose: the command whose rest pose is target.
+
+  The twin's rest pose for `command` missed `target` (both (3,) world poses)
+  by r = target - rehearsed; the planner's coupled model gives the rest
+  pose's Jacobian A in (u, alpha, log magnitude) at the command, and the step
+  solves A d = r (least squares: a poke through the CoM cannot turn the
+  object). The step is clipped (the poke point moves at most max_shift [m]
+  along the contour, alpha at most max_turn [rad] and stays within +-cone,
+  the magnitude by at most exp(max_log_scale)), since A is the model's and
+  the twin's response is only close to it."""
+  _, jac = _rest_pose_jacobian(
+    obj, jnp.asarray(pose, float), jnp.array([command.u, command.alpha, math.log(command.magnitude)])
+  )
+  jac = np.asarray(jac, float)
+  residual = np.asarray(target, float) - np.asarray(rehearsed, float)
+  residual[2] = (residual[2] + math.pi) % (2 * math.pi) - math.pi
+  step, *_ = np.linalg.lstsq(jac, residual, rcond=1e-6)
+  perimeter, low, high = _edge_range(obj, command.u)
+  du = float(np.clip(step[0], -max_shift / perimeter, max_shift / perimeter))
+  dalpha = float(np.clip(step[1], -max_turn, max_turn))
+  dlog = float(np.clip(step[2], -max_log_scale, max_log_scale))
+  return PokeCommand(
+    u=float(np.clip(command.u + du, low, high)) % 1.0,
+    alpha=float(np.clip(command.alpha + dalpha, -cone, cone)),
+    magnitude=float(command.magnitude * math.exp(dlog)),
+  )
+
+
+def _edge_range(obj, u: float, corner_margin: float = DEFAULT_CORNER_MARGIN):
+  """(usable perimeter [m], u range (low, high)) a correction keeps u in: the
+  poke's own edge for a polygon (another face would be another poke), the
+  whole contour for a cylinder."""
+  if obj.shape == "cylinder":
+    return 2 * math.pi * float(obj.radius), -math.inf, math.inf
+  contour = np.asarray(obj.contour, float)
+  length = np.linalg.norm(np.roll(contour, -1, axis=0) - contour, axis=-1)
+  usable = np.maximum(length - 2 * corner_margin, 0.0)
+  cumulative = np.concatenate([[0.0], np.cumsum(usable)]) / usable.sum()
+  u = float(u) % 1.0
+  i = int(np.clip(np.searchsorted(cumulative, u, side="right") - 1, 0, len(usable) - 1))
+  # Just inside the edge's half-open range [u_i, u_i+1).
+  return float(usable.sum()), float(cumulative[i]), float(cumulative[i + 1]) - 1e-9
