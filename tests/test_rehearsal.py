@@ -98,3 +98,13 @@ def test_corrected_command_keeps_its_face_the_cone_and_the_step_bounds():
   assert abs(step.u - start.u) * perimeter <= MAX_POINT_SHIFT + 1e-12
   assert abs(step.alpha) <= 0.22
   assert 0.5 * start.magnitude <= step.magnitude <= 2.0 * start.magnitude
+
+
+def test_toward_interpolates_on_the_periodic_contour():
+  from jaxpoke.sim.rehearsal import PokeCommand
+
+  a, b = PokeCommand(0.98, 0.0, 0.1), PokeCommand(0.02, 0.2, 0.4)
+  half = a.toward(b, 0.5)
+  assert half.u == pytest.approx(0.0, abs=1e-12) or half.u == pytest.approx(1.0)
+  assert half.alpha == pytest.approx(0.1) and half.magnitude == pytest.approx(0.2)
+  assert a.toward(b, 1.0).u == pytest.approx(0.02) and a.toward(b, 0.0) == a

@@ -186,6 +186,7 @@ SLIDE_GAIN_PRIOR = 0.88
 # one ([m], [rad]; "pose": a repeated poke scatters by about 1.5% of its travel).
 REHEARSAL_SETTLED = 0.01
 REHEARSAL_TOLERANCE = (0.001, 0.004)
+REHEARSAL_STEP_FRACTIONS = (1.0, 0.5, 0.25)
 # Relative scatter of one poke's slide gain in MuJoCo (Box 1: 0.035 in log),
 # and of the prior across objects (0.83-0.90): the online estimate's weights.
 SLIDE_GAIN_SCATTER = 0.035
@@ -1303,16 +1304,24 @@ def run_episode(
           if miss[0] < REHEARSAL_TOLERANCE[0] and miss[1] < REHEARSAL_TOLERANCE[1]:
             break
           proposal = corrected_command(obj, pose_ref, current, target, rest, cone)
-        candidate = _with_command(obj, p, j, proposal)
-        better, _, more = _poke_motion(
-          sim, obj, candidate, j, pose_ref, height, diagonal, e_r, limits, scales=(1.0,),
-          loss=loss, gain=gain,
-        )
+        # A correction the arm cannot make (joint range, speed) is tried
+        # again at half and a quarter of its step before it is given up.
+        for fraction in REHEARSAL_STEP_FRACTIONS:
+          step = current.toward(proposal, fraction)
+          candidate = _with_command(obj, p, j, step)
+          better, _, more = _poke_motion(
+            sim, obj, candidate, j, pose_ref, height, diagonal, e_r, limits, scales=(1.0,),
+            loss=loss, gain=gain,
+          )
+          if better is not None:
+            break
         if better is None:
           notes.append(f"poke {n}: the rehearsed correction is infeasible ({more[-1][:120]}); "
                        "kept the last feasible one")
           break
-        motion, current, command = better, proposal, candidate
+        if fraction < 1.0:
+          notes.append(f"poke {n}: {fraction:g} of the rehearsed correction was feasible")
+        motion, current, command = better, step, candidate
       rehearsal_gain = current.magnitude / planned.magnitude
     motion_time = time.perf_counter() - t_motion
     if motion is None:

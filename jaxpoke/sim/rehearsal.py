@@ -126,6 +126,17 @@ class PokeCommand(NamedTuple):
   alpha: float
   magnitude: float
 
+  def toward(self, other: "PokeCommand", fraction: float) -> "PokeCommand":
+    """The command `fraction` of the way to other (u and alpha linearly, the
+    magnitude geometrically, as the Newton step moves them)."""
+    f = float(fraction)
+    du = (other.u - self.u + 0.5) % 1.0 - 0.5  # u is periodic (a cylinder's contour)
+    return PokeCommand(
+      u=(self.u + f * du) % 1.0,
+      alpha=self.alpha + f * (other.alpha - self.alpha),
+      magnitude=self.magnitude * (other.magnitude / self.magnitude) ** f,
+    )
+
   def point_and_impulse(self, obj, corner_margin: float = DEFAULT_CORNER_MARGIN):
     """Body-frame poke point (2,) [m] and impulse (2,) [N s]."""
     point, normal = contour_point(obj, jnp.asarray(self.u), corner_margin)
