@@ -175,6 +175,39 @@ def test_low_tool_lifts_straight_up_before_the_transit():
   assert np.max(np.linalg.norm(tips[:, :2] - tips[0, :2], axis=1)) < 0.03
 
 
+def test_a_blocked_straight_lift_backs_away_along_the_tool(monkeypatch):
+  import jaxpoke.robot.feasibility as feasibility
+  from jaxpoke.robot.dynamics import tool_pose
+  from jaxpoke.robot.ik import poking_ik
+
+  low = poking_ik(np.array([0.5, 0.0, 0.08]), np.array([1.0, 0.0, 0.0]), num_random_seeds=8)[0].q
+  start = tool_pose(low)
+  real = feasibility.clear_segments
+  refused = []
+
+  def clear_segments(state, q_goal, limits, label, *args, **kwargs):
+    # A tool resting against an object it barely moved: going straight up
+    # sweeps through it, with or without the contact slack.
+    goal_xy = tool_pose(np.asarray(q_goal)).position[:2]
+    if label == "lift" and np.linalg.norm(goal_xy - start.position[:2]) < 0.005:
+      refused.append(kwargs.get("contact_slack", 0.0))
+      raise ValueError("lift: the joint-space path passes -1 mm from the table or the object")
+    return real(state, q_goal, limits, label, *args, **kwargs)
+
+  monkeypatch.setattr(feasibility, "clear_segments", clear_segments)
+  motion = plan_poke_motion(
+    JointState(low), (0.5, 0.0), np.array([0.58, -0.08, 0.08]), (0.0, 1.0), 0.1, 0.3, 0.1,
+    box_diagonal=0.2, transit_height=0.15,
+  )
+  assert refused == [0.0, feasibility.CONTACT_SLACK]  # straight up, then with the slack
+  assert [s.label for s in motion.segments][:2] == ["lift", "retract"]
+  axis = start.axis[:2] / np.linalg.norm(start.axis[:2])
+  lifted = motion.waypoints["lift"]
+  np.testing.assert_allclose(lifted[:2], start.position[:2] - feasibility.LIFT_BACK_OFF * axis,
+                             atol=1e-9)
+  assert lifted[2] == pytest.approx(0.15)
+
+
 def test_unreachable_retract_falls_back_to_the_mirrored_candidate(monkeypatch):
   import jaxpoke.robot.feasibility as feasibility
 

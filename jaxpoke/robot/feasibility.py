@@ -7,6 +7,7 @@ builds the full Sec. V-C chain (retract, avoid, launch, poke, brake) sampled at 
 
 from __future__ import annotations
 
+import functools
 from typing import Callable, NamedTuple
 
 import numpy as np
@@ -33,6 +34,10 @@ from jaxpoke.robot.workspace_map import cached_radial_solutions
 
 # [m] the tool lifts straight to the transit height first when it is more than this below it.
 LIFT_MIN = 0.02
+# [m] where the straight lift is blocked, the tool backs this far away along
+# its axis while it lifts (an episode stalled with every lift from a tool
+# resting against the object it had barely moved dipping into it).
+LIFT_BACK_OFF = 0.03
 # [m] the "strike" before the impact covers about this much at the poke
 # state's joint acceleration (plan_poke_motion), in STRIKE_DURATION [s]:
 # observed poses are 1-2 mm off, and contacts came up to 6 ms early.
@@ -253,9 +258,26 @@ def decelerating_acceleration(
 
 
 def _nearest_rest_ik(point, u, previous_q) -> np.ndarray:
+  """The rest IK solution at point along u nearest previous_q (raises ValueError
+  where unreachable). Cached on the exact inputs: an episode's retries of one
+  poke (heights, transition offsets, rehearsed corrections) solve the same
+  lift and launch waypoints again, and each solve costs about 20 ms."""
+  arrays = [np.ascontiguousarray(a, dtype=float) for a in (point, u, previous_q)]
+  q, error = _cached_rest_ik(*(a.tobytes() for a in arrays))
+  if error is not None:
+    raise ValueError(error)
+  return q.copy()
+
+
+@functools.lru_cache(maxsize=2048)
+def _cached_rest_ik(point: bytes, u: bytes, previous_q: bytes):
+  point, u, previous_q = (np.frombuffer(b, dtype=float) for b in (point, u, previous_q))
   seeds = np.concatenate([previous_q[None], library_seeds(point, u)])
-  solutions = poking_ik(point, u, seeds=seeds, num_random_seeds=4)
-  return min(solutions, key=lambda s: np.max(np.abs(s.q - previous_q))).q
+  try:
+    solutions = poking_ik(point, u, seeds=seeds, num_random_seeds=4)
+  except ValueError as error:
+    return None, str(error)
+  return min(solutions, key=lambda s: np.max(np.abs(s.q - previous_q))).q, None
 
 
 def table_clearance(q) -> np.ndarray:
@@ -509,7 +531,7 @@ def plan_poke_motion(
     raise ValueError(f"launch point {launch} unreachable: {launch_error}")
   segments, waypoints = [], {}
   state = current
-  lift = None
+  lift, lifts = None, []
   if transit_height is not None:
     # Straight up first when the tool is low: the joint-space move to the
     # retract waypoint rises while it moves sideways and can sweep the tool
@@ -517,12 +539,17 @@ def plan_poke_motion(
     now = dynamics.tool_pose(np.asarray(current.q, float))
     if now.position[2] < transit_height - LIFT_MIN:
       axis = now.axis[:2] if np.linalg.norm(now.axis[:2]) > 0.5 else u[:2]
+      axis = axis / np.linalg.norm(axis)
       target = np.array([now.position[0], now.position[1], transit_height])
-      try:
-        lift = _clear_rest_ik(target, np.array([*axis, 0.0]), np.asarray(state.q, float),
-                              obstacle)
-      except ValueError:
-        pass  # no vertical lift here: go to the retract waypoint directly
+      backed = np.array([*(now.position[:2] - LIFT_BACK_OFF * axis), transit_height])
+      lifts = []
+      for candidate in (target, backed):
+        try:
+          lifts.append(_clear_rest_ik(candidate, np.array([*axis, 0.0]),
+                                      np.asarray(state.q, float), obstacle))
+        except ValueError:
+          pass  # no lift there: the next candidate, or the retract waypoint directly
+      lift = lifts[0] if lifts else None
   start_xy = np.asarray(start_point, float)[:2]
   # Sec. V-C's other candidates: the retract on the other side of the start,
   # the avoid point on the other side of the launch-start chord.
@@ -554,11 +581,22 @@ def plan_poke_motion(
   for label in order:
     try:
       segments += clear_segments(state, rest_q[label], limits, label, obstacle)
-    except ValueError:
+    except ValueError as error:
       if label != "lift":
         raise
-      segments += clear_segments(state, rest_q[label], limits, label, obstacle,
-                                 contact_slack=CONTACT_SLACK)
+      # From a start touching the object: straight up, then backed away along
+      # the tool (a slanted rod that stopped against the object sweeps
+      # through it going straight up), each allowed CONTACT_SLACK.
+      for point_q in lifts:
+        try:
+          segments += clear_segments(state, point_q[1], limits, label, obstacle,
+                                     contact_slack=CONTACT_SLACK)
+          waypoints["lift"], rest_q["lift"] = point_q
+          break
+        except ValueError as e:
+          error = e
+      else:
+        raise error
     state = JointState(rest_q[label])
   waypoints = {label: waypoints[label] for label in order}
   ddq_poke = np.zeros(7)

@@ -183,7 +183,10 @@ def radial_solutions(
   )
 
 
-@functools.lru_cache(maxsize=8)
+# Every height an episode's waypoints use (poke heights, transit heights and
+# their raises, raised midpoints of split moves) has its entry, about 0.5 MB
+# and 2.3 s to compute: with 8 entries a Box 1 episode recomputed 8 of them.
+@functools.lru_cache(maxsize=64)
 def cached_radial_solutions(z_cm: int) -> RadialSolutions:
   """RadialSolutions at height z_cm / 100 m with default settings, computed once."""
   return radial_solutions(z_cm / 100.0)
