@@ -309,12 +309,13 @@ class EpisodeConfig:
     (jaxpoke.sim.rehearsal) and rescale the impulse to the travel the plan
     predicts after each; 0: off. In MuJoCo the copy is the world's own
     model, so this is model-predictive aiming with a perfect twin. On the
-    same 20 Box 1 problems, closed loop: a poke's miss along its path fell
-    from 13.8% of its travel (std) to 4.0%, and 60% of episodes reached
-    5 mm / 0.02 rad against 45% (40% with slide_gain alone); each
-    rehearsal costs about 0.3 s of wall time.
+    same 20 Box 1 problems, closed loop, 75% of episodes reached 5 mm /
+    0.02 rad against 45% without (40% with slide_gain alone); a rehearsal
+    costs about 0.3 s of wall time, a corrected motion 0.3-1 s more.
   rehearsal_correction: "travel" scales the impulse by sqrt(planned /
-    rehearsed travel) (the figures above); "pose" takes a Newton step on
+    rehearsed travel) (60% on those problems; the miss along the path fell
+    from an IQR of 18% of the travel to 3%, across it stayed 7-8%); "pose"
+    (IQR 6.5% along, 2.3% across) takes a Newton step on
     the rehearsed rest pose (x, y, theta) in the poke's contour parameter,
     angle and magnitude, with the planner's coupled model's Jacobian
     (jaxpoke.sim.rehearsal.corrected_command), so the rehearsals also
