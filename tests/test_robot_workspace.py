@@ -60,3 +60,29 @@ def test_workspace_map_agrees_with_ik():
   assert not bool(maps.reachable.contains(jnp.array([1.3, 0.0])))
   # The extended region reaches beyond W by at most the largest slide.
   assert not bool(maps.pokable.contains(jnp.array([1.0 + maps.max_slide.max() + 0.1, 0.0])))
+
+
+def test_radial_solutions_are_kept_on_disk_and_read_back(tmp_path, monkeypatch):
+  from jaxpoke.robot import workspace_map
+
+  monkeypatch.setenv("JAXPOKE_CACHE_DIR", str(tmp_path))
+  workspace_map.cached_radial_solutions.cache_clear()
+  try:
+    computed = workspace_map.cached_radial_solutions(7)
+    files = list((tmp_path / "radial").glob("radial_z7_*.npz"))
+    assert len(files) == 1 and not list((tmp_path / "radial").glob("*.tmp.npz"))
+    workspace_map.cached_radial_solutions.cache_clear()
+    loaded = workspace_map.cached_radial_solutions(7)  # from the file this time
+    assert loaded is not computed and loaded.z == computed.z == 0.07
+    for field in ("radii", "directions", "q", "valid", "directional_mass", "max_speed", "margin"):
+      np.testing.assert_array_equal(getattr(loaded, field), getattr(computed, field))
+    point, direction = np.array([0.5, 0.1, 0.07]), np.array([1.0, 0.0])
+    np.testing.assert_array_equal(loaded.seeds_for(point, direction),
+                                  computed.seeds_for(point, direction))
+    # A corrupt file is recomputed, not trusted.
+    files[0].write_bytes(b"not an npz")
+    workspace_map.cached_radial_solutions.cache_clear()
+    again = workspace_map.cached_radial_solutions(7)
+    np.testing.assert_array_equal(again.q, computed.q)
+  finally:
+    workspace_map.cached_radial_solutions.cache_clear()

@@ -24,6 +24,8 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import os
+import pathlib
 
 import numpy as np
 
@@ -188,8 +190,48 @@ def radial_solutions(
 # and 2.3 s to compute: with 8 entries a Box 1 episode recomputed 8 of them.
 @functools.lru_cache(maxsize=64)
 def cached_radial_solutions(z_cm: int) -> RadialSolutions:
-  """RadialSolutions at height z_cm / 100 m with default settings, computed once."""
-  return radial_solutions(z_cm / 100.0)
+  """RadialSolutions at height z_cm / 100 m with default settings, computed once
+  per process and kept on disk (`radial_cache_dir`) for the next one: a fresh
+  process's first episode spent about 25 s computing 10-12 heights."""
+  path = radial_cache_dir() / f"radial_z{int(z_cm)}_{_radial_cache_key()}.npz"
+  try:
+    with np.load(path) as stored:
+      return RadialSolutions(float(stored["z"]), *(stored[f] for f in _RADIAL_ARRAYS))
+  except (OSError, KeyError, ValueError):
+    pass  # absent, unreadable or from another layout: compute it
+  solutions = radial_solutions(z_cm / 100.0)
+  try:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
+    np.savez(partial, z=solutions.z, **{f: getattr(solutions, f) for f in _RADIAL_ARRAYS})
+    os.replace(partial, path)  # atomic: parallel workers never read half a file
+  except OSError:
+    pass  # a read-only home: stay in memory
+  return solutions
+
+
+_RADIAL_ARRAYS = ("radii", "directions", "q", "valid", "directional_mass", "max_speed", "margin")
+
+
+def radial_cache_dir() -> pathlib.Path:
+  """Where cached_radial_solutions keeps its tables: $JAXPOKE_CACHE_DIR/radial, else
+  ~/.cache/jaxpoke/radial. Safe to delete."""
+  root = os.environ.get("JAXPOKE_CACHE_DIR") or os.path.expanduser("~/.cache/jaxpoke")
+  return pathlib.Path(root) / "radial"
+
+
+@functools.cache
+def _radial_cache_key() -> str:
+  """Hash of what the tables depend on: the robot model and the solver's code."""
+  import hashlib
+
+  from jaxpoke.robot import ik, kinematics, model
+
+  digest = hashlib.sha256()
+  for source in (model.PANDA_XML, pathlib.Path(__file__), pathlib.Path(ik.__file__),
+                 pathlib.Path(kinematics.__file__), pathlib.Path(model.__file__)):
+    digest.update(pathlib.Path(source).read_bytes())
+  return digest.hexdigest()[:16]
 
 
 @dataclasses.dataclass(frozen=True)
