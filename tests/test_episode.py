@@ -201,4 +201,5 @@ def test_slide_gain_is_checked_and_excludes_contact_loss():
       planner_options(box, EpisodeConfig(slide_gain=bad, impulse_space=False))
   with pytest.raises(ValueError, match="slide_gain and contact_loss"):
     planner_options(box, EpisodeConfig(contact_loss=True, impulse_space=False))
-  assert planner_options(box, EpisodeConfig(slide_gain=None, contact_loss=True, impulse_space=False))
+  loss_only = EpisodeConfig(slide_gain=None, contact_loss=True, impulse_space=False)
+  assert planner_options(box, loss_only)

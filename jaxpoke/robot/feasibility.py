@@ -581,22 +581,23 @@ def plan_poke_motion(
   for label in order:
     try:
       segments += clear_segments(state, rest_q[label], limits, label, obstacle)
-    except ValueError as error:
+    except ValueError as first:
       if label != "lift":
         raise
       # From a start touching the object: straight up, then backed away along
       # the tool (a slanted rod that stopped against the object sweeps
       # through it going straight up), each allowed CONTACT_SLACK.
+      last = first
       for point_q in lifts:
         try:
           segments += clear_segments(state, point_q[1], limits, label, obstacle,
                                      contact_slack=CONTACT_SLACK)
           waypoints["lift"], rest_q["lift"] = point_q
           break
-        except ValueError as e:
-          error = e
+        except ValueError as error:
+          last = error
       else:
-        raise error
+        raise last
     state = JointState(rest_q[label])
   waypoints = {label: waypoints[label] for label in order}
   ddq_poke = np.zeros(7)

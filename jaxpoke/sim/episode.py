@@ -1050,14 +1050,12 @@ def run_episode(
   Raises ValueError for bad input; an infeasible poke is skipped and noted.
   """
   import jax
-  import jax.numpy as jnp
 
   from jaxpoke.contour import contour_point
   from jaxpoke.control import Reference, tracking_planning_limits
   from jaxpoke.planning import plan as plan_pokes
   from jaxpoke.planning import trace_count
   from jaxpoke.robot.dynamics import tool_pose, translational_jacobian
-  from jaxpoke.rollout import poke
 
   wall0 = time.perf_counter()
   start = np.asarray(start, float)

@@ -6,10 +6,12 @@ it, and on Box 1 the same poke repeated with fresh camera noise travelled
 0.853 of its prediction with 1.7% scatter, while different pokes scattered
 by 15%. The miss is a property of the poke, so a simulator of the arm and the
 object can measure it before the arm moves: `rehearse` plays the run-up,
-impact and brake of a planned motion in a `EpisodeSim` of the same scene with
-the object at its observed pose, and `rehearsed_scale` turns the travel it
-measured into the impulse scale that hits the planned travel (the slide grows
-as the impulse squared).
+impact and brake of a planned motion in an `EpisodeSim` of the same scene with
+the object at its observed pose. `corrected_command` takes a Newton step on
+the rest pose it measured, in the poke's contour parameter, angle and log
+impulse, with the planner's coupled model's Jacobian (the episode's default);
+`rehearsed_scale` only rescales the impulse to the planned travel (the slide
+grows as the impulse squared).
 
 In MuJoCo the twin is the world's own model, so this is the best case of
 model-predictive aiming: a real arm's twin would differ from it.
@@ -177,7 +179,9 @@ def corrected_command(
   the magnitude by at most exp(max_log_scale)), since A is the model's and
   the twin's response is only close to it."""
   _, jac = _rest_pose_jacobian(
-    obj, jnp.asarray(pose, float), jnp.array([command.u, command.alpha, math.log(command.magnitude)])
+    obj,
+    jnp.asarray(pose, float),
+    jnp.array([command.u, command.alpha, math.log(command.magnitude)]),
   )
   jac = np.asarray(jac, float)
   residual = np.asarray(target, float) - np.asarray(rehearsed, float)
