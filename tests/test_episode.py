@@ -41,7 +41,7 @@ def test_short_closed_loop_episode(tmp_path):
   assert rec.slide_gain == SLIDE_GAIN_PRIOR and rec.contact_loss == 0.0
   assert abs(rec.contact_delay) < 0.02
   # Rehearsed in the scene's copy (EpisodeConfig.rehearsals), the poke travels
-  # as far as the plan predicts (13.8% std without, 4.0% with, on Box 1).
+  # as far as the plan predicts (Box 1: an IQR of 18% of the travel without, 6.5% with).
   assert 1 <= len(rec.rehearsed_travel) <= 2 and rec.rehearsal_gain != 1.0
   travel = np.linalg.norm(rec.true_pose[:2] - rec.pose_before[:2])
   planned = np.linalg.norm(rec.predicted_pose[:2] - rec.pose_before[:2])
