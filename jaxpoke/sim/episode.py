@@ -35,7 +35,7 @@ import dataclasses
 import functools
 import math
 import time
-from typing import Callable
+from typing import Any, Callable, NamedTuple
 
 import mujoco
 import numpy as np
@@ -933,6 +933,68 @@ def _predicted_pose(obj, p, j, pose_ref, scale: float) -> np.ndarray:
   )
 
 
+class _Executed(NamedTuple):
+  """What the arm executes for a poke: its motion, the body-frame point (2,) [m],
+  impulse (2,) [N s] and contour parameter it was planned with (the plan's, or
+  the rehearsals' correction), the impulse scale the rehearsals chose and each
+  rehearsal's travel [m]."""
+
+  motion: Any
+  point: np.ndarray
+  impulse: np.ndarray
+  u: float
+  gain: float
+  rehearsed_travel: tuple
+
+
+def _rehearse_poke(twin, obj, p, j, pose_ref, scale, target, motion, config, plan_motion, notes, n):
+  """Rehearses poke j of plan p (EpisodeConfig.rehearsals) and corrects it.
+
+  target: the planner model's rest pose for the poke; plan_motion(candidate
+  plan) -> (motion or None, reasons) plans a corrected poke as the episode
+  does. Returns the _Executed poke; notes gets what could not be corrected."""
+  from jaxpoke.sim.rehearsal import PokeCommand, corrected_command, rehearse, rehearsed_scale
+
+  cone = float(config.cone_fraction) * math.atan(float(obj.mu_s))
+  planned = PokeCommand(float(p.u[j]), float(p.alpha[j]), scale * float(p.magnitude[j]))
+  current = planned
+  point, impulse = np.asarray(p.points[j], float), scale * np.asarray(p.impulses[j], float)
+  u = float(p.u[j])
+  travel = []
+  for _ in range(config.rehearsals):
+    rest, touched = rehearse(twin, motion, pose_ref)
+    travel.append(float(np.linalg.norm(rest[:2] - np.asarray(pose_ref)[:2])))
+    if not touched:
+      break
+    if config.rehearsal_correction == "travel":
+      factor = rehearsed_scale(pose_ref, target, rest)
+      if abs(factor - 1.0) < REHEARSAL_SETTLED:
+        break
+      proposal = current._replace(magnitude=current.magnitude * factor)
+    else:
+      miss = pose_error(rest, target)
+      if miss[0] < REHEARSAL_TOLERANCE[0] and miss[1] < REHEARSAL_TOLERANCE[1]:
+        break
+      proposal = corrected_command(obj, pose_ref, current, target, rest, cone)
+    # A correction the arm cannot make (joint range, speed) is tried again at
+    # half and a quarter of its step before it is given up.
+    for fraction in REHEARSAL_STEP_FRACTIONS:
+      step = current.toward(proposal, fraction)
+      candidate = _with_command(obj, p, j, step)
+      better, reasons = plan_motion(candidate)
+      if better is not None:
+        break
+    if better is None:
+      notes.append(f"poke {n}: the rehearsed correction is infeasible ({reasons[-1][:120]}); "
+                   "kept the last feasible one")
+      break
+    if fraction < 1.0:
+      notes.append(f"poke {n}: {fraction:g} of the rehearsed correction was feasible")
+    motion, current = better, step
+    point, impulse, u = candidate.points[j], candidate.impulses[j], float(candidate.u[j])
+  return _Executed(motion, point, impulse, u, current.magnitude / planned.magnitude, tuple(travel))
+
+
 def _with_command(obj, p, j, command):
   """Plan p's arrays with poke j replaced by a rehearsal's PokeCommand (what
   `_poke_motion` reads: points, impulses, u)."""
@@ -1272,56 +1334,27 @@ def run_episode(
       reasons += more
     if len(candidates) > 1 and motion is not None and scale == aimed:
       notes.append(f"poke {n}: feasible after {len(candidates) - 1} replan(s)")
-    rehearsal_gain, rehearsed_travel, command = 1.0, [], p
-    if motion is not None and config.rehearsals > 0:
-      from jaxpoke.sim.rehearsal import (
-        PokeCommand,
-        corrected_command,
-        rehearse,
-        rehearsed_scale,
-        twin_of,
-      )
+    if motion is not None:
+      predicted = _predicted_pose(obj, p, j, pose_ref, scale)
+      executed = _Executed(motion, np.asarray(p.points[j], float),
+                           scale * np.asarray(p.impulses[j], float), float(p.u[j]), 1.0, ())
+      if config.rehearsals > 0:
+        from jaxpoke.sim.rehearsal import twin_of
 
-      if twin is None:
-        twin = twin_of(sim)
-      target = _predicted_pose(obj, p, j, pose_ref, scale)
-      cone = float(config.cone_fraction) * math.atan(float(obj.mu_s))
-      planned = PokeCommand(float(p.u[j]), float(p.alpha[j]), scale * float(p.magnitude[j]))
-      current = planned
-      for _ in range(config.rehearsals):
-        rest, touched = rehearse(twin, motion, pose_ref)
-        rehearsed_travel.append(float(np.linalg.norm(rest[:2] - np.asarray(pose_ref)[:2])))
-        if not touched:
-          break
-        if config.rehearsal_correction == "travel":
-          factor = rehearsed_scale(pose_ref, target, rest)
-          if abs(factor - 1.0) < REHEARSAL_SETTLED:
-            break
-          proposal = current._replace(magnitude=current.magnitude * factor)
-        else:
-          miss = pose_error(rest, target)
-          if miss[0] < REHEARSAL_TOLERANCE[0] and miss[1] < REHEARSAL_TOLERANCE[1]:
-            break
-          proposal = corrected_command(obj, pose_ref, current, target, rest, cone)
-        # A correction the arm cannot make (joint range, speed) is tried
-        # again at half and a quarter of its step before it is given up.
-        for fraction in REHEARSAL_STEP_FRACTIONS:
-          step = current.toward(proposal, fraction)
-          candidate = _with_command(obj, p, j, step)
+        if twin is None:
+          twin = twin_of(sim)
+
+        def plan_motion(candidate):
           better, _, more = _poke_motion(
             sim, obj, candidate, j, pose_ref, height, diagonal, e_r, limits, scales=(1.0,),
             loss=loss, gain=gain,
           )
-          if better is not None:
-            break
-        if better is None:
-          notes.append(f"poke {n}: the rehearsed correction is infeasible ({more[-1][:120]}); "
-                       "kept the last feasible one")
-          break
-        if fraction < 1.0:
-          notes.append(f"poke {n}: {fraction:g} of the rehearsed correction was feasible")
-        motion, current, command = better, step, candidate
-      rehearsal_gain = current.magnitude / planned.magnitude
+          return better, more
+
+        executed = _rehearse_poke(
+          twin, obj, p, j, pose_ref, scale, predicted, motion, config, plan_motion, notes, n
+        )
+        motion = executed.motion
     motion_time = time.perf_counter() - t_motion
     if motion is None:
       notes.append(f"poke {n} infeasible for the robot: {reasons[-1][:200]}")
@@ -1335,15 +1368,14 @@ def run_episode(
     point_body = np.asarray(p.points[j], float)
     impulse_body = scale * np.asarray(p.impulses[j], float)
     # What the arm was sent to do: the plan's poke, or the rehearsals' correction of it.
-    command_point = np.asarray(command.points[j], float)
-    command_impulse = np.asarray(command.impulses[j], float) * (scale if command is p else 1.0)
+    command_point, command_impulse = executed.point, executed.impulse
     direction = _rot(float(pose_ref[2])) @ command_impulse / max(
       np.linalg.norm(command_impulse), 1e-12
     )
     # The tool moves along launch -> poke (not along the impulse, impact_model "rigid").
     tool_direction = motion.waypoints["poke"][:2] - motion.waypoints["launch"][:2]
     tool_direction = tool_direction / max(np.linalg.norm(tool_direction), 1e-12)
-    normal_body = np.asarray(contour_point(obj, float(command.u[j]), 0.01)[1], float)
+    normal_body = np.asarray(contour_point(obj, executed.u, 0.01)[1], float)
     lam = float(motion.solution.directional_mass)
     e_r_used = e_r  # the estimate this poke's tool speed was planned with
 
@@ -1454,7 +1486,6 @@ def run_episode(
       np.column_stack([force[:, 0], force[:, 1:3] @ rot_before]) if len(force) else np.zeros((0, 3))
     )
     track = sim.camera.track(t_start + motion.impact_time - 0.1, sim.data.time)
-    predicted = _predicted_pose(obj, p, j, pose_ref, scale)
     err_true = pose_error(true_pose, goal, config.symmetry)
     contact_delay = t_impact - (t_start + motion.impact_time)
     planned_travel = float(np.linalg.norm(predicted[:2] - np.asarray(pose_ref, float)[:2]))
@@ -1506,8 +1537,8 @@ def run_episode(
         contact_loss=loss,
         contact_segment=segment,
         slide_gain=gain_used if config.slide_gain is not None else math.nan,
-        rehearsal_gain=rehearsal_gain,
-        rehearsed_travel=tuple(rehearsed_travel),
+        rehearsal_gain=executed.gain,
+        rehearsed_travel=executed.rehearsed_travel,
         contact_delay=contact_delay if contact else math.nan,
       )
     )

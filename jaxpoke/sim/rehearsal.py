@@ -154,7 +154,9 @@ def _rest_pose_jacobian(obj, pose, command, corner_margin: float = DEFAULT_CORNE
     point, normal = contour_point(obj, c[0], corner_margin)
     return poke(obj, pose, point, impulse_from_angle(normal, jnp.exp(c[2]), c[1]), "coupled")
 
-  return rest(command), jax.jacfwd(rest)(command)
+  # One forward-mode pass gives the value with the Jacobian.
+  jac, value = jax.jacfwd(lambda c: (lambda r: (r, r))(rest(c)), has_aux=True)(command)
+  return value, jac
 
 
 def corrected_command(
