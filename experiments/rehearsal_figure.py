@@ -59,11 +59,20 @@ def main():
     name, sep, path = item.partition("=")
     if not sep:
       raise SystemExit(f"--runs takes name=path, got {item!r}")
-    table = json.loads(pathlib.Path(path).read_text())
-    if args.key not in table.get("episodes", {}):
+    try:
+      table = json.loads(pathlib.Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as error:
+      raise SystemExit(f"{path}: not a readable accuracy_table.py JSON ({error})")
+    if not isinstance(table, dict) or args.key not in table.get("episodes", {}):
       raise SystemExit(f"{path} has no {args.key} episodes")
     episodes = table["episodes"][args.key]
-    misses = poke_misses(episodes, args.min_travel)
+    try:
+      misses = poke_misses(episodes, args.min_travel)
+    except KeyError as error:
+      raise SystemExit(f"{path}: its episodes lack per-poke poses ({error}); "
+                       "rerun accuracy_table.py")
+    if misses["along"].size == 0:
+      raise SystemExit(f"{path}: no poke travelled --min-travel {args.min_travel} m or more")
     runs[name] = misses
     summary[name] = dict(
       source=path,

@@ -108,3 +108,29 @@ def test_toward_interpolates_on_the_periodic_contour():
   assert half.u == pytest.approx(0.0, abs=1e-12) or half.u == pytest.approx(1.0)
   assert half.alpha == pytest.approx(0.1) and half.magnitude == pytest.approx(0.2)
   assert a.toward(b, 1.0).u == pytest.approx(0.02) and a.toward(b, 0.0) == a
+
+
+def test_rehearsal_helpers_refuse_bad_input():
+  from jaxpoke.sim.episode import slide_gain_estimate, slide_gain_observation
+  from jaxpoke.sim.rehearsal import PokeCommand, corrected_command
+
+  obj, pose = TABLE_I["box1"], np.array([0.5, 0.0, 0.0])
+  good = PokeCommand(0.1, 0.0, 0.1)
+  with pytest.raises(ValueError, match="magnitude > 0"):
+    corrected_command(obj, pose, PokeCommand(0.1, 0.0, -0.1), pose + 0.01, pose, 0.2)
+  with pytest.raises(ValueError, match="finite u and alpha"):
+    corrected_command(obj, pose, PokeCommand(0.1, float("nan"), 0.1), pose + 0.01, pose, 0.2)
+  with pytest.raises(ValueError, match="target must be finite"):
+    corrected_command(obj, pose, good, [np.nan, 0.0, 0.0], pose, 0.2)
+  with pytest.raises(ValueError, match="cone must be"):
+    corrected_command(obj, pose, good, pose + 0.01, pose, -0.2)
+  with pytest.raises(ValueError, match="planned_pose must be finite"):
+    rehearsed_scale(pose, [np.nan, 0.0, 0.0], pose + 0.01)
+  with pytest.raises(ValueError, match="fraction must be"):
+    good.toward(good, 1.5)
+  with pytest.raises(ValueError, match="travel and camera"):
+    slide_gain_observation(float("nan"), 0.1, 0.1, 0.1, 1e-3)
+  with pytest.raises(ValueError, match="one or more"):
+    slide_gain_estimate([])
+  with pytest.raises(ValueError, match="finite and > 0"):
+    slide_gain_estimate([(0.88, 625.0), (float("nan"), 1.0)])

@@ -885,6 +885,9 @@ def slide_gain_observation(
   its weight is the inverse of its log variance (SLIDE_GAIN_SCATTER and the
   camera's noise over the planned travel), clipped to [0.5, 1.5] against
   outliers (an object that hit the arm)."""
+  values = (travel, planned_travel, tactile, planned_impulse, camera)
+  if not all(math.isfinite(v) for v in values) or travel < 0 or camera < 0:
+    raise ValueError(f"travel and camera must be finite and >= 0, the others finite, got {values}")
   if not (planned_travel > 0 and tactile > 0 and planned_impulse > 0):
     raise ValueError(
       f"planned_travel, tactile and planned_impulse must be > 0, got "
@@ -897,7 +900,12 @@ def slide_gain_observation(
 
 def slide_gain_estimate(observations) -> float:
   """Weighted mean of (gain, weight) pairs, the prior among them."""
-  gains, weights = np.asarray(observations, float).reshape(-1, 2).T
+  pairs = np.asarray(observations, float)
+  if pairs.ndim != 2 or pairs.shape[1] != 2 or len(pairs) == 0:
+    raise ValueError(f"observations must be one or more (gain, weight) pairs, got {observations!r}")
+  gains, weights = pairs.T
+  if not (np.all(np.isfinite(pairs)) and np.all(gains > 0) and np.all(weights > 0)):
+    raise ValueError(f"gains and weights must be finite and > 0, got {observations!r}")
   return float(gains @ weights / weights.sum())
 
 

@@ -30,6 +30,7 @@ import numpy as np
 
 from jaxpoke.contour import contour_point, impulse_from_angle
 from jaxpoke.planning.problem import DEFAULT_CORNER_MARGIN
+from jaxpoke.robot.model import validate_vector
 from jaxpoke.rollout import poke
 
 # The scale applied per rehearsal is kept within these bounds: a poke that
@@ -112,9 +113,11 @@ def rehearsed_scale(pose, planned_pose, rehearsed_pose, min_travel: float = 1e-3
   rest displacement grows as the impulse squared (rate-independent friction),
   so the scale is sqrt(planned / rehearsed travel), within SCALE_BOUNDS.
   Returns 1 when either travel is below min_travel [m] (nothing to measure)."""
-  start = np.asarray(pose, float)[:2]
-  planned = float(np.linalg.norm(np.asarray(planned_pose, float)[:2] - start))
-  rehearsed = float(np.linalg.norm(np.asarray(rehearsed_pose, float)[:2] - start))
+  start = validate_vector(pose, 3, "pose", "[m, m, rad]")[:2]
+  planned_pose = validate_vector(planned_pose, 3, "planned_pose", "[m, m, rad]")
+  rehearsed_pose = validate_vector(rehearsed_pose, 3, "rehearsed_pose", "[m, m, rad]")
+  planned = float(np.linalg.norm(planned_pose[:2] - start))
+  rehearsed = float(np.linalg.norm(rehearsed_pose[:2] - start))
   if planned < min_travel or rehearsed < min_travel:
     return 1.0
   return float(np.clip(math.sqrt(planned / rehearsed), *SCALE_BOUNDS))
@@ -132,6 +135,10 @@ class PokeCommand(NamedTuple):
     """The command `fraction` of the way to other (u and alpha linearly, the
     magnitude geometrically, as the Newton step moves them)."""
     f = float(fraction)
+    if not 0 <= f <= 1:
+      raise ValueError(f"fraction must be in [0, 1], got {fraction!r}")
+    _check_command(self)
+    _check_command(other)
     du = (other.u - self.u + 0.5) % 1.0 - 0.5  # u is periodic (a cylinder's contour)
     return PokeCommand(
       u=(self.u + f * du) % 1.0,
@@ -180,6 +187,12 @@ def corrected_command(
   along the contour, alpha at most max_turn [rad] and stays within +-cone,
   the magnitude by at most exp(max_log_scale)), since A is the model's and
   the twin's response is only close to it."""
+  pose = validate_vector(pose, 3, "pose", "[m, m, rad]")
+  target = validate_vector(target, 3, "target", "[m, m, rad]")
+  rehearsed = validate_vector(rehearsed, 3, "rehearsed", "[m, m, rad]")
+  _check_command(command)
+  if not (math.isfinite(cone) and cone > 0):
+    raise ValueError(f"cone must be a finite angle > 0 [rad], got {cone!r}")
   _, jac = _rest_pose_jacobian(
     obj,
     jnp.asarray(pose, float),
@@ -198,6 +211,14 @@ def corrected_command(
     alpha=float(np.clip(command.alpha + dalpha, -cone, cone)),
     magnitude=float(command.magnitude * math.exp(dlog)),
   )
+
+
+def _check_command(command: PokeCommand) -> None:
+  values = (command.u, command.alpha, command.magnitude)
+  if not all(math.isfinite(float(v)) for v in values) or not command.magnitude > 0:
+    raise ValueError(
+      f"a poke command needs finite u and alpha [rad] and a magnitude > 0 [N s], got {command}"
+    )
 
 
 def _edge_range(obj, u: float, corner_margin: float = DEFAULT_CORNER_MARGIN):
