@@ -116,3 +116,33 @@ class ImpulseSpace:
   def peak(self) -> float:
     """The largest tool speed anywhere [m/s] (host-side)."""
     return float(np.max(np.asarray(self.values)))
+
+  def without(self, xy, direction) -> "ImpulseSpace":
+    """A copy where the arm cannot poke at the world point xy (2,) [m] along the
+    world direction angle [rad]: the grid samples around it set to zero
+    (host-side).
+
+    The space is sampled 2 cm and 10 degrees apart, so near the edge of what
+    the arm reaches it interpolates a speed where IK finds no launch point; an
+    episode that met such a poke excludes it from its replans (same shape:
+    the compiled planner is reused)."""
+    xy = np.asarray(xy, float)
+    if xy.shape != (2,) or not np.all(np.isfinite(xy)) or not np.isfinite(direction):
+      raise ValueError(f"without needs a finite (2,) point [m] and angle [rad], got {xy}, "
+                       f"{direction!r}")
+    values = np.array(self.values, copy=True)
+    nr, na, npsi = values.shape
+    rel = xy - np.asarray(self.center, float)
+    r = float(np.hypot(*rel))
+    azimuth = float(np.arctan2(rel[1], rel[0]))
+    fr = (r - float(self.radius0)) / float(self.radius_step)
+    if not -1 < fr < nr:
+      return self  # outside the sampled radii the space is zero already
+    fa = ((azimuth + np.pi) % (2 * np.pi)) * na / (2 * np.pi)
+    fp = ((float(direction) - azimuth) % (2 * np.pi)) * npsi / (2 * np.pi)
+    rows = [i for i in (int(np.floor(fr)), int(np.floor(fr)) + 1) if 0 <= i < nr]
+    for i in rows:
+      for j in (int(np.floor(fa)) % na, (int(np.floor(fa)) + 1) % na):
+        for k in (int(np.floor(fp)) % npsi, (int(np.floor(fp)) + 1) % npsi):
+          values[i, j, k] = 0.0
+    return dataclasses.replace(self, values=values.astype(np.asarray(self.values).dtype))

@@ -62,6 +62,26 @@ def test_jit_vmap_grad_finite_everywhere():
   assert float(scaled) == pytest.approx(2 * float(values[1]), rel=1e-5)
 
 
+def test_without_zeroes_only_the_samples_around_a_poke():
+  space = _space()
+  xy0, a = _polar_point(space, 2, 3)
+  xy1, _ = _polar_point(space, 3, 3)
+  xy = 0.6 * xy0 + 0.4 * xy1  # between radii 2 and 3, at azimuth 3
+  direction = a + 2 * np.pi * 4.5 / space.shape[2]  # between psi samples 4 and 5
+  cut = space.without(xy, direction)
+  assert float(cut.max_speed(jnp.asarray(xy), direction)) == pytest.approx(0.0, abs=1e-7)
+  changed = np.argwhere(np.asarray(cut.values) != np.asarray(space.values))
+  # The trilinear cell's corners: radii 2-3, azimuths 3-4, psi 4-5.
+  assert {tuple(c) for c in changed} <= {(i, j, k) for i in (2, 3) for j in (3, 4) for k in (4, 5)}
+  assert len(changed) >= 4 and cut.shape == space.shape
+  # Elsewhere nothing changed, and the original is untouched.
+  far, _ = _polar_point(space, 0, 0)
+  assert float(cut.max_speed(jnp.asarray(far), 0.3)) == float(space.max_speed(jnp.asarray(far), 0.3))
+  assert cut.values is not space.values and np.all(np.asarray(space.values) == _space().values)
+  with pytest.raises(ValueError, match="finite"):
+    space.without([np.nan, 0.0], 0.0)
+
+
 def test_bad_values_are_refused():
   with pytest.raises(ValueError, match="finite"):
     ImpulseSpace(np.zeros(2), 0.2, 0.02, np.full((3, 4, 4), np.nan))

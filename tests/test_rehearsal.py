@@ -134,3 +134,137 @@ def test_rehearsal_helpers_refuse_bad_input():
     slide_gain_estimate([])
   with pytest.raises(ValueError, match="finite and > 0"):
     slide_gain_estimate([(0.88, 625.0), (float("nan"), 1.0)])
+
+
+def test_bounded_least_squares_moves_the_free_coordinates_for_a_bounded_one():
+  from jaxpoke.sim.rehearsal import bounded_least_squares
+
+  a = np.array([[1.0, 1.0, 0.0], [0.0, 1.0, 1.0], [1.0, 0.0, 1.0]])
+  x_true = np.array([0.3, -0.2, 0.5])
+  b = a @ x_true
+  inf = np.full(3, np.inf)
+  np.testing.assert_allclose(bounded_least_squares(a, b, -inf, inf), x_true, atol=1e-12)
+  # x2 capped at 0.1: the reference is the least squares over x0, x1 with x2 = 0.1.
+  upper = np.array([np.inf, np.inf, 0.1])
+  x = bounded_least_squares(a, b, -inf, upper)
+  ref, *_ = np.linalg.lstsq(a[:, :2], b - a[:, 2] * 0.1, rcond=None)
+  np.testing.assert_allclose(x, [*ref, 0.1], atol=1e-12)
+  # Clipping the free solution instead leaves a larger residual.
+  clipped = np.minimum(x_true, upper)
+  assert np.linalg.norm(a @ x - b) < np.linalg.norm(a @ clipped - b) - 1e-3
+  with pytest.raises(ValueError, match="lower <= upper"):
+    bounded_least_squares(a, b, inf, -inf)
+
+
+def test_corrected_command_on_the_cone_uses_the_other_coordinates():
+  from jaxpoke.sim.rehearsal import PokeCommand, corrected_command, rest_pose_jacobian
+
+  obj, pose = TABLE_I["box1"], np.array([0.5, 0.0, 0.3])
+  cone = 0.2
+  start = PokeCommand(0.13, cone, 0.12)  # on the cone's edge
+  rest = _model_rest(obj, pose, start)
+  jac = rest_pose_jacobian(obj, pose, start)
+  # A target the model reaches by turning alpha further out and moving u.
+  target = rest + jac @ np.array([0.004, 0.05, 0.05])
+  step = corrected_command(obj, pose, start, target, rest, cone)
+  assert step.alpha == pytest.approx(cone)
+  # The best step with alpha fixed, from the same linear model.
+  ref, *_ = np.linalg.lstsq(jac[:, [0, 2]], target - rest, rcond=None)
+  assert step.u - start.u == pytest.approx(ref[0], rel=1e-6)
+  assert math.log(step.magnitude / start.magnitude) == pytest.approx(ref[1], rel=1e-6)
+
+
+def test_broyden_update_reproduces_the_measured_response():
+  from jaxpoke.sim.rehearsal import PokeCommand, broyden_update, command_step, pose_difference
+
+  rng = np.random.default_rng(3)
+  jac = rng.normal(size=(3, 3))
+  step = np.array([0.01, -0.02, 0.1])
+  response = np.array([0.004, -0.003, 0.05])
+  updated = broyden_update(jac, step, response)
+  np.testing.assert_allclose(updated @ step, response, atol=1e-12)
+  ortho = np.cross(step, [1.0, 0.0, 0.0])
+  np.testing.assert_allclose(updated @ ortho, jac @ ortho, atol=1e-12)
+  np.testing.assert_array_equal(broyden_update(jac, np.zeros(3), response), jac)
+  with pytest.raises(ValueError, match="finite"):
+    broyden_update(jac, step, [np.nan, 0.0, 0.0])
+  # Steps in the Newton coordinates: u the short way round, log magnitude.
+  a, b = PokeCommand(0.99, 0.1, 0.1), PokeCommand(0.01, 0.0, 0.2)
+  np.testing.assert_allclose(command_step(a, b), [0.02, -0.1, math.log(2.0)], atol=1e-12)
+  np.testing.assert_allclose(pose_difference([0, 0, 3.1], [0, 0, -3.1]),
+                             [0, 0, 6.2 - 2 * math.pi], atol=1e-12)
+
+
+def _fake_rehearsals(monkeypatch, world):
+  """_rehearse_poke with a twin that is `world(point, impulse) -> rest pose` and
+  an arm that can make every correction: returns run(rehearsals) -> (executed, log)."""
+  from types import SimpleNamespace
+
+  from jaxpoke.sim import rehearsal
+  from jaxpoke.sim.episode import _rehearse_poke
+  from jaxpoke.sim.rehearsal import PokeCommand
+
+  obj, pose = TABLE_I["box1"], np.array([0.5, 0.0, 0.3])
+  planned = PokeCommand(0.13, 0.05, 0.12)
+  point, impulse = planned.point_and_impulse(obj)
+  p = SimpleNamespace(
+    u=np.array([planned.u]), alpha=np.array([planned.alpha]),
+    magnitude=np.array([planned.magnitude]), points=point[None], impulses=impulse[None],
+  )
+  target = _model_rest(obj, pose, planned)
+  log = []
+
+  def rehearse(twin, motion, start):
+    rest = world(np.asarray(motion.points[0]), np.asarray(motion.impulses[0]))
+    log.append(rest)
+    return rest, True
+
+  monkeypatch.setattr(rehearsal, "rehearse", rehearse)
+
+  def run(rehearsals):
+    log.clear()
+    config = EpisodeConfig(rehearsals=rehearsals)
+    executed = _rehearse_poke(None, obj, p, 0, pose, 1.0, target, p, config,
+                              lambda candidate: (candidate, []), [], 1)
+    return executed, list(log), target
+
+  return obj, pose, run
+
+
+def test_rehearsals_execute_the_nearest_rehearsed_poke(monkeypatch):
+  import jax.numpy as jnp
+
+  from jaxpoke.rollout import poke
+
+  def short_world(point, impulse):  # slides 0.8 as far, a little sideways
+    rest = poke(obj, jnp.asarray(pose), jnp.asarray(point), jnp.asarray(0.9 * impulse), "coupled")
+    return np.asarray(rest, float) + np.array([0.0, 0.002, 0.01])
+
+  obj, pose, run = _fake_rehearsals(monkeypatch, short_world)
+  executed, log, target = run(4)
+  misses = [pose_error_of(rest, target) for rest in log]
+  # The corrections close in on the target, and the poke sent is the nearest rehearsed one.
+  assert misses[-1] < 0.2 * misses[0]
+  rest = short_world(executed.point, executed.impulse)
+  assert pose_error_of(rest, target) == pytest.approx(min(misses))
+  assert len(executed.rehearsed_travel) == len(log) <= 4
+
+  # A world where every correction lands far off: the plan's own poke goes out.
+  planned_point = None
+
+  def jumpy_world(point, impulse):
+    nonlocal planned_point
+    planned_point = point if planned_point is None else planned_point
+    off = 0.0 if np.allclose(point, planned_point) else 0.05
+    return short_world(point, impulse) + np.array([off, off, 0.0])
+
+  obj, pose, run = _fake_rehearsals(monkeypatch, jumpy_world)
+  executed, log, _ = run(3)
+  assert len(log) == 3 and executed.gain == 1.0
+  np.testing.assert_allclose(executed.point, planned_point)
+
+
+def pose_error_of(rest, target):
+  # In units of the default 5 mm / 0.02 rad tolerance.
+  d = np.asarray(rest) - np.asarray(target)
+  return math.hypot(math.hypot(d[0], d[1]) / 0.005, d[2] / 0.02)

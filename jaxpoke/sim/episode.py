@@ -283,7 +283,16 @@ class EpisodeConfig:
     the robot at the planned impulse (closed loop): new keys, narrower
     regions and lower impulse bounds from REPLAN_SCHEDULE; only when all
     fail is the impulse scaled down or the poke skipped.
-  rest_frames: camera frames averaged for one observation.
+  exclude_infeasible: each poke the arm could not make (its world point and
+    tool direction) leaves the planner's impulse space (ImpulseSpace.without)
+    until a poke is executed, so the replans look elsewhere; without it they
+    found the same poke again (the cylinder's last pokes: 3 x 3 replans with
+    launch points within 5 mm of each other, all out of reach).
+  rest_frames: camera frames averaged for one observation (24: 0.8 s at
+    30 Hz, 0.4 mm / 0.002 rad of noise). The rehearsals start from the
+    observed pose; from the true pose the twin lands on the real rest pose
+    to 0.1 mm, from the observed one (8 frames) 1-3 mm and 0.005-0.02 rad
+    off, and 1 mm of start pose moved a 158 mm Box 1 poke's rest by 13 mm.
   camera_latency [s], camera_noise ([m], [rad]).
   plan_method, plan_model, key_seed: passed to jaxpoke.planning.plan.
   plan_budget: ((option, value), ...) solver budget for plan_method (None:
@@ -304,21 +313,27 @@ class EpisodeConfig:
     pokes the additive loss left the displacement's log with a slope of
     -0.22 on the impulse's log (short pokes 20-35% long), the gain with none.
   slide_gain_update: see slide_gain.
-  rehearsals: before each poke, play its run-up, impact and brake this many
-    times in a copy of the scene with the object at the observed pose
-    (jaxpoke.sim.rehearsal) and rescale the impulse to the travel the plan
-    predicts after each; 0: off. In MuJoCo the copy is the world's own
-    model, so this is model-predictive aiming with a perfect twin. On the
-    same 20 Box 1 problems, closed loop, 75% of episodes reached 5 mm /
-    0.02 rad against 45% without (40% with slide_gain alone); a rehearsal
-    costs about 0.3 s of wall time, a corrected motion 0.3-1 s more.
+  rehearsals: before each poke, play its run-up, impact and brake up to this
+    many times in a copy of the scene with the object at the observed pose
+    (jaxpoke.sim.rehearsal), correcting the poke after each, and execute
+    the rehearsed poke that landed nearest the plan's rest pose (a
+    correction is never sent unrehearsed: unverified, the last of two went
+    5-15 mm off on long pokes); 0: off. In MuJoCo the copy is the world's
+    own model, so this is model-predictive aiming with a perfect twin. On
+    the same 20 Box 1 problems, closed loop, 80% of episodes reached 5 mm /
+    0.02 rad with 4 (Box 4: 60-65%), 75% with 2 unverified ones (Box 4:
+    50%), 45% without; a rehearsal costs about 0.3 s of wall time, a
+    corrected motion 0.3-1 s more.
   rehearsal_correction: "travel" scales the impulse by sqrt(planned /
-    rehearsed travel) (60% on those problems; the miss along the path fell
-    from an IQR of 18% of the travel to 3%, across it stayed 7-8%); "pose"
-    (IQR 6.5% along, 2.3% across) takes a Newton step on
-    the rehearsed rest pose (x, y, theta) in the poke's contour parameter,
-    angle and magnitude, with the planner's coupled model's Jacobian
-    (jaxpoke.sim.rehearsal.corrected_command), so the rehearsals also
+    rehearsed travel) (60% on those problems with 2 rehearsals; the miss
+    along the path fell from an IQR of 18% of the travel to 3%, across it
+    stayed 7-8%); "pose" (IQR 6.5% along, 2.3% across) takes a Newton step
+    on the rehearsed rest pose (x, y, theta) in the poke's contour
+    parameter, angle and magnitude (jaxpoke.sim.rehearsal.corrected_command:
+    weighted by the tolerance, bounded by the cone and the poke's edge),
+    from the nearest rehearsal so far, with the planner's coupled model's
+    Jacobian updated by Broyden's rule after each rehearsed step and half
+    the step after each one that missed further, so the rehearsals also
     correct the poke's miss across its path and its turn.
   contact_loss: add mu_d m g t_bar to each poke's impulse, t_bar the running
     mean of half the tactile contact windows (prior CONTACT_TIME_PRIOR / 2 as
@@ -372,7 +387,7 @@ class EpisodeConfig:
   restitution: float = DEFAULT_RESTITUTION
   identify: bool = False
   poke_height: float | None = None
-  rest_frames: int = 8
+  rest_frames: int = 24
   camera_latency: float = 0.05
   camera_noise: tuple = (0.002, 0.01)
   cone_fraction: float = 0.6
@@ -388,7 +403,8 @@ class EpisodeConfig:
   plan_budget: tuple | None = None
   key_seed: int = 0
   record_timings: bool = True
-  rehearsals: int = 2
+  rehearsals: int = 4
+  exclude_infeasible: bool = True
   rehearsal_correction: str = "pose"
   slide_gain: float | None = SLIDE_GAIN_PRIOR
   slide_gain_update: bool = True
@@ -725,21 +741,14 @@ def default_poke_height(obj) -> float:
   return float(np.clip(height - 0.02, 0.04, 0.1))
 
 
-def _poke_motion(
-  sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=IMPULSE_RETRIES, loss=0.0,
-  gain=1.0,
-):
-  """IK + Ruckig for poke j of plan p at pose_ref; (motion or None, impulse scale, reasons).
-
-  scales: impulse scales tried in turn while the impulse is what fails.
-  loss [N s]: added to the impulse's magnitude (friction during the contact);
-  gain: multiplies it first (1 / sqrt(slide gain))."""
+def _poke_geometry(obj, p, j, pose_ref, e_r, impact_model, loss=0.0, gain=1.0):
+  """Where and how the tool meets poke j of plan p at pose_ref: (world poke
+  point (2,) [m], world normal (2,), world tool direction (2,), magnitude
+  [N s] of the equivalent point-mass impulse) (see _poke_motion)."""
   import jax.numpy as jnp
 
   from jaxpoke.contour import contour_point
-  from jaxpoke.control.collision import object_distances
   from jaxpoke.impact import tool_velocity_for_impulse
-  from jaxpoke.robot import JointState, plan_poke_motion, tool_pose
 
   point_body = np.asarray(p.points[j], float)
   impulse_body = np.asarray(p.impulses[j], float)
@@ -752,7 +761,7 @@ def _poke_motion(
   world_point = pose_ref[:2] + rot @ point_body
   normal = rot @ np.asarray(normal_body, float)
   direction = rot @ impulse_body / max(magnitude, 1e-12)
-  if sim.config.impact_model == "rigid":
+  if impact_model == "rigid":
     # Tool direction from the rigid-body impact; eq. (15) (inside
     # plan_poke_motion: V = magnitude (1/m + 1/lambda) / (1 + e_r)) then gives
     # the speed from this equivalent point-mass impulse.
@@ -767,6 +776,24 @@ def _poke_motion(
     speed = float(np.linalg.norm(velocity))
     direction = rot @ velocity / max(speed, 1e-12)
     magnitude = speed * (1.0 + e_r) * float(obj.mass)
+  return world_point, normal, direction, magnitude
+
+
+def _poke_motion(
+  sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=IMPULSE_RETRIES, loss=0.0,
+  gain=1.0,
+):
+  """IK + Ruckig for poke j of plan p at pose_ref; (motion or None, impulse scale, reasons).
+
+  scales: impulse scales tried in turn while the impulse is what fails.
+  loss [N s]: added to the impulse's magnitude (friction during the contact);
+  gain: multiplies it first (1 / sqrt(slide gain))."""
+  from jaxpoke.control.collision import object_distances
+  from jaxpoke.robot import JointState, plan_poke_motion, tool_pose
+
+  world_point, normal, direction, magnitude = _poke_geometry(
+    obj, p, j, pose_ref, e_r, sim.config.impact_model, loss, gain
+  )
   q_now, _ = sim.robot_state()
   tool_xy = tool_pose(q_now).position[:2]
   # The tool leaves the object decelerating faster than friction stops it,
@@ -960,46 +987,86 @@ def _rehearse_poke(twin, obj, p, j, pose_ref, scale, target, motion, config, pla
 
   target: the planner model's rest pose for the poke; plan_motion(candidate
   plan) -> (motion or None, reasons) plans a corrected poke as the episode
-  does. Returns the _Executed poke; notes gets what could not be corrected."""
-  from jaxpoke.sim.rehearsal import PokeCommand, corrected_command, rehearse, rehearsed_scale
+  does. Every command executed has been rehearsed: the one whose rehearsed
+  rest pose came nearest the target (a correction that is not rehearsed
+  again can land further off than the poke it corrects). Returns the
+  _Executed poke; notes gets what could not be corrected."""
+  from jaxpoke.sim.rehearsal import (
+    PokeCommand,
+    broyden_update,
+    command_step,
+    corrected_command,
+    pose_difference,
+    rehearse,
+    rehearsed_scale,
+    rest_pose_jacobian,
+  )
 
   cone = float(config.cone_fraction) * math.atan(float(obj.mu_s))
+  tol_t, tol_r = config.tolerance
   planned = PokeCommand(float(p.u[j]), float(p.alpha[j]), scale * float(p.magnitude[j]))
   current = planned
   point, impulse = np.asarray(p.points[j], float), scale * np.asarray(p.impulses[j], float)
   u = float(p.u[j])
   travel = []
-  for _ in range(config.rehearsals):
+  best = None  # (miss, command, motion, point, impulse, u, rest pose) of the nearest rehearsal
+  jacobian = None
+  trust = 1.0  # fraction of the Newton step taken: halved after each step that missed further
+  for r in range(config.rehearsals):
     rest, touched = rehearse(twin, motion, pose_ref)
     travel.append(float(np.linalg.norm(rest[:2] - np.asarray(pose_ref)[:2])))
     if not touched:
+      if best is None:
+        break  # the plan's own poke: nothing better to execute
+      notes.append(f"poke {n}: a rehearsed correction missed the object; kept the nearest")
       break
+    miss = pose_error(rest, target)
+    score = (miss[0] / tol_t) ** 2 + (miss[1] / tol_r) ** 2
+    if config.rehearsal_correction == "pose" and best is not None:
+      # The secant from the nearest rehearsal to this one, for the next step.
+      jacobian = broyden_update(
+        jacobian, command_step(best[1], current), pose_difference(rest, best[6])
+      )
+    if best is None or score < best[0]:
+      best = (score, current, motion, point, impulse, u, rest)
+    else:
+      trust *= 0.5
+    if r == config.rehearsals - 1:
+      break  # a further correction would go out unrehearsed
+    base, base_rest = best[1], best[6]
     if config.rehearsal_correction == "travel":
-      factor = rehearsed_scale(pose_ref, target, rest)
+      factor = rehearsed_scale(pose_ref, target, base_rest)
       if abs(factor - 1.0) < REHEARSAL_SETTLED:
         break
-      proposal = current._replace(magnitude=current.magnitude * factor)
+      proposal = base._replace(magnitude=base.magnitude * factor)
     else:
-      miss = pose_error(rest, target)
-      if miss[0] < REHEARSAL_TOLERANCE[0] and miss[1] < REHEARSAL_TOLERANCE[1]:
+      nearest = pose_error(base_rest, target)
+      if nearest[0] < REHEARSAL_TOLERANCE[0] and nearest[1] < REHEARSAL_TOLERANCE[1]:
         break
-      proposal = corrected_command(obj, pose_ref, current, target, rest, cone)
+      if jacobian is None:
+        jacobian = rest_pose_jacobian(obj, pose_ref, base)
+      proposal = corrected_command(
+        obj, pose_ref, base, target, base_rest, cone, jacobian=jacobian,
+        weights=(1 / tol_t, 1 / tol_t, 1 / tol_r),
+      )
     # A correction the arm cannot make (joint range, speed) is tried again at
     # half and a quarter of its step before it is given up.
     for fraction in REHEARSAL_STEP_FRACTIONS:
-      step = current.toward(proposal, fraction)
+      step = base.toward(proposal, trust * fraction)
       candidate = _with_command(obj, p, j, step)
       better, reasons = plan_motion(candidate)
       if better is not None:
         break
     if better is None:
       notes.append(f"poke {n}: the rehearsed correction is infeasible ({reasons[-1][:120]}); "
-                   "kept the last feasible one")
+                   "kept the nearest rehearsed poke")
       break
     if fraction < 1.0:
       notes.append(f"poke {n}: {fraction:g} of the rehearsed correction was feasible")
     motion, current = better, step
     point, impulse, u = candidate.points[j], candidate.impulses[j], float(candidate.u[j])
+  if best is not None:
+    _, current, motion, point, impulse, u, _ = best
   return _Executed(motion, point, impulse, u, current.magnitude / planned.magnitude, tuple(travel))
 
 
@@ -1235,6 +1302,19 @@ def run_episode(
       return math.sqrt(float(config.undershoot))
     return 1.0
 
+  # Pokes the arm could not make leave the impulse space until a poke is
+  # executed (EpisodeConfig.exclude_infeasible): otherwise the replans find
+  # the same poke again (new keys, same optimum).
+  full_space = options.get("impulse_space")
+  excluded_at = 0  # len(records) when the exclusions began
+
+  def exclude(plan, index, pose):
+    space = options.get("impulse_space")
+    if space is None or not config.exclude_infeasible:
+      return
+    xy, _, direction, _ = _poke_geometry(obj, plan, index, pose, e_r, config.impact_model)
+    options["impulse_space"] = space.without(xy, math.atan2(direction[1], direction[0]))
+
   plans, plan_times, records = [], [], []
   twin = None  # the scene's copy for rehearsals (EpisodeConfig.rehearsals), made once
   first_plan = None
@@ -1245,6 +1325,8 @@ def run_episode(
   for i in range(attempts):
     if len(records) >= config.poke_budget:
       break
+    if len(records) != excluded_at:
+      options["impulse_space"], excluded_at = full_space, len(records)
     fraction = len(records) / config.poke_budget
     n = len(records) + 1  # the poke being planned
     if config.closed_loop:
@@ -1300,9 +1382,11 @@ def run_episode(
       sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=(aimed,), loss=loss, gain=gain
     )
     candidates, first_j, first_aimed = [p], j, aimed
+    failed = (p, j)
     for attempt in range(config.replans if config.closed_loop else 0):
       if motion is not None:
         break
+      exclude(*failed, pose_ref)
       t_plan = time.perf_counter()
       # The first replan keeps the region (a new key), later ones narrow it.
       workspace, factor = regions[min(attempt, len(regions) - 1)]
@@ -1315,6 +1399,7 @@ def run_episode(
       jp = _first_poke(p)
       if jp is None:
         continue
+      failed = (p, jp)
       aimed = aim(p, jp)
       motion, scale, more = _poke_motion(
         sim, obj, p, jp, pose_ref, height, diagonal, e_r, limits, scales=(aimed,), loss=loss,
@@ -1340,6 +1425,8 @@ def run_episode(
         gain=gain,
       )
       reasons += more
+    if motion is None:
+      exclude(*failed, pose_ref)  # the next attempt plans without it too
     if len(candidates) > 1 and motion is not None and scale == aimed:
       notes.append(f"poke {n}: feasible after {len(candidates) - 1} replan(s)")
     if motion is not None:

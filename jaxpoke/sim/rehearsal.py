@@ -11,7 +11,9 @@ the object at its observed pose. `corrected_command` takes a Newton step on
 the rest pose it measured, in the poke's contour parameter, angle and log
 impulse, with the planner's coupled model's Jacobian (the episode's default);
 `rehearsed_scale` only rescales the impulse to the planned travel (the slide
-grows as the impulse squared).
+grows as the impulse squared). The model's Jacobian is the twin's only to
+first order: `broyden_update` corrects it from each rehearsed step, and
+`bounded_least_squares` keeps the step inside the cone and the poke's edge.
 
 In MuJoCo the twin is the world's own model, so this is the best case of
 model-predictive aiming: a real arm's twin would differ from it.
@@ -153,6 +155,53 @@ class PokeCommand(NamedTuple):
     return np.asarray(point, float), np.asarray(impulse, float)
 
 
+def command_step(start: PokeCommand, end: PokeCommand) -> np.ndarray:
+  """(3,) step from start to end in (u, alpha, log magnitude), u wrapped to the
+  nearest way round the contour: the coordinates of the Newton step."""
+  _check_command(start)
+  _check_command(end)
+  return np.array([
+    (end.u - start.u + 0.5) % 1.0 - 0.5,
+    end.alpha - start.alpha,
+    math.log(end.magnitude / start.magnitude),
+  ])
+
+
+def pose_difference(end, start) -> np.ndarray:
+  """(3,) end - start of two planar poses, the angle wrapped to [-pi, pi)."""
+  d = np.asarray(end, float) - np.asarray(start, float)
+  d[2] = (d[2] + math.pi) % (2 * math.pi) - math.pi
+  return d
+
+
+def rest_pose_jacobian(obj, pose, command: PokeCommand) -> np.ndarray:
+  """(3, 3) Jacobian of the coupled model's rest pose in (u, alpha, log magnitude)."""
+  pose = validate_vector(pose, 3, "pose", "[m, m, rad]")
+  _check_command(command)
+  _, jac = _rest_pose_jacobian(
+    obj, jnp.asarray(pose, float), jnp.array([command.u, command.alpha, math.log(command.magnitude)])
+  )
+  return np.asarray(jac, float)
+
+
+def broyden_update(jacobian, step, response, min_step: float = 1e-9) -> np.ndarray:
+  """Broyden's rank-one update of a (3, 3) Jacobian after a rehearsed step.
+
+  The model's Jacobian is the twin's only to first order (MuJoCo's poke
+  slides 0.83-0.90 as far and turns about 10% more on big pokes); the update
+  makes it reproduce the measured response (3,) to step (3,) exactly, and
+  leaves it unchanged orthogonal to the step."""
+  jac = np.asarray(jacobian, float)
+  step = np.asarray(step, float)
+  response = np.asarray(response, float)
+  if not (np.all(np.isfinite(jac)) and np.all(np.isfinite(step)) and np.all(np.isfinite(response))):
+    raise ValueError("broyden_update needs a finite Jacobian, step and response")
+  norm = float(step @ step)
+  if norm < min_step**2:
+    return jac
+  return jac + np.outer(response - jac @ step, step) / norm
+
+
 @functools.partial(jax.jit, static_argnames=("corner_margin",))
 def _rest_pose_jacobian(obj, pose, command, corner_margin: float = DEFAULT_CORNER_MARGIN):
   """The coupled model's rest pose (3,) and its Jacobian (3, 3) in (u, alpha, log magnitude)."""
@@ -176,6 +225,8 @@ def corrected_command(
   max_shift: float = MAX_POINT_SHIFT,
   max_turn: float = MAX_ANGLE_STEP,
   max_log_scale: float = math.log(SCALE_BOUNDS[1]),
+  jacobian=None,
+  weights=None,
 ) -> PokeCommand:
   """One Newton step on the rehearsed rest pose: the command whose rest pose is target.
 
@@ -186,31 +237,70 @@ def corrected_command(
   object). The step is clipped (the poke point moves at most max_shift [m]
   along the contour, alpha at most max_turn [rad] and stays within +-cone,
   the magnitude by at most exp(max_log_scale)), since A is the model's and
-  the twin's response is only close to it."""
+  the twin's response is only close to it. jacobian: a (3, 3) Jacobian to use
+  instead of the model's at command (a Broyden-updated one, `broyden_update`).
+  weights: (3,) > 0 scales of the residual's (x, y, theta) in the least
+  squares (the episode's 1 / tolerance); None: 1 each."""
   pose = validate_vector(pose, 3, "pose", "[m, m, rad]")
   target = validate_vector(target, 3, "target", "[m, m, rad]")
   rehearsed = validate_vector(rehearsed, 3, "rehearsed", "[m, m, rad]")
   _check_command(command)
   if not (math.isfinite(cone) and cone > 0):
     raise ValueError(f"cone must be a finite angle > 0 [rad], got {cone!r}")
-  _, jac = _rest_pose_jacobian(
-    obj,
-    jnp.asarray(pose, float),
-    jnp.array([command.u, command.alpha, math.log(command.magnitude)]),
-  )
-  jac = np.asarray(jac, float)
-  residual = np.asarray(target, float) - np.asarray(rehearsed, float)
-  residual[2] = (residual[2] + math.pi) % (2 * math.pi) - math.pi
-  step, *_ = np.linalg.lstsq(jac, residual, rcond=1e-6)
+  if jacobian is None:
+    jac = rest_pose_jacobian(obj, pose, command)
+  else:
+    jac = np.asarray(jacobian, float)
+    if jac.shape != (3, 3) or not np.all(np.isfinite(jac)):
+      raise ValueError(f"jacobian must be a finite (3, 3) array, got shape {jac.shape}")
+  if weights is None:
+    w = np.ones(3)
+  else:
+    w = validate_vector(weights, 3, "weights", "[1/m, 1/m, 1/rad]")
+    if not np.all(w > 0):
+      raise ValueError(f"weights must be > 0, got {weights!r}")
+  residual = pose_difference(target, rehearsed)
   perimeter, low, high = _edge_range(obj, command.u)
-  du = float(np.clip(step[0], -max_shift / perimeter, max_shift / perimeter))
-  dalpha = float(np.clip(step[1], -max_turn, max_turn))
-  dlog = float(np.clip(step[2], -max_log_scale, max_log_scale))
+  u0 = float(command.u) % 1.0
+  # The step's bounds: the trust region, the poke's own edge and the cone. A
+  # step solved without them and clipped afterwards would move the other
+  # coordinates as if the clipped one had moved (alpha often sits on the cone).
+  lower = np.array([max(-max_shift / perimeter, low - u0), max(-max_turn, -cone - command.alpha),
+                    -max_log_scale])
+  upper = np.array([min(max_shift / perimeter, high - u0), min(max_turn, cone - command.alpha),
+                    max_log_scale])
+  upper = np.maximum(upper, lower)  # a command just outside its bounds steps back in
+  du, dalpha, dlog = bounded_least_squares(jac * w[:, None], residual * w, lower, upper)
   return PokeCommand(
     u=float(np.clip(command.u + du, low, high)) % 1.0,
     alpha=float(np.clip(command.alpha + dalpha, -cone, cone)),
     magnitude=float(command.magnitude * math.exp(dlog)),
   )
+
+
+def bounded_least_squares(a, b, lower, upper, rcond: float = 1e-6) -> np.ndarray:
+  """argmin |a x - b| with lower <= x <= upper (small dense problems).
+
+  Active set: solve for the free coordinates, fix those that leave their
+  bounds at the bound, solve again (at most one pass per coordinate), so a
+  bounded coordinate's share of the residual goes to the others. lower <= 0 <= upper."""
+  a, b = np.asarray(a, float), np.asarray(b, float)
+  lower, upper = np.asarray(lower, float), np.asarray(upper, float)
+  if not (np.all(lower <= upper) and np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+    raise ValueError("bounded_least_squares needs finite a, b and lower <= upper")
+  x = np.zeros(a.shape[1])
+  free = np.ones(a.shape[1], bool)
+  for _ in range(a.shape[1]):
+    if not free.any():
+      break
+    rhs = b - a[:, ~free] @ x[~free]
+    x[free], *_ = np.linalg.lstsq(a[:, free], rhs, rcond=rcond)
+    out = free & ((x < lower) | (x > upper))
+    if not out.any():
+      break
+    x[out] = np.clip(x[out], lower[out], upper[out])
+    free &= ~out
+  return np.clip(x, lower, upper)
 
 
 def _check_command(command: PokeCommand) -> None:
