@@ -372,6 +372,10 @@ def check_clearance(segment: Segment, obstacle: Callable | None = None, tool: bo
     )
 
 
+# [m] how far towards the base a raised midpoint is pulled when it is out of reach.
+MIDPOINT_PULLS = (0.08, 0.16)
+
+
 def clear_segments(
   state: JointState, q_goal, limits: JointLimits, label: str,
   obstacle: Callable | None = None, depth: int = SPLIT_DEPTH, contact_slack: float = 0.0,
@@ -412,11 +416,23 @@ def clear_segments(
     heading = axes[2, :2]
   top = max(tips[1, 2], tips[0, 2], tips[2, 2])
   # The joint-space midpoint's tip, else the ends' Cartesian midpoint, raised.
-  candidates = [np.array([tips[1, 0], tips[1, 1], top]),
-                np.array([*(0.5 * (tips[0, :2] + tips[2, :2])), top + 0.04])]
-  for via_point in candidates:
+  middle = 0.5 * (tips[0, :2] + tips[2, :2])
+  candidates = [np.array([tips[1, 0], tips[1, 1], top]), np.array([*middle, top + 0.04])]
+  # Far out (r ~ 0.67 m) the raised midpoint is often out of reach: then one
+  # pulled towards the base, which a move above the object can pass as well.
+  radius = float(np.linalg.norm(middle))
+  for pull in MIDPOINT_PULLS:
+    if radius > pull + 0.3:
+      candidates.append(np.array([*(middle * (radius - pull) / radius), top + 0.04]))
+  # The midpoint's tool heading first; then the ends' and the radial one (the
+  # Panda cannot point the tool at its base from 0.5 m out).
+  tries = [(c, h) for h in (heading, axes[0, :2], axes[2, :2]) for c in candidates]
+  for via_point, h in tries + [(c, c[:2]) for c in candidates]:
+    if np.linalg.norm(h) < 1e-6:
+      continue
     try:
-      q_via = _nearest_rest_ik(via_point, np.array([*heading, 0.0]), 0.5 * (q_a + q_goal))
+      h = np.asarray(h, float) / np.linalg.norm(h)
+      q_via = _nearest_rest_ik(via_point, np.array([*h, 0.0]), 0.5 * (q_a + q_goal))
       break
     except ValueError as error:
       via_error = error
@@ -497,6 +513,8 @@ def plan_poke_motion(
   the arm clear of it and of the table (`clear_segments` splits the transit
   moves that do not; the run-up and the brake, which move at their ends, are
   refused; the tool's tip and rod are left to meet the object from the run-up on).
+  A move into the launch point that no split clears goes through a "descend"
+  waypoint above the launch point at the transit height instead.
   A lift that starts touching the table or the object (within TOUCHING) and
   cannot leave it cleanly may touch it by CONTACT_SLACK on its way up.
   Raises ValueError with the reason if any step is infeasible.
@@ -578,10 +596,27 @@ def plan_poke_motion(
   order = (["lift"] if lift is not None else []) + ["retract", "avoid", "launch"]
   if lift is not None:
     waypoints["lift"], rest_q["lift"] = lift
-  for label in order:
+  for label in list(order):  # a "descend" waypoint may join order
     try:
       segments += clear_segments(state, rest_q[label], limits, label, obstacle)
     except ValueError as first:
+      if label == "launch" and transit_height is not None:
+        # Above the launch point first, then straight down behind the object:
+        # the joint-space move from the avoid waypoint can swing the hand or
+        # the tool through a tall object (the cylinder's last pokes).
+        try:
+          above, q_above = _clear_rest_ik(
+            np.array([launch[0], launch[1], transit_height]), u, rest_q["launch"], obstacle
+          )
+          down = clear_segments(state, q_above, limits, "descend", obstacle)
+          down += clear_segments(JointState(q_above), rest_q["launch"], limits, label, obstacle)
+        except ValueError:
+          raise first from None
+        segments += down
+        waypoints["descend"] = above
+        order.insert(order.index("launch"), "descend")
+        state = JointState(rest_q[label])
+        continue
       if label != "lift":
         raise
       # From a start touching the object: straight up, then backed away along
