@@ -365,3 +365,71 @@ def test_an_unsynchronised_brake_stays_in_range_where_a_synchronised_one_leaves_
   q[4] = limits.q_max[4] - 0.01
   with pytest.raises(ValueError, match="leaves joint 5's range"):
     plan_brake(JointState(q, dq, np.zeros(7)), limits, synchronize=False)
+
+
+def test_a_dipping_launch_move_descends_from_above_the_launch_point(monkeypatch):
+  from jaxpoke.robot import feasibility
+  from jaxpoke.robot.dynamics import tool_pose
+
+  real = feasibility.clear_segments
+
+  def clear_segments(state, q_goal, limits, label, *args, **kwargs):
+    # From the avoid waypoint, the move into the launch point swings the hand
+    # through a tall object; from straight above it, it does not.
+    start_z = tool_pose(np.asarray(state.q)).position[2]
+    goal = tool_pose(np.asarray(q_goal)).position
+    if label == "launch" and np.linalg.norm(
+      tool_pose(np.asarray(state.q)).position[:2] - goal[:2]
+    ) > 0.01:
+      raise ValueError(f"launch: the joint-space path passes -70 mm (from z {start_z:.2f})")
+    return real(state, q_goal, limits, label, *args, **kwargs)
+
+  monkeypatch.setattr(feasibility, "clear_segments", clear_segments)
+  motion = plan_poke_motion(
+    JointState(Q_HOME), (0.35, 0.0), np.array([0.55, 0.1, 0.1]), (1.0, 0.0), 0.3, 0.9, 0.5,
+    box_diagonal=0.31, transit_height=0.15,
+  )
+  labels = [s.label for s in motion.segments]
+  assert labels.index("descend") < labels.index("launch") < labels.index("poke")
+  above, launch = motion.waypoints["descend"], motion.waypoints["launch"]
+  np.testing.assert_allclose(above[:2], launch[:2], atol=1e-9)
+  assert above[2] == pytest.approx(0.15) and list(motion.waypoints)[-3:] == [
+    "descend", "launch", "poke"]
+  # Where the tool is at the end of the descend segment: above the launch point.
+  end = np.flatnonzero(motion.trajectory.segment == labels.index("descend"))[-1]
+  np.testing.assert_allclose(tool_pose(motion.trajectory.q[end]).position, above, atol=2e-3)
+
+
+def test_an_unreachable_midpoint_heading_is_turned(monkeypatch):
+  from jaxpoke.robot import feasibility
+
+  asked = []
+  real = feasibility._nearest_rest_ik
+  first_heading = []
+
+  def ik(point, u, previous_q):
+    # The midpoint's own heading is out of reach (a tool pointing at the base).
+    asked.append(np.asarray(u, float).copy())
+    if not first_heading:
+      first_heading.append(asked[-1])
+    if np.dot(u, first_heading[0]) > np.cos(np.deg2rad(10)):
+      raise ValueError("unreachable (test)")
+    return real(point, u, previous_q)
+
+  from jaxpoke.robot.ik import poking_ik
+
+  a = poking_ik(np.array([0.45, -0.15, 0.2]), np.array([1.0, 0.0, 0.0]), num_random_seeds=8)[0].q
+  b = poking_ik(np.array([0.45, 0.15, 0.2]), np.array([0.6, 0.8, 0.0]), num_random_seeds=8)[0].q
+  calls = {"n": 0}
+
+  def obstacle(centres, radii):
+    # Blocks only the first, unsplit move (a wall the split's halves pass).
+    calls["n"] += 1
+    return np.full(len(radii), -0.05 if calls["n"] <= 1 else 1.0)
+
+  monkeypatch.setattr(feasibility, "_nearest_rest_ik", ik)
+  segments = feasibility.clear_segments(JointState(a), b, feasibility.planning_limits(),
+                                        "retract", obstacle)
+  assert len(segments) >= 2 and len(asked) >= 2
+  # Split at a midpoint whose tool turned away from the refused heading.
+  assert np.dot(asked[-1], first_heading[0]) < np.cos(np.deg2rad(10))
