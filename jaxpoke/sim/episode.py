@@ -289,10 +289,12 @@ class EpisodeConfig:
     found the same poke again (the cylinder's last pokes: 3 x 3 replans with
     launch points within 5 mm of each other, all out of reach).
   rest_frames: camera frames averaged for one observation (24: 0.8 s at
-    30 Hz, 0.4 mm / 0.002 rad of noise). The rehearsals start from the
-    observed pose; from the true pose the twin lands on the real rest pose
-    to 0.1 mm, from the observed one (8 frames) 1-3 mm and 0.005-0.02 rad
-    off, and 1 mm of start pose moved a 158 mm Box 1 poke's rest by 13 mm.
+    30 Hz; the observed pose then misses by a median 0.75 mm / 0.002 rad,
+    experiments/twin_vs_real.py). The rehearsals start from the observed
+    pose; from the true pose the twin lands on the real rest pose to 2 um,
+    from the observed one a median 1.0 mm / 0.006 rad off (4.4 mm / 0.019
+    rad on a 159 mm poke), and 1 mm of start pose moved a 158 mm Box 1
+    poke's rest by 13 mm.
   camera_latency [s], camera_noise ([m], [rad]).
   plan_method, plan_model, key_seed: passed to jaxpoke.planning.plan.
   plan_budget: ((option, value), ...) solver budget for plan_method (None:
@@ -320,10 +322,10 @@ class EpisodeConfig:
     correction is never sent unrehearsed: unverified, the last of two went
     5-15 mm off on long pokes); 0: off. In MuJoCo the copy is the world's
     own model, so this is model-predictive aiming with a perfect twin. On
-    the same 20 Box 1 problems, closed loop, 80% of episodes reached 5 mm /
-    0.02 rad with 4 (Box 4: 60-65%), 75% with 2 unverified ones (Box 4:
-    50%), 45% without; a rehearsal costs about 0.3 s of wall time, a
-    corrected motion 0.3-1 s more.
+    the same 20 Box 1 problems, closed loop, 80-85% of episodes reached 5 mm
+    / 0.02 rad with 4 (Box 4: 50-65% in three runs), 75% with 2 unverified
+    ones (Box 4: 50%), 45% without; a rehearsal costs about 0.3 s of wall
+    time, a corrected motion 0.3-1 s more.
   rehearsal_correction: "travel" scales the impulse by sqrt(planned /
     rehearsed travel) (60% on those problems with 2 rehearsals; the miss
     along the path fell from an IQR of 18% of the travel to 3%, across it
