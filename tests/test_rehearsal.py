@@ -268,3 +268,18 @@ def pose_error_of(rest, target):
   # In units of the default 5 mm / 0.02 rad tolerance.
   d = np.asarray(rest) - np.asarray(target)
   return math.hypot(math.hypot(d[0], d[1]) / 0.005, d[2] / 0.02)
+
+
+def test_bounded_least_squares_matches_scipy_on_random_problems():
+  from scipy.optimize import lsq_linear
+
+  from jaxpoke.sim.rehearsal import bounded_least_squares
+
+  rng = np.random.default_rng(7)
+  for _ in range(200):
+    a, b = rng.normal(size=(3, 3)), rng.normal(size=3)
+    lower, upper = -rng.uniform(0.05, 0.5, 3), rng.uniform(0.05, 0.5, 3)
+    x = bounded_least_squares(a, b, lower, upper)
+    ref = lsq_linear(a, b, bounds=(lower, upper), method="bvls").x
+    assert np.all(x >= lower) and np.all(x <= upper)
+    assert np.linalg.norm(a @ x - b) <= np.linalg.norm(a @ ref - b) + 1e-9

@@ -426,6 +426,7 @@ def clear_segments(
       candidates.append(np.array([*(middle * (radius - pull) / radius), top + 0.04]))
   # The midpoint's tool heading first; then the ends' and the radial one (the
   # Panda cannot point the tool at its base from 0.5 m out).
+  via_error = None
   tries = [(c, h) for h in (heading, axes[0, :2], axes[2, :2]) for c in candidates]
   for via_point, h in tries + [(c, c[:2]) for c in candidates]:
     if np.linalg.norm(h) < 1e-6:

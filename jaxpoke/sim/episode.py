@@ -1016,6 +1016,9 @@ def _rehearse_poke(twin, obj, p, j, pose_ref, scale, target, motion, config, pla
   trust = 1.0  # fraction of the Newton step taken: halved after each step that missed further
   for r in range(config.rehearsals):
     rest, touched = rehearse(twin, motion, pose_ref)
+    if not np.all(np.isfinite(rest)):
+      notes.append(f"poke {n}: a rehearsal ended with a non-finite pose; kept the nearest")
+      break
     travel.append(float(np.linalg.norm(rest[:2] - np.asarray(pose_ref)[:2])))
     if not touched:
       if best is None:
@@ -1314,8 +1317,18 @@ def run_episode(
     space = options.get("impulse_space")
     if space is None or not config.exclude_infeasible:
       return
-    xy, _, direction, _ = _poke_geometry(obj, plan, index, pose, e_r, config.impact_model)
-    options["impulse_space"] = space.without(xy, math.atan2(direction[1], direction[0]))
+    # Where the planner looks the poke up: its world point, along the tool
+    # velocity of the space's own impact model (jaxpoke.planning.problem).
+    from jaxpoke.contour import contour_point
+    from jaxpoke.impact import tool_velocity_for_impulse
+
+    rot = _rot(float(pose[2]))
+    normal = np.asarray(contour_point(obj, float(plan.u[index]), 0.01)[1], float)
+    velocity = rot @ np.asarray(tool_velocity_for_impulse(
+      obj, np.asarray(plan.points[index], float), normal, np.asarray(plan.impulses[index], float),
+      float(space.restitution), float(space.directional_mass)), float)
+    xy = np.asarray(pose[:2], float) + rot @ np.asarray(plan.points[index], float)
+    options["impulse_space"] = space.without(xy, math.atan2(velocity[1], velocity[0]))
 
   plans, plan_times, records = [], [], []
   twin = None  # the scene's copy for rehearsals (EpisodeConfig.rehearsals), made once

@@ -265,11 +265,14 @@ def corrected_command(
   # The step's bounds: the trust region, the poke's own edge and the cone. A
   # step solved without them and clipped afterwards would move the other
   # coordinates as if the clipped one had moved (alpha often sits on the cone).
-  lower = np.array([max(-max_shift / perimeter, low - u0), max(-max_turn, -cone - command.alpha),
-                    -max_log_scale])
-  upper = np.array([min(max_shift / perimeter, high - u0), min(max_turn, cone - command.alpha),
-                    max_log_scale])
-  upper = np.maximum(upper, lower)  # a command just outside its bounds steps back in
+  # Where a command sits outside its edge or cone by more than a trust
+  # step, the step is the one back onto it.
+  inside_low = np.array([low - u0, -cone - command.alpha, -np.inf])
+  inside_high = np.array([high - u0, cone - command.alpha, np.inf])
+  trust = np.array([max_shift / perimeter, max_turn, max_log_scale])
+  lower, upper = np.maximum(-trust, inside_low), np.minimum(trust, inside_high)
+  back = lower > upper
+  lower[back] = upper[back] = np.clip(0.0, inside_low, inside_high)[back]
   du, dalpha, dlog = bounded_least_squares(jac * w[:, None], residual * w, lower, upper)
   return PokeCommand(
     u=float(np.clip(command.u + du, low, high)) % 1.0,
@@ -279,28 +282,40 @@ def corrected_command(
 
 
 def bounded_least_squares(a, b, lower, upper, rcond: float = 1e-6) -> np.ndarray:
-  """argmin |a x - b| with lower <= x <= upper (small dense problems).
+  """argmin |a x - b| with lower <= x <= upper, exactly, for small problems (n <= 6).
 
-  Active set: solve for the free coordinates, fix those that leave their
-  bounds at the bound, solve again (at most one pass per coordinate), so a
-  bounded coordinate's share of the residual goes to the others. lower <= 0 <= upper."""
+  Enumerates the 3^n active sets (each coordinate free, at its lower or at
+  its upper bound), solves for the free ones and keeps the best feasible
+  solution: the convex problem's optimum has one of these active sets. A
+  single pass that fixes the coordinates leaving their bounds is not enough
+  (on random 3 x 3 problems it missed the optimum in 30-70% of cases)."""
+  import itertools
+
   a, b = np.asarray(a, float), np.asarray(b, float)
   lower, upper = np.asarray(lower, float), np.asarray(upper, float)
   if not (np.all(lower <= upper) and np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
     raise ValueError("bounded_least_squares needs finite a, b and lower <= upper")
-  x = np.zeros(a.shape[1])
-  free = np.ones(a.shape[1], bool)
-  for _ in range(a.shape[1]):
-    if not free.any():
-      break
-    rhs = b - a[:, ~free] @ x[~free]
-    x[free], *_ = np.linalg.lstsq(a[:, free], rhs, rcond=rcond)
-    out = free & ((x < lower) | (x > upper))
-    if not out.any():
-      break
-    x[out] = np.clip(x[out], lower[out], upper[out])
-    free &= ~out
-  return np.clip(x, lower, upper)
+  n = a.shape[1]
+  if n > 6:
+    raise ValueError(f"bounded_least_squares enumerates 3^n active sets: n <= 6, got {n}")
+  best, best_residual = None, np.inf
+  for states in itertools.product((0, 1, 2), repeat=n):  # 0 free, 1 lower, 2 upper
+    x = np.zeros(n)
+    fixed = np.array([state != 0 for state in states])
+    for i, state in enumerate(states):
+      if state:
+        x[i] = lower[i] if state == 1 else upper[i]
+    if not np.all(np.isfinite(x)):
+      continue  # an infinite bound is never active
+    free = ~fixed
+    if free.any():
+      x[free], *_ = np.linalg.lstsq(a[:, free], b - a[:, fixed] @ x[fixed], rcond=rcond)
+      if np.any(x[free] < lower[free] - 1e-12) or np.any(x[free] > upper[free] + 1e-12):
+        continue
+    residual = float(np.linalg.norm(a @ x - b))
+    if residual < best_residual - 1e-15:
+      best, best_residual = x, residual
+  return np.clip(best, lower, upper)
 
 
 def _check_command(command: PokeCommand) -> None:
