@@ -169,7 +169,7 @@ def command_step(start: PokeCommand, end: PokeCommand) -> np.ndarray:
 
 def pose_difference(end, start) -> np.ndarray:
   """(3,) end - start of two planar poses, the angle wrapped to [-pi, pi)."""
-  d = np.asarray(end, float) - np.asarray(start, float)
+  d = validate_vector(end, 3, "end", "[m, m, rad]") - validate_vector(start, 3, "start", "[m, m, rad]")
   d[2] = (d[2] + math.pi) % (2 * math.pi) - math.pi
   return d
 
