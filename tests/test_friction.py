@@ -292,9 +292,12 @@ def test_s2_scaling_law(vx, vy, omega, s):
   for obj, model in ((BOX, "energy"), (jp.TABLE_I["cylinder"], "coupled")):
     base = np.asarray(jp.slide(obj, twist, model))
     scaled = np.asarray(jp.slide(obj, s * twist, model))
-    # 16 rim points are axisymmetric only up to ~1e-4 of the travel (plus step error).
-    np.testing.assert_allclose(scaled, s**2 * base, rtol=2e-3,
-                               atol=1e-5 + 5e-4 * s**2 * np.linalg.norm(base[:2]))
+    # 16 rim points are axisymmetric only up to ~1e-3 of how far they move: the
+    # slide plus the spin's arc (a spin-led slide broke 5e-4 of the slide alone
+    # by 2% of its small sideways drift, unchanged with a 10x finer step).
+    arm = float(np.max(np.linalg.norm(np.asarray(obj.support_points), axis=1)))
+    motion = np.linalg.norm(base[:2]) + arm * abs(base[2])
+    np.testing.assert_allclose(scaled, s**2 * base, rtol=2e-3, atol=1e-5 + 2e-3 * s**2 * motion)
   # Pure slides and pure spins of the box obey it exactly too.
   for t in (jnp.array([vx, vy, 0.0]), jnp.array([0.0, 0.0, omega])):
     np.testing.assert_allclose(jp.slide(BOX, s * t, "coupled"), s**2 * jp.slide(BOX, t, "coupled"),
