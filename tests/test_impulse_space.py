@@ -196,3 +196,31 @@ def test_table_is_the_best_ik_speed(box1_space):
   assert np.all(everywhere <= along + 1e-12) and everywhere.sum() < along.sum()
   with pytest.raises(ValueError, match="erode"):
     impulse_space(0.3, 2.0, solutions=sol, erode=True)
+
+
+def test_exclusion_looks_the_poke_up_where_the_planner_does():
+  """An infeasible poke leaves the space at the planner's own lookup: the tool
+  direction of the space's impact model (e_r, lambda), not the arm's motion's."""
+  from jaxpoke import TABLE_I
+  from jaxpoke.planning import plan
+  from jaxpoke.planning.problem import Pokes, make_problem, poke_masks, simulate, tool_velocity
+  from jaxpoke.sim.episode import _poke_geometry
+
+  obj = TABLE_I["box1"]
+  space = ImpulseSpace(np.zeros(2), 0.3, 0.05, np.ones((8, 36, 36)), restitution=0.3,
+                       directional_mass=1.5)
+  start, goal = np.array([0.5, -0.05, 0.3]), np.array([0.62, 0.05, -0.2])
+  p = jax.tree.map(np.asarray, plan(obj, start, goal, max_pokes=2, impulse_space=space))
+  problem = make_problem(obj, start, goal, 2, impulse_space=space)
+  mask = poke_masks(2)[int(p.k) - 1]
+  sim = simulate(problem, Pokes(jnp.asarray(p.u), jnp.asarray(p.magnitude), jnp.asarray(p.alpha)),
+                 mask)
+  velocity = np.asarray(tool_velocity(problem, sim))
+  for j in range(int(p.k)):
+    xy, _, direction, _ = _poke_geometry(obj, p, j, np.asarray(p.poses[j], float), 0.3, "rigid",
+                                         directional_mass=1.5)
+    np.testing.assert_allclose(xy, p.world_points[j], atol=1e-6)
+    np.testing.assert_allclose(direction, velocity[j] / np.linalg.norm(velocity[j]), atol=1e-5)
+    # The motion's own direction (lambda = inf, the episode's e_r) differs.
+    _, _, motion, _ = _poke_geometry(obj, p, j, np.asarray(p.poses[j], float), 0.11, "rigid")
+    assert np.linalg.norm(motion - direction) > 1e-4

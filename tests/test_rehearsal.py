@@ -46,6 +46,14 @@ def test_rehearsals_are_checked():
       planner_options(box, EpisodeConfig(rehearsals=bad, impulse_space=False))
 
 
+def test_exclude_infeasible_is_checked():
+  box = TABLE_I["box1"]
+  for bad in (0, 1, "yes", None):
+    with pytest.raises(ValueError, match="exclude_infeasible must be True or False"):
+      planner_options(box, EpisodeConfig(exclude_infeasible=bad, impulse_space=False))
+  planner_options(box, EpisodeConfig(exclude_infeasible=False, impulse_space=False))
+
+
 def _model_rest(obj, pose, command):
   from jaxpoke.sim.rehearsal import _rest_pose_jacobian
 

@@ -743,10 +743,15 @@ def default_poke_height(obj) -> float:
   return float(np.clip(height - 0.02, 0.04, 0.1))
 
 
-def _poke_geometry(obj, p, j, pose_ref, e_r, impact_model, loss=0.0, gain=1.0):
+def _poke_geometry(obj, p, j, pose_ref, e_r, impact_model, loss=0.0, gain=1.0,
+                   directional_mass=math.inf):
   """Where and how the tool meets poke j of plan p at pose_ref: (world poke
   point (2,) [m], world normal (2,), world tool direction (2,), magnitude
-  [N s] of the equivalent point-mass impulse) (see _poke_motion)."""
+  [N s] of the equivalent point-mass impulse) (see _poke_motion).
+
+  directional_mass: the robot's lambda [kg] in the rigid impact's tool
+  direction (inf for the motion, which adds it in eq. (15); the impulse
+  space's own lambda where the planner's lookup is wanted)."""
   import jax.numpy as jnp
 
   from jaxpoke.contour import contour_point
@@ -771,7 +776,8 @@ def _poke_geometry(obj, p, j, pose_ref, e_r, impact_model, loss=0.0, gain=1.0):
     # plan_poke_motion adds the robot's 1 / lambda to the speed.
     velocity = np.asarray(
       tool_velocity_for_impulse(
-        obj, jnp.asarray(point_body), jnp.asarray(normal_body), jnp.asarray(impulse_body), e_r
+        obj, jnp.asarray(point_body), jnp.asarray(normal_body), jnp.asarray(impulse_body), e_r,
+        directional_mass,
       ),
       float,
     )
@@ -1128,6 +1134,8 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
     0 <= config.rehearsals <= 5
   ):
     raise ValueError(f"rehearsals must be an integer in [0, 5], got {config.rehearsals!r}")
+  if not isinstance(config.exclude_infeasible, (bool, np.bool_)):
+    raise ValueError(f"exclude_infeasible must be True or False, got {config.exclude_infeasible!r}")
   if config.rehearsal_correction not in ("pose", "travel"):
     raise ValueError(
       f"rehearsal_correction must be 'pose' or 'travel', got {config.rehearsal_correction!r}"
@@ -1319,16 +1327,11 @@ def run_episode(
       return
     # Where the planner looks the poke up: its world point, along the tool
     # velocity of the space's own impact model (jaxpoke.planning.problem).
-    from jaxpoke.contour import contour_point
-    from jaxpoke.impact import tool_velocity_for_impulse
-
-    rot = _rot(float(pose[2]))
-    normal = np.asarray(contour_point(obj, float(plan.u[index]), 0.01)[1], float)
-    velocity = rot @ np.asarray(tool_velocity_for_impulse(
-      obj, np.asarray(plan.points[index], float), normal, np.asarray(plan.impulses[index], float),
-      float(space.restitution), float(space.directional_mass)), float)
-    xy = np.asarray(pose[:2], float) + rot @ np.asarray(plan.points[index], float)
-    options["impulse_space"] = space.without(xy, math.atan2(velocity[1], velocity[0]))
+    xy, _, direction, _ = _poke_geometry(
+      obj, plan, index, np.asarray(pose, float), float(space.restitution), "rigid",
+      directional_mass=float(space.directional_mass),
+    )
+    options["impulse_space"] = space.without(xy, math.atan2(direction[1], direction[0]))
 
   plans, plan_times, records = [], [], []
   twin = None  # the scene's copy for rehearsals (EpisodeConfig.rehearsals), made once
