@@ -128,6 +128,12 @@ def main():
     help="JSON of the EpisodeConfig fields the problems are drawn with (default: --config's); "
     "'{}' keeps the default problems when --config changes the planner",
   )
+  parser.add_argument(
+    "--only",
+    default=None,
+    help="run only these episodes, 'OBJECT:EPISODE,...' (e.g. 'box3:12,box4:19'): "
+    "problem e is the same as in the whole table",
+  )
   args = parser.parse_args()
   def config_fields(text, flag):
     try:
@@ -146,6 +152,15 @@ def main():
   t0 = time.perf_counter()
   jobs = [(name, mode, e) for name in args.objects for mode in args.modes
           for e in range(args.episodes)]
+  if args.only:
+    try:
+      wanted = {(o, int(e)) for o, e in (item.split(":") for item in args.only.split(","))}
+    except ValueError:
+      parser.error(f"--only must be 'OBJECT:EPISODE,...', got {args.only!r}")
+    unknown = wanted - {(name, e) for name, _, e in jobs}
+    if unknown:
+      parser.error(f"--only names episodes outside --objects / --episodes: {sorted(unknown)}")
+    jobs = [job for job in jobs if (job[0], job[2]) in wanted]
   raw = {f"{name}/{mode}": [] for name in args.objects for mode in args.modes}
   table = {}
 

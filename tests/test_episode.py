@@ -194,6 +194,26 @@ def test_slide_gain_observation_inverts_the_square_law():
     slide_gain_observation(0.01, 0.0, 0.1, 0.1, 1e-3)
 
 
+def test_last_poke_room_and_margin_are_checked():
+  from jaxpoke.planning import make_problem
+  from jaxpoke.sim.episode import planner_options
+
+  box = TABLE_I["box1"]
+  # Room must not be less than the plans already have (speed, cone, impulse space).
+  for bad in ((0.9, 0.8, 1.0), (1.5, 0.5, 1.0), (1.5, 1.2, 1.0), (1.5, 0.8, 0.7), (1.5, 0.8),
+              "wide", (1.5, float("nan"), 1.0)):
+    with pytest.raises(ValueError, match="last_poke_fallback must be None or"):
+      planner_options(box, EpisodeConfig(last_poke_fallback=bad, impulse_space=False))
+  options = planner_options(box, EpisodeConfig(last_poke_fallback=(1.5, 0.8, 1.0),
+                                               last_poke_margin=(0.75, 0.85), impulse_space=False))
+  assert options["last_poke_margin"] == (0.75, 0.85)
+  # An open loop replans nothing: no margin to keep.
+  assert planner_options(box, EpisodeConfig(closed_loop=False, last_poke_margin=(0.75, 0.85),
+                                            impulse_space=False))["last_poke_margin"] is None
+  with pytest.raises(ValueError, match="last_poke_margin must be None or two numbers"):
+    make_problem(box, np.zeros(3), np.ones(3), last_poke_margin=(0.75, 0.0))
+
+
 def test_slide_gain_is_checked_and_excludes_contact_loss():
   from jaxpoke.sim.episode import planner_options
 

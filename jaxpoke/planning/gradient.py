@@ -92,16 +92,21 @@ def _poke_parts(problem: Problem, z: jax.Array, mask: jax.Array) -> jax.Array:
   impulse = impulse_from_angle(normal, pokes.magnitude * mask, pokes.alpha)
   model = problem.table if problem.model == "fast" else problem.model
   delta = slide(obj, impulse_to_twist(obj, point, impulse), model)
-  if problem.impulse_space is None:  # static: fewer tangents for the chain
+  if not _needs_impulses(problem):  # static: fewer tangents for the chain
     return jnp.concatenate([delta, point])
   return jnp.concatenate([delta, point, impulse, normal])
+
+
+def _needs_impulses(problem: Problem) -> bool:
+  """Whether the constraints see the impulses (impulse space, last-poke margin), static."""
+  return problem.impulse_space is not None or problem.last_poke_margin is not None
 
 
 def _chain_residuals(problem: Problem, parts: jax.Array, mask: jax.Array) -> jax.Array:
   """`residuals` from the per-poke parts (K, 5 or 9) of `_poke_parts`."""
   poses = chain_poses(problem.start, parts[:, :3])
   points = parts[:, 3:5]
-  if problem.impulse_space is None:  # only the poke points enter the constraints
+  if not _needs_impulses(problem):  # only the poke points enter the constraints
     impulses = normals = jnp.zeros_like(points)
   else:
     impulses, normals = parts[:, 5:7], parts[:, 7:9]

@@ -60,6 +60,9 @@ DEFAULT_WORKSPACE_MARGIN = 0.005  # [m] poke points this far inside W
 # translation error, so no feasible plan ever loses to an infeasible one.
 DEFAULT_PENALTY = 100.0
 IMPULSE_VIOLATION_SCALE = 0.1  # [m] per peak tool speed of excess tool speed
+# [m] per rad by which the last poke's angle leaves its narrower cone
+# (Problem.last_poke_margin): 0.1 rad beyond it counts as 1 cm outside W.
+MARGIN_VIOLATION_SCALE = 0.1
 # [m, rad] |.| is smoothed as sqrt(x^2 + eps^2) - eps in gradient solvers;
 # eps far below the accuracy targets (1 mm, 0.01 rad).
 SMOOTHING = 1e-5
@@ -113,6 +116,12 @@ class Problem:
       every poke's error but the last one's, so with it set the cost adds
       w1 s_t |travel| + w2 s_r |turn| of the plan's last poke: among plans
       that reach the goal it prefers big early pokes and a short last one.
+    last_poke_margin: (2,) (cone share, speed share) in (0, 1], or None. The
+      plan's last poke keeps |alpha| within that share of the cone and its
+      tool speed within that share of the impulse space's: a closed loop
+      plans with it while pokes are still to come, so that the last poke,
+      replanned from where the others really stopped, has room to turn and
+      speed up (a violation like the other constraints').
     max_pokes: K, static.
     model: "energy", "coupled" or "fast", static.
   """
@@ -132,6 +141,7 @@ class Problem:
   table: Any
   impulse_space: Any = None
   execution_spread: Any = None
+  last_poke_margin: Any = None
   max_pokes: int = dataclasses.field(default=4, metadata=dict(static=True))
   model: str = dataclasses.field(default="fast", metadata=dict(static=True))
 
@@ -186,7 +196,7 @@ def make_problem(obj: PlanarObject, start, goal, max_pokes: int = 4, model="fast
                  workspace_margin: float = DEFAULT_WORKSPACE_MARGIN,
                  penalty: float = DEFAULT_PENALTY, validate: bool = True,
                  impulse_space: ImpulseSpace | None = None,
-                 execution_spread=None) -> Problem:
+                 execution_spread=None, last_poke_margin=None) -> Problem:
   """Builds a `Problem`, validating the input on the host.
 
   Args:
@@ -213,6 +223,9 @@ def make_problem(obj: PlanarObject, start, goal, max_pokes: int = 4, model="fast
       of an executed poke's travel and turn; the cost prices the last poke's
       (`Problem.execution_spread`). About (0.1, 0.1) for the simulated Panda
       (experiments/results/accuracy_table_box1_closed.json, per poke).
+    last_poke_margin: None or (cone share, speed share), each in (0, 1]
+      (`Problem.last_poke_margin`; (1, 1) keeps the compiled planner of a
+      margin and adds none).
 
   Raises:
     ValueError: naming the bad argument and what is allowed.
@@ -279,6 +292,15 @@ def make_problem(obj: PlanarObject, start, goal, max_pokes: int = 4, model="fast
         spread >= 1):
       raise ValueError(f"execution_spread must be None or two numbers in [0, 1) (translation, "
                        f"rotation), got {execution_spread!r}")
+  if last_poke_margin is not None:
+    try:
+      margin = np.asarray(last_poke_margin, dtype=float)
+    except (TypeError, ValueError):
+      margin = np.full(1, np.nan)  # not numbers: refused below
+    if margin.shape != (2,) or not np.all(np.isfinite(margin)) or np.any(margin <= 0) or np.any(
+        margin > 1):
+      raise ValueError(f"last_poke_margin must be None or two numbers in (0, 1] (cone share, "
+                       f"speed share), got {last_poke_margin!r}")
   dtype = np.dtype(dtype)
   f = lambda x: np.asarray(x, dtype)  # noqa: E731
   return Problem(
@@ -288,7 +310,8 @@ def make_problem(obj: PlanarObject, start, goal, max_pokes: int = 4, model="fast
       workspace_margin=f(workspace_margin), table_bounds=table_bounds, penalty=f(penalty),
       table=table, max_pokes=int(max_pokes), model=model,
       impulse_space=None if impulse_space is None else _leaves_as(impulse_space, dtype),
-      execution_spread=None if execution_spread is None else f(execution_spread))
+      execution_spread=None if execution_spread is None else f(execution_spread),
+      last_poke_margin=None if last_poke_margin is None else f(last_poke_margin))
 
 
 # --------------------------------------------------------------------------
@@ -407,8 +430,28 @@ def violations(problem: Problem, sim: Rollout, mask: jax.Array) -> jax.Array:
     lo, hi = problem.table_bounds[:2], problem.table_bounds[2:]
     v = v + mask * jnp.sum(jax.nn.relu(lo - rest) + jax.nn.relu(rest - hi), -1)
   if problem.impulse_space is not None:
-    v = v + mask * tool_speed_excess(problem, sim)
+    v = v + mask * tool_speed_excess(problem, sim, mask)
+  if problem.last_poke_margin is not None:
+    v = v + MARGIN_VIOLATION_SCALE * last_poke(mask) * jax.nn.relu(
+        jnp.abs(impulse_angle(sim)) - problem.last_poke_margin[0] * problem.cone)
   return v
+
+
+def last_poke(mask: jax.Array) -> jax.Array:
+  """(..., K) one at the last active poke of prefix masks (`poke_masks`), else zero."""
+  following = jnp.concatenate([mask[..., 1:], jnp.zeros_like(mask[..., :1])], -1)
+  return mask - following
+
+
+def impulse_angle(sim: Rollout) -> jax.Array:
+  """(..., K) [rad] each impulse's angle from the inward normal (0 where it is zero)."""
+  inward = -sim.normals
+  along = jnp.sum(inward * sim.impulses, -1)
+  across = inward[..., 0] * sim.impulses[..., 1] - inward[..., 1] * sim.impulses[..., 0]
+  # atan2 has no gradient at a zero impulse (an inactive poke): a dummy there.
+  moving = (along != 0) | (across != 0)
+  return jnp.where(moving, jnp.arctan2(jnp.where(moving, across, 0.0),
+                                       jnp.where(moving, along, 1.0)), 0.0)
 
 
 def tool_velocity(problem: Problem, sim: Rollout) -> jax.Array:
@@ -419,11 +462,12 @@ def tool_velocity(problem: Problem, sim: Rollout) -> jax.Array:
   return body_vectors_to_world(sim.poses[..., :-1, :], body)
 
 
-def tool_speed_excess(problem: Problem, sim: Rollout) -> jax.Array:
+def tool_speed_excess(problem: Problem, sim: Rollout, mask: jax.Array | None = None) -> jax.Array:
   """(..., K) [m] how far each poke's tool speed exceeds the space's, as a violation.
 
   A tool speed 10% of the space's peak beyond it counts as a poke point 1 cm
-  outside W (IMPULSE_VIOLATION_SCALE)."""
+  outside W (IMPULSE_VIOLATION_SCALE). With a `last_poke_margin` (and the
+  masks), the last poke's limit is its speed share of the space's."""
   space = problem.impulse_space
   velocity = tool_velocity(problem, sim)
   speed = _norm(velocity, 0.0)
@@ -432,6 +476,8 @@ def tool_speed_excess(problem: Problem, sim: Rollout) -> jax.Array:
   angle = jnp.arctan2(jnp.where(moving, velocity[..., 1], 0.0),
                       jnp.where(moving, velocity[..., 0], 1.0))
   limit = space.max_speed(sim.world_points, angle)
+  if problem.last_poke_margin is not None and mask is not None:
+    limit = limit * (1 - (1 - problem.last_poke_margin[1]) * last_poke(mask))
   peak = jnp.max(space.values)
   return IMPULSE_VIOLATION_SCALE * jax.nn.relu(speed - limit) / peak
 
@@ -442,8 +488,7 @@ def last_poke_step(poses: jax.Array, mask: jax.Array) -> jax.Array:
   Masks are prefixes (`poke_masks`), so the last active poke is where the
   mask drops from 1 to 0; no active poke gives zeros."""
   steps = poses[..., 1:, :] - poses[..., :-1, :]
-  following = jnp.concatenate([mask[..., 1:], jnp.zeros_like(mask[..., :1])], -1)
-  return jnp.sum(steps * (mask - following)[..., None], -2)
+  return jnp.sum(steps * last_poke(mask)[..., None], -2)
 
 
 def _norm(v: jax.Array, smoothing: float) -> jax.Array:

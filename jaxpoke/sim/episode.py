@@ -379,6 +379,17 @@ class EpisodeConfig:
     so the impulse is scaled by sqrt(undershoot): the object most likely
     stops short, where a poke in the same direction can finish, rather than
     beyond, where the arm would have to poke from the other side. 1: off.
+  last_poke_fallback: (tool speed [m/s], cone fraction, impulse-space
+    margin) for the last poke of the budget, in a closed loop: when the plan
+    for it ends more than half a tolerance off, it is planned again with
+    this much room and the nearer plan is kept (the rehearsals then check
+    the wider cone in the scene's copy). None: off.
+  last_poke_margin: (cone share, speed share) that a closed loop's plans
+    keep on their last poke while two or more pokes are left
+    (jaxpoke.planning make_problem's last_poke_margin); the last poke of
+    the budget, replanned from where the others really stopped, then has
+    that room to absorb their miss. A plan that cannot keep it is planned
+    again without. None: off.
   """
 
   closed_loop: bool = True
@@ -418,6 +429,8 @@ class EpisodeConfig:
   execution_spread: tuple | None = None
   reserve_correction: bool = False
   undershoot: float = 1.0
+  last_poke_fallback: tuple | None = None
+  last_poke_margin: tuple | None = None
 
 
 @dataclasses.dataclass
@@ -1010,7 +1023,9 @@ def _rehearse_poke(twin, obj, p, j, pose_ref, scale, target, motion, config, pla
     rest_pose_jacobian,
   )
 
-  cone = float(config.cone_fraction) * math.atan(float(obj.mu_s))
+  # A last poke planned in a wider cone (EpisodeConfig.last_poke_fallback)
+  # keeps its own angle.
+  cone = max(float(config.cone_fraction) * math.atan(float(obj.mu_s)), abs(float(p.alpha[j])))
   tol_t, tol_r = config.tolerance
   planned = PokeCommand(float(p.u[j]), float(p.alpha[j]), scale * float(p.magnitude[j]))
   current = planned
@@ -1134,6 +1149,21 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
     0 <= config.rehearsals <= 5
   ):
     raise ValueError(f"rehearsals must be an integer in [0, 5], got {config.rehearsals!r}")
+  room = config.last_poke_fallback
+  if room is not None:
+    try:
+      speed, cone_fraction, margin = (float(v) for v in room)
+      good = speed >= config.tool_speed and config.cone_fraction <= cone_fraction <= 1 and (
+        config.impulse_space_margin <= margin <= 1
+      )
+    except (TypeError, ValueError):
+      good = False
+    if not good:
+      raise ValueError(
+        "last_poke_fallback must be None or (tool speed [m/s] >= tool_speed, cone fraction in "
+        "[cone_fraction, 1], impulse-space margin in [impulse_space_margin, 1]), got "
+        f"{room!r}"
+      )
   if not isinstance(config.exclude_infeasible, (bool, np.bool_)):
     raise ValueError(f"exclude_infeasible must be True or False, got {config.exclude_infeasible!r}")
   if config.rehearsal_correction not in ("pose", "travel"):
@@ -1174,6 +1204,10 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
     execution_spread=(
       tuple(float(v) for v in config.execution_spread)
       if config.closed_loop and config.execution_spread is not None
+      else None
+    ),
+    last_poke_margin=(
+      config.last_poke_margin if config.closed_loop and config.last_poke_margin is not None
       else None
     ),
   )
@@ -1284,7 +1318,12 @@ def run_episode(
       # One poke left: nothing to trade; zeros keep the compiled planner.
       spread = (0.0, 0.0)
 
-    def call(pokes):
+    staging = {}
+    if options["last_poke_margin"] is not None and left <= 1:
+      # The last poke itself uses all the room (same compiled planner).
+      staging["last_poke_margin"] = (1.0, 1.0)
+
+    def call(pokes, impulse_bound=bound):
       return jax.tree.map(
         np.asarray,
         plan_pokes(
@@ -1292,10 +1331,10 @@ def run_episode(
           pose,
           goal,
           key=plan_key,
-          max_impulse=bound,
+          max_impulse=impulse_bound,
           workspace=workspace,
           pokes_left=int(np.clip(pokes, 1, config.max_pokes)),
-          **{**options, "execution_spread": spread},
+          **{**options, "execution_spread": spread, **staging},
         ),
       )
 
@@ -1303,7 +1342,44 @@ def run_episode(
       fewer = call(left - 1)
       if bool(fewer.reachable):
         return fewer
-    return call(left)
+    p = call(left)
+    if "last_poke_margin" not in staging and options["last_poke_margin"] is not None and (
+      plan_miss(p) > 0.5 or float(p.violation) > 0
+    ):
+      # No plan keeps the margin and reaches the goal: the best without it.
+      staging["last_poke_margin"] = (1.0, 1.0)
+      p_free = call(left)
+      if plan_miss(p_free) < plan_miss(p) or (
+        float(p.violation) > 0 and float(p_free.violation) <= 0
+      ):
+        p = p_free
+    fallback = config.last_poke_fallback
+    if fallback is not None and config.closed_loop and left == 1 and plan_miss(p) > 0.5:
+      # More room for the last poke only where the goal needs it: faster
+      # plans from the start (every poke up to 1.3 m/s) ended further off on
+      # Box 1 and Box 2 (longer pokes miss by more, and nothing is left to
+      # correct). The rehearsals check the wider cone in the scene's copy.
+      speed, cone_fraction, margin = (float(v) for v in fallback)
+      room = {"cone_fraction": cone_fraction}
+      space = options.get("impulse_space")
+      if space is not None:
+        room["impulse_space"] = dataclasses.replace(
+          space, values=np.asarray(space.values) * margin / float(config.impulse_space_margin)
+        )
+      staging.update(room)
+      p_room = call(left, bound * speed / float(config.tool_speed))
+      if plan_miss(p_room) < plan_miss(p) and float(p_room.violation) <= 0:
+        notes.append(
+          f"poke {len(records) + 1}: planned with the last poke's room ({speed:g} m/s, "
+          f"{cone_fraction:g} of the cone, {margin:g} of the impulse space; without it the plan "
+          f"ended {plan_miss(p):.2g} tolerances off)"
+        )
+        p = p_room
+    return p
+
+  def plan_miss(p) -> float:
+    # The plan's predicted miss in tolerances (1: at the tolerance's edge).
+    return max(float(p.translation_error) / tol_t, float(p.rotation_error) / tol_r)
 
   def aim(p, j) -> float:
     # The impulse scale of poke j: undershoot when it completes its plan and

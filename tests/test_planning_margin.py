@@ -1,0 +1,119 @@
+"""The planner's last-poke margin: room left on a plan's last poke for a closed loop.
+
+`make_problem(..., last_poke_margin=(cone share, speed share))` makes the last
+active poke keep |alpha| within that share of the cone and its tool speed
+within that share of the impulse space's, as a constraint violation. Checked
+against the closed form on hand-made candidates, the structured Jacobian
+against autodiff, gradients at zero impulse, and a plan that keeps the margin.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxpoke import TABLE_I
+from jaxpoke.impulse_space import ImpulseSpace
+from jaxpoke.planning import make_problem, plan
+from jaxpoke.planning import problem as P
+from jaxpoke.planning.gradient import residuals_and_jacobian
+
+OBJ = TABLE_I["box1"]
+START, GOAL = np.array([0.5, 0.0, 0.2]), np.array([0.62, 0.06, 0.5])
+
+
+def _problem(margin, **kwargs):
+  return make_problem(OBJ, START, GOAL, model="energy", last_poke_margin=margin, **kwargs)
+
+
+def _space(speed=1.0):
+  return ImpulseSpace(np.zeros(2), 0.2, 0.05, np.full((12, 36, 36), speed), restitution=0.11,
+                      directional_mass=3.5)
+
+
+def _candidates(alpha_share, s=0.5):
+  """x (3, 4, 3): every poke at u 0.1-0.4, magnitude share s, angle alpha_share of the cone."""
+  u = jnp.array([0.1, 0.2, 0.3, 0.4])
+  one = jnp.stack([u, jnp.full(4, s), jnp.full(4, alpha_share)], -1)
+  return jnp.stack([one, one, one])
+
+
+def test_bad_margins_are_refused():
+  for bad in ((0.0, 1.0), (1.0, 1.2), (0.5,), (float("nan"), 1.0), "tight"):
+    with pytest.raises(ValueError, match="last_poke_margin must be None or two numbers"):
+      _problem(bad)
+
+
+def test_only_the_last_poke_pays_for_leaving_its_cone():
+  margin, share = 0.75, 0.9
+  x = _candidates(share)
+  mask = P.poke_masks(4)[jnp.array([0, 2, 3])]  # k = 1, 3, 4
+  plain = _problem(None)
+  v = np.asarray(P.violations(_problem((margin, 1.0)), P.simulate(plain, P.from_bounded(plain, x),
+                                                                   mask), mask))
+  base = np.asarray(P.violations(plain, P.simulate(plain, P.from_bounded(plain, x), mask), mask))
+  cone = float(plain.cone)
+  expected = np.zeros((3, 4))
+  expected[[0, 1, 2], [0, 2, 3]] = P.MARGIN_VIOLATION_SCALE * (share - margin) * cone
+  np.testing.assert_allclose(v - base, expected, rtol=1e-4, atol=1e-9)
+  # Inside the margin, or a margin of (1, 1): nothing added.
+  for problem, xs in ((_problem((margin, 1.0)), _candidates(0.7)), (_problem((1.0, 1.0)), x)):
+    sim = P.simulate(problem, P.from_bounded(problem, xs), mask)
+    np.testing.assert_allclose(P.violations(problem, sim, mask),
+                               P.violations(plain, sim, mask), atol=1e-12)
+
+
+def test_impulse_angle_is_the_angle_from_the_inward_normal():
+  problem = _problem(None)
+  x = _candidates(-0.6)
+  sim = P.simulate(problem, P.from_bounded(problem, x), jnp.ones((3, 4)))
+  np.testing.assert_allclose(P.impulse_angle(sim), -0.6 * float(problem.cone), rtol=1e-5)
+  zero = P.simulate(problem, P.from_bounded(problem, x), jnp.zeros((3, 4)))
+  np.testing.assert_array_equal(P.impulse_angle(zero), 0.0)
+
+
+def test_the_last_poke_gets_its_speed_share_of_the_space():
+  space = _space(2.5)
+  plain = _problem(None, impulse_space=space, max_impulse=0.4)
+  tight = _problem((1.0, 0.5), impulse_space=space, max_impulse=0.4)
+  x = _candidates(0.2, s=0.6)
+  mask = P.poke_masks(4)[jnp.array([1])]
+  sim = P.simulate(plain, P.from_bounded(plain, x[:1]), mask)
+  speed = np.linalg.norm(np.asarray(P.tool_velocity(plain, sim)), axis=-1)[0]
+  assert speed[0] < 2.5 and 1.25 < speed[1] < 2.5  # last: within the space, beyond half of it
+  excess = np.asarray(P.violations(tight, sim, mask) - P.violations(plain, sim, mask))[0]
+  expected = P.IMPULSE_VIOLATION_SCALE * (speed[1] - 1.25) / 2.5
+  np.testing.assert_allclose(excess, [0.0, expected, 0.0, 0.0], rtol=1e-4, atol=1e-9)
+
+
+def test_structured_jacobian_matches_autodiff_and_is_finite_at_zero_impulse():
+  problem = _problem((0.6, 0.8), impulse_space=_space(0.8), max_impulse=0.4)
+  mask = P.poke_masks(4)[2]
+  for z in (jnp.array([[0.1, 0.3, 1.5], [0.4, 0.2, -1.2], [0.7, -0.5, 2.0], [0.2, 0.0, 0.0]]),
+            jnp.array([[0.1, -40.0, 0.5], [0.4, -40.0, 0.0], [0.7, -40.0, -0.3],
+                       [0.2, 0.0, 0.0]])):
+    r, jac = residuals_and_jacobian(problem, z, mask)
+    ref = jax.jacfwd(lambda zz: P.residuals(problem, zz, mask))(z).reshape(r.shape[0], -1)
+    np.testing.assert_allclose(r, P.residuals(problem, z, mask), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(jac, ref, atol=1e-4 * float(jnp.max(jnp.abs(ref))) + 1e-7)
+    assert np.all(np.isfinite(np.asarray(jac)))
+
+
+def test_a_plan_keeps_its_last_poke_inside_the_margin():
+  from jaxpoke.planning import trace_count
+
+  cone = float(_problem(None).cone)
+  # (1, 1) adds no margin and compiles the planner every margin shares.
+  free = plan(OBJ, START, GOAL, max_pokes=2, model="energy", key=jax.random.key(3),
+              last_poke_margin=(1.0, 1.0))
+  traces = trace_count()
+  kept = plan(OBJ, START, GOAL, max_pokes=2, model="energy", key=jax.random.key(3),
+              last_poke_margin=(0.5, 1.0))
+  assert trace_count() == traces
+  # One poke reaches the goal with 73% of the cone; with half of it the
+  # plan keeps its last poke inside, at the cost of a second poke.
+  assert bool(free.reachable) and int(free.k) == 1
+  assert abs(float(free.alpha[0])) > 0.5 * cone
+  last = int(kept.k) - 1
+  assert abs(float(kept.alpha[last])) <= 0.5 * cone * (1 + 1e-4)
+  assert float(kept.violation) == 0.0
