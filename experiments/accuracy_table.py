@@ -153,6 +153,8 @@ def main():
   jobs = [(name, mode, e) for name in args.objects for mode in args.modes
           for e in range(args.episodes)]
   if args.only:
+    if not args.tag:
+      parser.error("--only needs a --tag: a subset must not overwrite the whole table's JSON")
     try:
       wanted = {(o, int(e)) for o, e in (item.split(":") for item in args.only.split(","))}
     except ValueError:

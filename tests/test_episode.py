@@ -212,6 +212,16 @@ def test_last_poke_room_and_margin_are_checked():
                                             impulse_space=False))["last_poke_margin"] is None
   with pytest.raises(ValueError, match="last_poke_margin must be None or two numbers"):
     make_problem(box, np.zeros(3), np.ones(3), last_poke_margin=(0.75, 0.0))
+  # Refused before the episode starts, too.
+  for bad in ((0.75, 0.0), (1.5, 0.8), "tight"):
+    with pytest.raises(ValueError, match="last_poke_margin must be None or two numbers"):
+      planner_options(box, EpisodeConfig(last_poke_margin=bad, impulse_space=False))
+  with pytest.raises(ValueError, match="needs plan_pokes_left"):
+    planner_options(box, EpisodeConfig(last_poke_margin=(0.75, 0.85), plan_pokes_left=False,
+                                       impulse_space=False))
+  with pytest.raises(ValueError, match="last_poke_fallback must be None or"):
+    planner_options(box, EpisodeConfig(last_poke_fallback=(float("inf"), 0.8, 1.0),
+                                       impulse_space=False))
 
 
 def test_slide_gain_is_checked_and_excludes_contact_loss():

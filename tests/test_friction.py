@@ -296,8 +296,9 @@ def test_s2_scaling_law(vx, vy, omega, s):
     # slide plus the spin's arc (a spin-led slide broke 5e-4 of the slide alone
     # by 2% of its small sideways drift, unchanged with a 10x finer step).
     arm = float(np.max(np.linalg.norm(np.asarray(obj.support_points), axis=1)))
-    motion = np.linalg.norm(base[:2]) + arm * abs(base[2])
-    np.testing.assert_allclose(scaled, s**2 * base, rtol=2e-3, atol=1e-5 + 2e-3 * s**2 * motion)
+    motion = np.linalg.norm(base[:2]) + (arm * abs(base[2]) if model == "coupled" else 0.0)
+    share = 2e-3 if model == "coupled" else 5e-4  # the energy model is exact
+    np.testing.assert_allclose(scaled, s**2 * base, rtol=2e-3, atol=1e-5 + share * s**2 * motion)
   # Pure slides and pure spins of the box obey it exactly too.
   for t in (jnp.array([vx, vy, 0.0]), jnp.array([0.0, 0.0, omega])):
     np.testing.assert_allclose(jp.slide(BOX, s * t, "coupled"), s**2 * jp.slide(BOX, t, "coupled"),

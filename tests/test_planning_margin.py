@@ -44,23 +44,33 @@ def test_bad_margins_are_refused():
       _problem(bad)
 
 
-def test_only_the_last_poke_pays_for_leaving_its_cone():
+def test_only_the_budgets_last_poke_pays_for_leaving_its_cone():
   margin, share = 0.75, 0.9
   x = _candidates(share)
   mask = P.poke_masks(4)[jnp.array([0, 2, 3])]  # k = 1, 3, 4
   plain = _problem(None)
-  v = np.asarray(P.violations(_problem((margin, 1.0)), P.simulate(plain, P.from_bounded(plain, x),
-                                                                   mask), mask))
-  base = np.asarray(P.violations(plain, P.simulate(plain, P.from_bounded(plain, x), mask), mask))
+  sim = P.simulate(plain, P.from_bounded(plain, x), mask)
+  base = np.asarray(P.violations(plain, sim, mask))
   cone = float(plain.cone)
+  excess = P.MARGIN_VIOLATION_SCALE * (share - margin) * cone
+  # A budget of 4 (make_problem's default): only the 4-poke plan's 4th poke;
+  # the 1- and 3-poke plans have pokes to spare.
+  tight = _problem((margin, 1.0))
   expected = np.zeros((3, 4))
-  expected[[0, 1, 2], [0, 2, 3]] = P.MARGIN_VIOLATION_SCALE * (share - margin) * cone
-  np.testing.assert_allclose(v - base, expected, rtol=1e-4, atol=1e-9)
-  # Inside the margin, or a margin of (1, 1): nothing added.
-  for problem, xs in ((_problem((margin, 1.0)), _candidates(0.7)), (_problem((1.0, 1.0)), x)):
+  expected[2, 3] = excess
+  np.testing.assert_allclose(np.asarray(P.violations(tight, sim, mask)) - base, expected,
+                             rtol=1e-4, atol=1e-9)
+  # A budget of 3 (plan's pokes_left): the 3rd poke of the plans that reach it.
+  expected = np.zeros((3, 4))
+  expected[[1, 2], [2, 2]] = excess
+  three = tight.replace(last_poke_index=np.int32(2))
+  np.testing.assert_allclose(np.asarray(P.violations(three, sim, mask)) - base, expected,
+                             rtol=1e-4, atol=1e-9)
+  # Inside the margin, or a margin of (1, 1) even on the cone's edge: nothing added.
+  for problem, xs in ((three, _candidates(0.7)), (_problem((1.0, 1.0)), _candidates(1.0)),
+                      (_problem((1.0, 1.0)), _candidates(-1.0))):
     sim = P.simulate(problem, P.from_bounded(problem, xs), mask)
-    np.testing.assert_allclose(P.violations(problem, sim, mask),
-                               P.violations(plain, sim, mask), atol=1e-12)
+    np.testing.assert_array_equal(P.violations(problem, sim, mask), P.violations(plain, sim, mask))
 
 
 def test_impulse_angle_is_the_angle_from_the_inward_normal():
@@ -75,7 +85,8 @@ def test_impulse_angle_is_the_angle_from_the_inward_normal():
 def test_the_last_poke_gets_its_speed_share_of_the_space():
   space = _space(2.5)
   plain = _problem(None, impulse_space=space, max_impulse=0.4)
-  tight = _problem((1.0, 0.5), impulse_space=space, max_impulse=0.4)
+  tight = _problem((1.0, 0.5), impulse_space=space, max_impulse=0.4).replace(
+    last_poke_index=np.int32(1))
   x = _candidates(0.2, s=0.6)
   mask = P.poke_masks(4)[jnp.array([1])]
   sim = P.simulate(plain, P.from_bounded(plain, x[:1]), mask)
@@ -86,34 +97,45 @@ def test_the_last_poke_gets_its_speed_share_of_the_space():
   np.testing.assert_allclose(excess, [0.0, expected, 0.0, 0.0], rtol=1e-4, atol=1e-9)
 
 
-def test_structured_jacobian_matches_autodiff_and_is_finite_at_zero_impulse():
-  problem = _problem((0.6, 0.8), impulse_space=_space(0.8), max_impulse=0.4)
+@pytest.mark.parametrize("with_space", [True, False], ids=["space", "margin_only"])
+def test_structured_jacobian_matches_autodiff_and_is_finite_at_zero_impulse(with_space):
+  extra = dict(impulse_space=_space(0.8), max_impulse=0.4) if with_space else {}
+  problem = _problem((0.6, 0.8), **extra).replace(last_poke_index=np.int32(2))
   mask = P.poke_masks(4)[2]
   for z in (jnp.array([[0.1, 0.3, 1.5], [0.4, 0.2, -1.2], [0.7, -0.5, 2.0], [0.2, 0.0, 0.0]]),
-            jnp.array([[0.1, -40.0, 0.5], [0.4, -40.0, 0.0], [0.7, -40.0, -0.3],
+            jnp.array([[0.1, -40.0, 0.5], [0.4, -60.0, 0.0], [0.7, -60.0, -0.3],
                        [0.2, 0.0, 0.0]])):
     r, jac = residuals_and_jacobian(problem, z, mask)
     ref = jax.jacfwd(lambda zz: P.residuals(problem, zz, mask))(z).reshape(r.shape[0], -1)
     np.testing.assert_allclose(r, P.residuals(problem, z, mask), rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(jac, ref, atol=1e-4 * float(jnp.max(jnp.abs(ref))) + 1e-7)
-    assert np.all(np.isfinite(np.asarray(jac)))
+    grad = jax.grad(lambda zz: jnp.sum(P.residuals(problem, zz, mask) ** 2))(z)
+    assert np.all(np.isfinite(np.asarray(jac))) and np.all(np.isfinite(np.asarray(grad)))
+  # The margin binds in the first candidate: its 3rd poke is beyond 0.6 of the cone.
+  r, _ = residuals_and_jacobian(problem, jnp.array([[0.1, 0.3, 1.5], [0.4, 0.2, -1.2],
+                                                    [0.7, -0.5, 2.0], [0.2, 0.0, 0.0]]), mask)
+  assert float(r[3 + 2]) > 0
 
 
-def test_a_plan_keeps_its_last_poke_inside_the_margin():
+def test_a_plan_keeps_the_budgets_last_poke_inside_the_margin():
   from jaxpoke.planning import trace_count
 
   cone = float(_problem(None).cone)
   # (1, 1) adds no margin and compiles the planner every margin shares.
   free = plan(OBJ, START, GOAL, max_pokes=2, model="energy", key=jax.random.key(3),
-              last_poke_margin=(1.0, 1.0))
+              last_poke_margin=(1.0, 1.0), pokes_left=1)
   traces = trace_count()
   kept = plan(OBJ, START, GOAL, max_pokes=2, model="energy", key=jax.random.key(3),
-              last_poke_margin=(0.5, 1.0))
+              last_poke_margin=(0.5, 1.0), pokes_left=1)
+  spare = plan(OBJ, START, GOAL, max_pokes=2, model="energy", key=jax.random.key(3),
+               last_poke_margin=(0.5, 1.0), pokes_left=2)
   assert trace_count() == traces
-  # One poke reaches the goal with 73% of the cone; with half of it the
-  # plan keeps its last poke inside, at the cost of a second poke.
+  # One poke reaches the goal with 73% of the cone.
   assert bool(free.reachable) and int(free.k) == 1
   assert abs(float(free.alpha[0])) > 0.5 * cone
-  last = int(kept.k) - 1
-  assert abs(float(kept.alpha[last])) <= 0.5 * cone * (1 + 1e-4)
-  assert float(kept.violation) == 0.0
+  # With one poke in the budget and half the cone for it, it cannot.
+  assert abs(float(kept.alpha[0])) <= 0.5 * cone * (1 + 1e-4) or float(kept.violation) > 0
+  assert not bool(kept.reachable)
+  # With two, the one-poke plan leaves a poke to spare and keeps no margin.
+  assert bool(spare.reachable) and int(spare.k) == 1
+  np.testing.assert_allclose(spare.alpha[0], free.alpha[0], rtol=1e-3)

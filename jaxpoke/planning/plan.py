@@ -131,6 +131,9 @@ def _compiled(method: str, budget: tuple, batched: bool, chunk: int | None):
   solver = _FACTORIES[method](**dict(budget))
 
   def one(problem, key, tolerance, pokes_left):
+    if problem.last_poke_margin is not None:
+      # The margin belongs to the budget's last poke (traced: no recompiling).
+      problem = problem.replace(last_poke_index=(pokes_left - 1).astype(jnp.int32))
     result = solver.solve(problem, key)
     # Traced, so a shrinking poke budget in a closed loop does not recompile:
     # the solver still solves every k <= K, only the choice of k is limited.

@@ -116,12 +116,16 @@ class Problem:
       every poke's error but the last one's, so with it set the cost adds
       w1 s_t |travel| + w2 s_r |turn| of the plan's last poke: among plans
       that reach the goal it prefers big early pokes and a short last one.
-    last_poke_margin: (2,) (cone share, speed share) in (0, 1], or None. The
-      plan's last poke keeps |alpha| within that share of the cone and its
-      tool speed within that share of the impulse space's: a closed loop
-      plans with it while pokes are still to come, so that the last poke,
+    last_poke_margin: (2,) (cone share, speed share) in (0, 1], or None. A
+      plan that uses every poke of its budget keeps its last poke's |alpha|
+      within that share of the cone and its tool speed within that share of
+      the impulse space's (a violation like the other constraints'; without
+      an impulse space only the cone share acts). A closed loop plans with
+      it while pokes are still to come, so that the budget's last poke,
       replanned from where the others really stopped, has room to turn and
-      speed up (a violation like the other constraints').
+      speed up; a plan with a poke to spare keeps no margin.
+    last_poke_index: () int32, the budget's last poke (pokes_left - 1; `plan`
+      sets it), or None without a margin.
     max_pokes: K, static.
     model: "energy", "coupled" or "fast", static.
   """
@@ -142,6 +146,7 @@ class Problem:
   impulse_space: Any = None
   execution_spread: Any = None
   last_poke_margin: Any = None
+  last_poke_index: Any = None
   max_pokes: int = dataclasses.field(default=4, metadata=dict(static=True))
   model: str = dataclasses.field(default="fast", metadata=dict(static=True))
 
@@ -225,7 +230,7 @@ def make_problem(obj: PlanarObject, start, goal, max_pokes: int = 4, model="fast
       (experiments/results/accuracy_table_box1_closed.json, per poke).
     last_poke_margin: None or (cone share, speed share), each in (0, 1]
       (`Problem.last_poke_margin`; (1, 1) keeps the compiled planner of a
-      margin and adds none).
+      margin and adds none). It applies to poke max_pokes (`plan`: pokes_left).
 
   Raises:
     ValueError: naming the bad argument and what is allowed.
@@ -292,15 +297,7 @@ def make_problem(obj: PlanarObject, start, goal, max_pokes: int = 4, model="fast
         spread >= 1):
       raise ValueError(f"execution_spread must be None or two numbers in [0, 1) (translation, "
                        f"rotation), got {execution_spread!r}")
-  if last_poke_margin is not None:
-    try:
-      margin = np.asarray(last_poke_margin, dtype=float)
-    except (TypeError, ValueError):
-      margin = np.full(1, np.nan)  # not numbers: refused below
-    if margin.shape != (2,) or not np.all(np.isfinite(margin)) or np.any(margin <= 0) or np.any(
-        margin > 1):
-      raise ValueError(f"last_poke_margin must be None or two numbers in (0, 1] (cone share, "
-                       f"speed share), got {last_poke_margin!r}")
+  check_last_poke_margin(last_poke_margin)
   dtype = np.dtype(dtype)
   f = lambda x: np.asarray(x, dtype)  # noqa: E731
   return Problem(
@@ -311,7 +308,22 @@ def make_problem(obj: PlanarObject, start, goal, max_pokes: int = 4, model="fast
       table=table, max_pokes=int(max_pokes), model=model,
       impulse_space=None if impulse_space is None else _leaves_as(impulse_space, dtype),
       execution_spread=None if execution_spread is None else f(execution_spread),
-      last_poke_margin=None if last_poke_margin is None else f(last_poke_margin))
+      last_poke_margin=None if last_poke_margin is None else f(last_poke_margin),
+      last_poke_index=None if last_poke_margin is None else np.int32(max_pokes - 1))
+
+
+def check_last_poke_margin(margin) -> None:
+  """Raises ValueError unless margin is None or (cone share, speed share) in (0, 1]."""
+  if margin is None:
+    return
+  try:
+    values = np.asarray(margin, dtype=float)
+  except (TypeError, ValueError):
+    values = np.full(1, np.nan)  # not numbers: refused below
+  if values.shape != (2,) or not np.all(np.isfinite(values)) or np.any(values <= 0) or np.any(
+      values > 1):
+    raise ValueError(f"last_poke_margin must be None or two numbers in (0, 1] (cone share, "
+                     f"speed share), got {margin!r}")
 
 
 # --------------------------------------------------------------------------
@@ -432,9 +444,20 @@ def violations(problem: Problem, sim: Rollout, mask: jax.Array) -> jax.Array:
   if problem.impulse_space is not None:
     v = v + mask * tool_speed_excess(problem, sim, mask)
   if problem.last_poke_margin is not None:
-    v = v + MARGIN_VIOLATION_SCALE * last_poke(mask) * jax.nn.relu(
-        jnp.abs(impulse_angle(sim)) - problem.last_poke_margin[0] * problem.cone)
+    # Relative slack: a share of 1 must add nothing at the cone's edge (atan2 round-off).
+    bound = problem.last_poke_margin[0] * problem.cone * (1 + 1e-5)
+    v = v + MARGIN_VIOLATION_SCALE * margin_poke(problem, mask) * jax.nn.relu(
+        jnp.abs(impulse_angle(sim)) - bound)
   return v
+
+
+def margin_poke(problem: Problem, mask: jax.Array) -> jax.Array:
+  """(..., K) one at the budget's last poke (`Problem.last_poke_index`) where active.
+
+  Only a plan that uses its whole budget has it active: a plan with a poke
+  to spare leaves that poke to correct the others and keeps no margin."""
+  index = jnp.arange(mask.shape[-1]) == problem.last_poke_index
+  return mask * index.astype(mask.dtype)
 
 
 def last_poke(mask: jax.Array) -> jax.Array:
@@ -449,7 +472,7 @@ def impulse_angle(sim: Rollout) -> jax.Array:
   along = jnp.sum(inward * sim.impulses, -1)
   across = inward[..., 0] * sim.impulses[..., 1] - inward[..., 1] * sim.impulses[..., 0]
   # atan2 has no gradient at a zero impulse (an inactive poke): a dummy there.
-  moving = (along != 0) | (across != 0)
+  moving = along * along + across * across > 0  # not (along, across) != 0: underflow
   return jnp.where(moving, jnp.arctan2(jnp.where(moving, across, 0.0),
                                        jnp.where(moving, along, 1.0)), 0.0)
 
@@ -467,7 +490,7 @@ def tool_speed_excess(problem: Problem, sim: Rollout, mask: jax.Array | None = N
 
   A tool speed 10% of the space's peak beyond it counts as a poke point 1 cm
   outside W (IMPULSE_VIOLATION_SCALE). With a `last_poke_margin` (and the
-  masks), the last poke's limit is its speed share of the space's."""
+  masks), the budget's last poke's limit is its speed share of the space's."""
   space = problem.impulse_space
   velocity = tool_velocity(problem, sim)
   speed = _norm(velocity, 0.0)
@@ -477,7 +500,7 @@ def tool_speed_excess(problem: Problem, sim: Rollout, mask: jax.Array | None = N
                       jnp.where(moving, velocity[..., 0], 1.0))
   limit = space.max_speed(sim.world_points, angle)
   if problem.last_poke_margin is not None and mask is not None:
-    limit = limit * (1 - (1 - problem.last_poke_margin[1]) * last_poke(mask))
+    limit = limit * (1 - (1 - problem.last_poke_margin[1]) * margin_poke(problem, mask))
   peak = jnp.max(space.values)
   return IMPULSE_VIOLATION_SCALE * jax.nn.relu(speed - limit) / peak
 

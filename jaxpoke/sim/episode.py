@@ -1023,9 +1023,11 @@ def _rehearse_poke(twin, obj, p, j, pose_ref, scale, target, motion, config, pla
     rest_pose_jacobian,
   )
 
-  # A last poke planned in a wider cone (EpisodeConfig.last_poke_fallback)
-  # keeps its own angle.
-  cone = max(float(config.cone_fraction) * math.atan(float(obj.mu_s)), abs(float(p.alpha[j])))
+  cone = float(config.cone_fraction) * math.atan(float(obj.mu_s))
+  if config.last_poke_fallback is not None and abs(float(p.alpha[j])) > cone:
+    # A last poke planned with more room (EpisodeConfig.last_poke_fallback)
+    # is corrected within that room's cone.
+    cone = float(config.last_poke_fallback[1]) * math.atan(float(obj.mu_s))
   tol_t, tol_r = config.tolerance
   planned = PokeCommand(float(p.u[j]), float(p.alpha[j]), scale * float(p.magnitude[j]))
   current = planned
@@ -1153,9 +1155,9 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
   if room is not None:
     try:
       speed, cone_fraction, margin = (float(v) for v in room)
-      good = speed >= config.tool_speed and config.cone_fraction <= cone_fraction <= 1 and (
-        config.impulse_space_margin <= margin <= 1
-      )
+      good = config.tool_speed <= speed < math.inf and (
+        config.cone_fraction <= cone_fraction <= 1
+      ) and config.impulse_space_margin <= margin <= 1
     except (TypeError, ValueError):
       good = False
     if not good:
@@ -1164,6 +1166,13 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
         "[cone_fraction, 1], impulse-space margin in [impulse_space_margin, 1]), got "
         f"{room!r}"
       )
+  from jaxpoke.planning.problem import check_last_poke_margin
+
+  check_last_poke_margin(config.last_poke_margin)
+  if config.last_poke_margin is not None and not config.plan_pokes_left:
+    raise ValueError(
+      "last_poke_margin needs plan_pokes_left=True: the margin belongs to the budget's last poke"
+    )
   if not isinstance(config.exclude_infeasible, (bool, np.bool_)):
     raise ValueError(f"exclude_infeasible must be True or False, got {config.exclude_infeasible!r}")
   if config.rehearsal_correction not in ("pose", "travel"):
@@ -1349,12 +1358,12 @@ def run_episode(
       # No plan keeps the margin and reaches the goal: the best without it.
       staging["last_poke_margin"] = (1.0, 1.0)
       p_free = call(left)
-      if plan_miss(p_free) < plan_miss(p) or (
-        float(p.violation) > 0 and float(p_free.violation) <= 0
-      ):
+      # Feasible first, then nearer.
+      if (float(p_free.violation) > 0, plan_miss(p_free)) < (float(p.violation) > 0, plan_miss(p)):
         p = p_free
     fallback = config.last_poke_fallback
-    if fallback is not None and config.closed_loop and left == 1 and plan_miss(p) > 0.5:
+    budget_left = config.poke_budget - len(records)
+    if fallback is not None and config.closed_loop and budget_left == 1 and plan_miss(p) > 0.5:
       # More room for the last poke only where the goal needs it: faster
       # plans from the start (every poke up to 1.3 m/s) ended further off on
       # Box 1 and Box 2 (longer pokes miss by more, and nothing is left to
