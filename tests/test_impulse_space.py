@@ -1,6 +1,7 @@
 """The robot's impulse space: the pytree's interpolation, and the table against the motion planner."""
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
@@ -204,7 +205,7 @@ def test_exclusion_looks_the_poke_up_where_the_planner_does():
   from jaxpoke import TABLE_I
   from jaxpoke.planning import plan
   from jaxpoke.planning.problem import Pokes, make_problem, poke_masks, simulate, tool_velocity
-  from jaxpoke.sim.episode import _poke_geometry
+  from jaxpoke.sim.episode import _poke_geometry, space_without_poke
 
   obj = TABLE_I["box1"]
   space = ImpulseSpace(np.zeros(2), 0.3, 0.05, np.ones((8, 36, 36)), restitution=0.3,
@@ -224,3 +225,8 @@ def test_exclusion_looks_the_poke_up_where_the_planner_does():
     # The motion's own direction (lambda = inf, the episode's e_r) differs.
     _, _, motion, _ = _poke_geometry(obj, p, j, np.asarray(p.poses[j], float), 0.11, "rigid")
     assert np.linalg.norm(motion - direction) > 1e-4
+    # The episode's exclusion zeroes the space exactly where the planner looks.
+    pruned = space_without_poke(obj, space, p, j, np.asarray(p.poses[j], float))
+    angle = math.atan2(velocity[j][1], velocity[j][0])
+    assert float(space.max_speed(jnp.asarray(p.world_points[j]), angle)) == 1.0
+    assert float(pruned.max_speed(jnp.asarray(p.world_points[j]), angle)) == 0.0

@@ -800,6 +800,17 @@ def _poke_geometry(obj, p, j, pose_ref, e_r, impact_model, loss=0.0, gain=1.0,
   return world_point, normal, direction, magnitude
 
 
+def space_without_poke(obj, space, p, j, pose_ref):
+  """The impulse space without poke j of plan p at pose_ref (ImpulseSpace.without),
+  looked up where the planner looks it up: its world point, along the tool
+  velocity of the space's own impact model (e_r, lambda; jaxpoke.planning.problem)."""
+  xy, _, direction, _ = _poke_geometry(
+    obj, p, j, np.asarray(pose_ref, float), float(space.restitution), "rigid",
+    directional_mass=float(space.directional_mass),
+  )
+  return space.without(xy, math.atan2(direction[1], direction[0]))
+
+
 def _poke_motion(
   sim, obj, p, j, pose_ref, height, diagonal, e_r, limits, scales=IMPULSE_RETRIES, loss=0.0,
   gain=1.0,
@@ -1410,13 +1421,7 @@ def run_episode(
     space = options.get("impulse_space")
     if space is None or not config.exclude_infeasible:
       return
-    # Where the planner looks the poke up: its world point, along the tool
-    # velocity of the space's own impact model (jaxpoke.planning.problem).
-    xy, _, direction, _ = _poke_geometry(
-      obj, plan, index, np.asarray(pose, float), float(space.restitution), "rigid",
-      directional_mass=float(space.directional_mass),
-    )
-    options["impulse_space"] = space.without(xy, math.atan2(direction[1], direction[0]))
+    options["impulse_space"] = space_without_poke(obj, space, plan, index, pose)
 
   plans, plan_times, records = [], [], []
   twin = None  # the scene's copy for rehearsals (EpisodeConfig.rehearsals), made once
