@@ -224,6 +224,17 @@ def test_last_poke_room_and_margin_are_checked():
                                        impulse_space=False))
 
 
+def test_camera_frames_are_checked():
+  from jaxpoke.sim.episode import planner_options
+
+  box = TABLE_I["box1"]
+  for name in ("rest_frames", "final_rest_frames"):
+    for bad in (0, -3, 2.5, True, "24"):
+      with pytest.raises(ValueError, match=f"{name} must be an integer >= 1"):
+        planner_options(box, EpisodeConfig(**{name: bad}, impulse_space=False))
+  assert planner_options(box, EpisodeConfig(final_rest_frames=np.int64(60), impulse_space=False))
+
+
 def test_slide_gain_is_checked_and_excludes_contact_loss():
   from jaxpoke.sim.episode import planner_options
 

@@ -291,3 +291,21 @@ def test_bounded_least_squares_matches_scipy_on_random_problems():
     ref = lsq_linear(a, b, bounds=(lower, upper), method="bvls").x
     assert np.all(x >= lower) and np.all(x <= upper)
     assert np.linalg.norm(a @ x - b) <= np.linalg.norm(a @ ref - b) + 1e-9
+
+
+def test_observe_averages_the_frames_it_is_asked_for():
+  from jaxpoke.sim.episode import EpisodeSim
+  from jaxpoke.sim.sensors import average_pose
+
+  obj = TABLE_I["box1"]
+  sim = EpisodeSim(obj, (0.55, 0.0, 0.3), EpisodeConfig(rest_frames=4), np.random.default_rng(2))
+  q, _ = sim.robot_state()
+  short, t_rest = sim.observe(q)
+  long, t_rest_long = sim.observe(q, frames=60)
+  frames = sim.camera.delivered(sim.data.time, since=t_rest_long)
+  assert len(frames) == 60
+  np.testing.assert_allclose(long, average_pose(frames), atol=1e-12)
+  # 60 frames of 2 mm / 0.01 rad noise: within 4 standard errors of the true pose.
+  true = sim.object_pose()
+  assert np.all(np.abs(long - true) < 4 * np.array([0.002, 0.002, 0.01]) / np.sqrt(60))
+  assert np.all(np.abs(short - true) < 4 * np.array([0.002, 0.002, 0.01]) / np.sqrt(4))

@@ -295,6 +295,9 @@ class EpisodeConfig:
     from the observed one a median 1.0 mm / 0.006 rad off (4.4 mm / 0.019
     rad on a 159 mm poke), and 1 mm of start pose moved a 158 mm Box 1
     poke's rest by 13 mm.
+  final_rest_frames: frames averaged for the observation before the budget's
+    last poke, in a closed loop (None: rest_frames): that poke's miss is the
+    episode's, and 1 mm of start pose moves a long poke's rest by 13 mm.
   camera_latency [s], camera_noise ([m], [rad]).
   plan_method, plan_model, key_seed: passed to jaxpoke.planning.plan.
   plan_budget: ((option, value), ...) solver budget for plan_method (None:
@@ -431,6 +434,7 @@ class EpisodeConfig:
   undershoot: float = 1.0
   last_poke_fallback: tuple | None = None
   last_poke_margin: tuple | None = None
+  final_rest_frames: int | None = None
 
 
 @dataclasses.dataclass
@@ -723,8 +727,9 @@ class EpisodeSim:
     for _ in range(int(round(duration / self.model.opt.timestep))):
       self.tick(ref)
 
-  def observe(self, q_hold, max_wait: float = MAX_SLIDE_TIME):
-    """Holds the robot at q_hold until the object rests, then averages camera frames.
+  def observe(self, q_hold, max_wait: float = MAX_SLIDE_TIME, frames: int | None = None):
+    """Holds the robot at q_hold until the object rests, then averages camera frames
+    (`frames`, default EpisodeConfig.rest_frames).
 
     Returns (observed pose (3,), time the object came to rest [s])."""
     from jaxpoke.sim.sensors import average_pose
@@ -737,10 +742,11 @@ class EpisodeSim:
       self.tick(ref)
       calm = calm + dt if self.object_resting() else 0.0
     t_rest = self.data.time
+    count = int(frames or self.config.rest_frames)
     while True:
-      frames = self.camera.delivered(self.data.time, since=t_rest)
-      if len(frames) >= self.config.rest_frames:
-        return average_pose(frames[: self.config.rest_frames]), t_rest
+      delivered = self.camera.delivered(self.data.time, since=t_rest)
+      if len(delivered) >= count:
+        return average_pose(delivered[:count]), t_rest
       self.tick(ref)
 
 
@@ -1184,6 +1190,12 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
     raise ValueError(
       "last_poke_margin needs plan_pokes_left=True: the margin belongs to the budget's last poke"
     )
+  for name in ("rest_frames", "final_rest_frames"):
+    count = getattr(config, name)
+    if (count is not None or name == "rest_frames") and (
+      isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1
+    ):
+      raise ValueError(f"{name} must be an integer >= 1 (camera frames), got {count!r}")
   if not isinstance(config.exclude_infeasible, (bool, np.bool_)):
     raise ValueError(f"exclude_infeasible must be True or False, got {config.exclude_infeasible!r}")
   if config.rehearsal_correction not in ("pose", "travel"):
@@ -1632,7 +1644,11 @@ def run_episode(
       sim.hold(q_stop, ABORT_HOLD)
       observed, _ = sim.observe(sim.robot_state()[0])
       continue
-    observed, t_rest = sim.observe(traj.q[-1])
+    # Before the budget's last poke, which nothing corrects, a longer look.
+    last_next = config.closed_loop and config.poke_budget - n == 1
+    observed, t_rest = sim.observe(
+      traj.q[-1], frames=config.final_rest_frames if last_next else None
+    )
     true_pose = sim.object_pose()
 
     # Tactile reconstruction of the impulse over the contact window.
