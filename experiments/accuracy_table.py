@@ -53,9 +53,12 @@ def draw_reachable_problem(rng, obj, config, tries: int = 50):
   from jaxpoke.planning import plan
   from jaxpoke.sim.episode import planner_options
 
-  # Drawn without the closed loop's execution spread, so runs that differ
-  # only in it face the same problems.
-  options = planner_options(obj, dataclasses.replace(config, execution_spread=None))
+  # Drawn without the closed loop's execution spread and last-poke margin,
+  # so runs that differ only in them face the same problems (those of the
+  # tables before either existed).
+  options = planner_options(
+    obj, dataclasses.replace(config, execution_spread=None, last_poke_margin=None)
+  )
   for n in range(1, tries + 1):
     start, goal = draw_problem(rng)
     if bool(plan(obj, start, goal, key=jax.random.key(n), **options).reachable):

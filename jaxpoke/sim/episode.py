@@ -211,6 +211,14 @@ APPROACH_GUARD = 0.02
 APPROACH_CLEARANCE = 0.002
 TOOL_ROD_RADIUS = 0.01  # [m] models/panda.xml tool_rod_col
 ROD_SAMPLES = (0.025, 0.06, 0.1, 0.14)  # [m] behind the tip along the tool axis
+# The closed loop's last poke of the budget (EpisodeConfig.last_poke_margin,
+# last_poke_fallback): plans with pokes to come keep it within 0.75 of the
+# cone and 0.85 of the impulse space's speed; planned itself, it may use up
+# to 1.5 m/s, 0.8 of the cone and all of the impulse space where the goal
+# needs it. On the 120 closed-loop problems of experiments/accuracy_table.py:
+# 98 reached 5 mm / 0.02 rad against 88 without (89 with 1.3 m/s alone).
+LAST_POKE_MARGIN = (0.75, 0.85)
+LAST_POKE_ROOM = (1.5, 0.8, 1.0)
 # The hybrid planner's budget in episodes (EpisodeConfig.plan_budget).
 EPISODE_BUDGET = (
   ("num_samples", 512),
@@ -432,8 +440,8 @@ class EpisodeConfig:
   execution_spread: tuple | None = None
   reserve_correction: bool = False
   undershoot: float = 1.0
-  last_poke_fallback: tuple | None = None
-  last_poke_margin: tuple | None = None
+  last_poke_fallback: tuple | None = LAST_POKE_ROOM
+  last_poke_margin: tuple | None = LAST_POKE_MARGIN
   final_rest_frames: int | None = None
 
 
