@@ -396,11 +396,13 @@ class EpisodeConfig:
     this much room and the nearer plan is kept (the rehearsals then check
     the wider cone in the scene's copy). None: off.
   last_poke_margin: (cone share, speed share) that a closed loop's plans
-    keep on their last poke while two or more pokes are left
-    (jaxpoke.planning make_problem's last_poke_margin); the last poke of
-    the budget, replanned from where the others really stopped, then has
-    that room to absorb their miss. A plan that cannot keep it is planned
-    again without. None: off.
+    keep on the budget's last poke while two or more pokes are left
+    (jaxpoke.planning make_problem's last_poke_margin; a plan with a poke to
+    spare keeps none); that poke, replanned from where the others really
+    stopped, then has the room to absorb their miss. A plan that cannot
+    keep it is planned again without. None: off. With LAST_POKE_MARGIN and
+    LAST_POKE_ROOM, 98 of the 120 closed-loop problems of the accuracy
+    table reached 5 mm / 0.02 rad, against 88 without either.
   """
 
   closed_loop: bool = True
