@@ -306,6 +306,8 @@ class EpisodeConfig:
   final_rest_frames: frames averaged for the observation before the budget's
     last poke, in a closed loop (None: rest_frames): that poke's miss is the
     episode's, and 1 mm of start pose moves a long poke's rest by 13 mm.
+    90 frames rescued 2 of 17 closed-loop misses of the accuracy table
+    (accuracy_table_closed_final_frames90_failures.json), so it is off.
   camera_latency [s], camera_noise ([m], [rad]).
   plan_method, plan_model, key_seed: passed to jaxpoke.planning.plan.
   plan_budget: ((option, value), ...) solver budget for plan_method (None:
