@@ -413,10 +413,12 @@ cfg = sweep.parse_config(dict(
                                        vx={"start": -1, "stop": 1, "num": 1000},
                                        omega={"start": -5, "stop": 5, "num": 1000}))))
 full = cfg.num_cases * 8 * len(sweep.columns(cfg))
-ev = sweep.Evaluator(cfg)
-ev.evaluate(0)  # compile and one chunk: the baseline
+# One chunk through run_sweep first: every compilation and the writer's
+# buffers are then in the baseline (evaluating a chunk alone left out up to
+# 110 MB that the first written chunk added once).
+sweep.run_sweep(cfg, sys.argv[1], max_rows=cfg.chunk_size)
 base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-status = sweep.run_sweep(cfg, sys.argv[1], max_rows=6 * cfg.chunk_size)
+status = sweep.run_sweep(cfg, sys.argv[1], max_rows=6 * cfg.chunk_size)  # 6 more
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 print(json.dumps(dict(full=full, chunk=cfg.chunk_size, base=base, peak=peak,
                       rows=status.rows_written, complete=status.complete)))
@@ -432,7 +434,7 @@ def test_memory_stays_bounded_on_a_sweep_larger_than_memory(tmp_path):
   assert r["full"] > 50e9  # 1e9 rows: far beyond this machine's 24 GB
   assert r["rows"] == 6 * r["chunk"] and not r["complete"]
   chunk_bytes = r["chunk"] * 8 * 8
-  # Six chunks written; the peak grew by a few chunks' worth at most.
+  # Six more chunks written; the peak grew by a few chunks' worth at most.
   assert r["peak"] - r["base"] < 8 * chunk_bytes + 64e6, r
   # The JAX runtime alone takes 1-3 GB depending on the environment; the
   # whole sweep would need 112 GB.
