@@ -407,6 +407,16 @@ def test_out_dir_of_another_sweep_is_refused(tmp_path):
 _BIG = """
 import json, resource, sys
 from jaxpoke import sweep
+
+def peak_rss():
+  # VmHWM: this process's own peak. ru_maxrss also keeps the peak of the
+  # process it was forked from across exec (Linux), 4.5 GB under xdist.
+  try:
+    with open("/proc/self/status") as f:
+      return next(int(l.split()[1]) for l in f if l.startswith("VmHWM:")) * 1024
+  except (OSError, StopIteration):
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
 cfg = sweep.parse_config(dict(
     task="slide", model="energy", chunk_size=1 << 17, object={"preset": "box1"},
     design=dict(kind="grid", axes=dict(mu_d={"start": 0.1, "stop": 0.6, "num": 1000},
@@ -417,9 +427,9 @@ full = cfg.num_cases * 8 * len(sweep.columns(cfg))
 # buffers are then in the baseline (evaluating a chunk alone left out up to
 # 110 MB that the first written chunk added once).
 sweep.run_sweep(cfg, sys.argv[1], max_rows=cfg.chunk_size)
-base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+base = peak_rss()
 status = sweep.run_sweep(cfg, sys.argv[1], max_rows=6 * cfg.chunk_size)  # 6 more
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+peak = peak_rss()
 print(json.dumps(dict(full=full, chunk=cfg.chunk_size, base=base, peak=peak,
                       rows=status.rows_written, complete=status.complete)))
 """
