@@ -1387,7 +1387,7 @@ def run_episode(
       if bool(fewer.reachable):
         return fewer
     p = call(left)
-    if "last_poke_margin" not in staging and options["last_poke_margin"] is not None and (
+    if left >= 2 and options["last_poke_margin"] is not None and (
       plan_miss(p) > 0.5 or float(p.violation) > 0
     ):
       # No plan keeps the margin and reaches the goal: the best without it.
