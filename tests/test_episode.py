@@ -246,11 +246,83 @@ def test_camera_frames_are_checked():
   from jaxpoke.sim.episode import planner_options
 
   box = TABLE_I["box1"]
-  for name in ("rest_frames", "final_rest_frames"):
+  for name in ("rest_frames", "final_rest_frames", "confirm_frames"):
     for bad in (0, -3, 2.5, True, "24"):
       with pytest.raises(ValueError, match=f"{name} must be an integer >= 1"):
         planner_options(box, EpisodeConfig(**{name: bad}, impulse_space=False))
   assert planner_options(box, EpisodeConfig(final_rest_frames=np.int64(60), impulse_space=False))
+
+
+def test_the_least_last_poke_travel_is_checked_and_passed_to_the_planner():
+  from jaxpoke.sim.episode import planner_options
+
+  box = TABLE_I["box1"]
+  for bad in (-0.01, float("nan"), float("inf"), "2 cm", (0.02,), True):
+    with pytest.raises(ValueError, match="last_poke_travel must be None or one finite number"):
+      planner_options(box, EpisodeConfig(last_poke_travel=bad, impulse_space=False))
+  with pytest.raises(ValueError, match="last_poke_travel needs plan_pokes_left"):
+    planner_options(box, EpisodeConfig(last_poke_margin=None, last_poke_travel=0.02,
+                                       plan_pokes_left=False, impulse_space=False))
+  assert planner_options(box, EpisodeConfig(last_poke_travel=0.02,
+                                            impulse_space=False))["last_poke_travel"] == 0.02
+  # An open loop replans nothing: no poke to keep room for.
+  assert planner_options(box, EpisodeConfig(closed_loop=False, last_poke_travel=0.02,
+                                            impulse_space=False))["last_poke_travel"] is None
+
+
+def test_a_second_look_is_taken_within_two_standard_errors_of_the_edge():
+  from jaxpoke.sim.episode import near_tolerance_edge, pooled_pose
+
+  tol, noise = (0.005, 0.02), (0.002, 0.01)
+  # 24 frames: standard errors 0.41 mm and 0.0020 rad, so the band is 0.82 mm / 0.0041 rad.
+  sigma_t, sigma_r = 0.002 / np.sqrt(24), 0.01 / np.sqrt(24)
+  assert not near_tolerance_edge((0.005 - 2.1 * sigma_t, 0.02 - 2.1 * sigma_r), tol, noise, 24)
+  assert near_tolerance_edge((0.005 - 1.9 * sigma_t, 0.0), tol, noise, 24)
+  assert near_tolerance_edge((0.0, 0.02 - 1.9 * sigma_r), tol, noise, 24)
+  assert near_tolerance_edge((0.006, 0.0), tol, noise, 24)  # beyond it, too
+  # 96 frames halve the band.
+  assert not near_tolerance_edge((0.005 - 1.9 * sigma_t, 0.0), tol, noise, 96)
+  # Pooling weighs each look by its frames; the angle across the wrap.
+  first, second = np.array([0.5, 0.1, np.pi - 0.01]), np.array([0.6, 0.2, -np.pi + 0.03])
+  pooled = pooled_pose(first, 24, second, 72)
+  np.testing.assert_allclose(pooled, [0.575, 0.175, np.pi + 0.02], atol=1e-12)
+  # It is the mean of the frames both looks averaged (equal frames: the midpoint).
+  frames = np.random.default_rng(0).normal([0.5, 0.1, 0.3], 0.01, (120, 3))
+  np.testing.assert_allclose(pooled_pose(frames[:24].mean(0), 24, frames[24:].mean(0), 96),
+                             frames.mean(0), atol=1e-12)
+
+
+class _Planning(Exception):
+  """Raised from the progress callback when the loop starts planning a poke."""
+
+
+def _stops_or_plans(offset: float, seed: int, confirm_frames):
+  """A one-poke episode whose goal is `offset` [m] from where the object rests:
+  ("stopped", notes) if the loop stops on what it sees, else ("planning", None)."""
+  def progress(stage, fraction, message):
+    if stage == "plan":
+      raise _Planning
+
+  start = np.array([0.55, 0.0, 0.0])
+  config = EpisodeConfig(poke_budget=1, confirm_frames=confirm_frames)
+  try:
+    result = run_episode(TABLE_I["box1"], start, start + np.array([offset, 0.0, 0.0]), config,
+                         seed=seed, progress=progress)
+  except _Planning:
+    return "planning", None
+  return "stopped", result.notes
+
+
+def test_a_second_look_near_the_edge_decides_whether_to_poke():
+  # 4.7 mm off: the first look (4.8 mm) is within 2 standard errors of the
+  # edge; both looks together see 4.6 mm, inside, and the loop stops.
+  outcome, notes = _stops_or_plans(0.0047, seed=1, confirm_frames=96)
+  assert outcome == "stopped" and any("second look (96 frames)" in n and
+                                      n.endswith("inside the tolerance") for n in notes), notes
+  # 5.2 mm off: one look happens to see it inside and the loop would stop
+  # outside the tolerance; the second look sees it outside and pokes.
+  assert _stops_or_plans(0.0052, seed=8, confirm_frames=None) == ("stopped", [])
+  assert _stops_or_plans(0.0052, seed=8, confirm_frames=96) == ("planning", None)
 
 
 def test_slide_gain_is_checked_and_excludes_contact_loss():

@@ -139,3 +139,78 @@ def test_a_plan_keeps_the_budgets_last_poke_inside_the_margin():
   # With two, the one-poke plan leaves a poke to spare and keeps no margin.
   assert bool(spare.reachable) and int(spare.k) == 1
   np.testing.assert_allclose(spare.alpha[0], free.alpha[0], rtol=1e-3)
+
+
+def _travel_problem(travel, **kwargs):
+  return make_problem(OBJ, START, GOAL, model="energy", last_poke_travel=travel, **kwargs)
+
+
+def test_bad_least_travels_are_refused():
+  for bad in (-0.01, float("nan"), float("inf"), "far", (0.02,), True):
+    with pytest.raises(ValueError, match="last_poke_travel must be None or one finite number"):
+      _travel_problem(bad)
+
+
+def test_only_the_budgets_last_poke_pays_for_travelling_too_little():
+  x = _candidates(0.2, s=0.3)
+  mask = P.poke_masks(4)[jnp.array([0, 2, 3])]  # k = 1, 3, 4
+  plain = _problem(None)
+  sim = P.simulate(plain, P.from_bounded(plain, x), mask)
+  travel = np.linalg.norm(np.diff(np.asarray(sim.poses)[..., :2], axis=-2), axis=-1)  # (3, 4)
+  least = 1.5 * float(travel[2, 3])  # the 4-poke plan's last poke travels 2/3 of it
+  base = np.asarray(P.violations(plain, sim, mask))
+  expected = np.zeros((3, 4))
+  expected[2, 3] = least - travel[2, 3]
+  four = _travel_problem(least)
+  np.testing.assert_allclose(np.asarray(P.violations(four, sim, mask)) - base, expected,
+                             rtol=1e-4, atol=1e-9)
+  # A budget of 3: the 3rd poke of the 3- and 4-poke plans, by its own shortfall.
+  three = four.replace(last_poke_index=np.int32(2))
+  expected = np.zeros((3, 4))
+  expected[[1, 2], [2, 2]] = np.maximum(least - travel[[1, 2], [2, 2]], 0.0)
+  assert expected[1, 2] > 0
+  np.testing.assert_allclose(np.asarray(P.violations(three, sim, mask)) - base, expected,
+                             rtol=1e-4, atol=1e-9)
+  # A least travel below the poke's, or of 0, adds nothing.
+  for problem in (_travel_problem(0.5 * float(travel.min())), _travel_problem(0.0)):
+    np.testing.assert_array_equal(P.violations(problem, sim, mask), base)
+
+
+def test_least_travel_jacobian_matches_autodiff_and_is_finite_at_zero_impulse():
+  problem = _travel_problem(0.05, impulse_space=_space(0.8), max_impulse=0.4).replace(
+      last_poke_index=np.int32(2))
+  mask = P.poke_masks(4)[2]
+  # The second candidate's 3rd poke has no impulse at all: zero travel.
+  for z in (jnp.array([[0.1, 0.3, 1.5], [0.4, 0.2, -1.2], [0.7, -0.5, 2.0], [0.2, 0.0, 0.0]]),
+            jnp.array([[0.1, -40.0, 0.5], [0.4, -60.0, 0.0], [0.7, -1e4, -0.3],
+                       [0.2, 0.0, 0.0]])):
+    r, jac = residuals_and_jacobian(problem, z, mask)
+    ref = jax.jacfwd(lambda zz: P.residuals(problem, zz, mask))(z).reshape(r.shape[0], -1)
+    np.testing.assert_allclose(r, P.residuals(problem, z, mask), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(jac, ref, atol=1e-4 * float(jnp.max(jnp.abs(ref))) + 1e-7)
+    grad = jax.grad(lambda zz: jnp.sum(P.residuals(problem, zz, mask) ** 2))(z)
+    assert np.all(np.isfinite(np.asarray(jac))) and np.all(np.isfinite(np.asarray(grad)))
+  # The tiny 3rd poke of the second candidate is short of 5 cm: it pays nearly all of it.
+  assert float(r[3 + 2]) == pytest.approx(problem.penalty * 0.05, rel=1e-3)
+
+
+def test_a_plan_keeps_the_budgets_last_poke_long_enough():
+  from jaxpoke.planning import trace_count
+
+  goal = np.array([0.7, -0.15, -0.8])  # two pokes of the energy model, the last 18 cm
+  options = dict(max_pokes=2, model="energy", key=jax.random.key(3), pokes_left=2)
+  free = plan(OBJ, START, goal, last_poke_travel=0.0, **options)
+  traces = trace_count()
+  kept = plan(OBJ, START, goal, last_poke_travel=0.2, **options)
+  assert trace_count() == traces  # the least travel is traced
+
+  def travel(p):
+    return np.linalg.norm(np.diff(np.asarray(p.poses)[: int(p.k) + 1, :2], axis=0), axis=1)
+
+  assert bool(free.reachable) and int(free.k) == int(kept.k) == 2
+  assert travel(free)[-1] < 0.2 <= travel(kept)[-1] * (1 + 1e-3)
+  assert float(kept.violation) == 0
+  # With a poke to spare (budget 3) the same two pokes keep no least travel.
+  spare = plan(OBJ, START, goal, last_poke_travel=0.2,
+               **{**options, "max_pokes": 3, "pokes_left": 3})
+  assert bool(spare.reachable) and int(spare.k) == 2 and travel(spare)[-1] < 0.2

@@ -131,8 +131,8 @@ def _compiled(method: str, budget: tuple, batched: bool, chunk: int | None):
   solver = _FACTORIES[method](**dict(budget))
 
   def one(problem, key, tolerance, pokes_left):
-    if problem.last_poke_margin is not None:
-      # The margin belongs to the budget's last poke (traced: no recompiling).
+    if problem.last_poke_index is not None:
+      # The margin and least travel belong to the budget's last poke (traced: no recompiling).
       problem = problem.replace(last_poke_index=(pokes_left - 1).astype(jnp.int32))
     result = solver.solve(problem, key)
     # Traced, so a shrinking poke budget in a closed loop does not recompile:
@@ -240,7 +240,8 @@ def plan(obj: PlanarObject, start, goal, max_pokes: int = 4, method: str = "hybr
       max_pokes); a closed loop passes its remaining poke budget. Changing it
       does not recompile.
     **problem_options: cone_fraction, corner_margin, workspace_margin,
-      penalty, execution_spread (see `make_problem`).
+      penalty, execution_spread, last_poke_margin, last_poke_travel (see
+      `make_problem`).
 
   Returns:
     `Plan`; if the goal cannot be met within `tolerance`, the best reachable

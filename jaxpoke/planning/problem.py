@@ -124,8 +124,14 @@ class Problem:
       it while pokes are still to come, so that the budget's last poke,
       replanned from where the others really stopped, has room to turn and
       speed up; a plan with a poke to spare keeps no margin.
+    last_poke_travel: () [m] >= 0, or None: the least travel of the budget's
+      last poke in a plan that uses every poke (a violation of 1 m per metre
+      short, like a poke point outside W). The other pokes then stop short
+      of the goal by at least this much, so that an overshoot of theirs up
+      to it is still ahead of the last poke, which cannot pull the object
+      back (0 keeps the compiled planner and adds nothing).
     last_poke_index: () int32, the budget's last poke (pokes_left - 1; `plan`
-      sets it), or None without a margin.
+      sets it), or None without a margin or least travel.
     max_pokes: K, static.
     model: "energy", "coupled" or "fast", static.
   """
@@ -146,6 +152,7 @@ class Problem:
   impulse_space: Any = None
   execution_spread: Any = None
   last_poke_margin: Any = None
+  last_poke_travel: Any = None
   last_poke_index: Any = None
   max_pokes: int = dataclasses.field(default=4, metadata=dict(static=True))
   model: str = dataclasses.field(default="fast", metadata=dict(static=True))
@@ -201,7 +208,8 @@ def make_problem(obj: PlanarObject, start, goal, max_pokes: int = 4, model="fast
                  workspace_margin: float = DEFAULT_WORKSPACE_MARGIN,
                  penalty: float = DEFAULT_PENALTY, validate: bool = True,
                  impulse_space: ImpulseSpace | None = None,
-                 execution_spread=None, last_poke_margin=None) -> Problem:
+                 execution_spread=None, last_poke_margin=None,
+                 last_poke_travel=None) -> Problem:
   """Builds a `Problem`, validating the input on the host.
 
   Args:
@@ -231,6 +239,8 @@ def make_problem(obj: PlanarObject, start, goal, max_pokes: int = 4, model="fast
     last_poke_margin: None or (cone share, speed share), each in (0, 1]
       (`Problem.last_poke_margin`; (1, 1) keeps the compiled planner of a
       margin and adds none). It applies to poke max_pokes (`plan`: pokes_left).
+    last_poke_travel: None or [m] >= 0 (`Problem.last_poke_travel`), the
+      same poke's least travel.
 
   Raises:
     ValueError: naming the bad argument and what is allowed.
@@ -298,6 +308,7 @@ def make_problem(obj: PlanarObject, start, goal, max_pokes: int = 4, model="fast
       raise ValueError(f"execution_spread must be None or two numbers in [0, 1) (translation, "
                        f"rotation), got {execution_spread!r}")
   check_last_poke_margin(last_poke_margin)
+  check_last_poke_travel(last_poke_travel)
   dtype = np.dtype(dtype)
   f = lambda x: np.asarray(x, dtype)  # noqa: E731
   return Problem(
@@ -309,7 +320,9 @@ def make_problem(obj: PlanarObject, start, goal, max_pokes: int = 4, model="fast
       impulse_space=None if impulse_space is None else _leaves_as(impulse_space, dtype),
       execution_spread=None if execution_spread is None else f(execution_spread),
       last_poke_margin=None if last_poke_margin is None else f(last_poke_margin),
-      last_poke_index=None if last_poke_margin is None else np.int32(max_pokes - 1))
+      last_poke_travel=None if last_poke_travel is None else f(last_poke_travel),
+      last_poke_index=(None if last_poke_margin is None and last_poke_travel is None
+                       else np.int32(max_pokes - 1)))
 
 
 def check_last_poke_margin(margin) -> None:
@@ -324,6 +337,16 @@ def check_last_poke_margin(margin) -> None:
       values > 1):
     raise ValueError(f"last_poke_margin must be None or two numbers in (0, 1] (cone share, "
                      f"speed share), got {margin!r}")
+
+
+def check_last_poke_travel(travel) -> None:
+  """Raises ValueError unless travel is None or one finite number of metres >= 0."""
+  if travel is None:
+    return
+  if isinstance(travel, bool) or not isinstance(travel, (int, float, np.floating, np.integer)) or (
+      not math.isfinite(float(travel)) or float(travel) < 0):
+    raise ValueError(f"last_poke_travel must be None or one finite number of metres >= 0, "
+                     f"got {travel!r}")
 
 
 # --------------------------------------------------------------------------
@@ -448,6 +471,9 @@ def violations(problem: Problem, sim: Rollout, mask: jax.Array) -> jax.Array:
     bound = problem.last_poke_margin[0] * problem.cone * (1 + 1e-5)
     v = v + MARGIN_VIOLATION_SCALE * margin_poke(problem, mask) * jax.nn.relu(
         jnp.abs(impulse_angle(sim)) - bound)
+  if problem.last_poke_travel is not None:
+    travel = _norm(sim.poses[..., 1:, :2] - sim.poses[..., :-1, :2], 0.0)
+    v = v + margin_poke(problem, mask) * jax.nn.relu(problem.last_poke_travel - travel)
   return v
 
 

@@ -219,6 +219,9 @@ ROD_SAMPLES = (0.025, 0.06, 0.1, 0.14)  # [m] behind the tip along the tool axis
 # 98 reached 5 mm / 0.02 rad against 88 without (89 with 1.3 m/s alone).
 LAST_POKE_MARGIN = (0.75, 0.85)
 LAST_POKE_ROOM = (1.5, 0.8, 1.0)
+# A pose observed inside the tolerance by less than this many standard
+# errors of the camera's average gets a second look (EpisodeConfig.confirm_frames).
+CONFIRM_SIGMAS = 2.0
 # The hybrid planner's budget in episodes (EpisodeConfig.plan_budget).
 EPISODE_BUDGET = (
   ("num_samples", 512),
@@ -308,6 +311,12 @@ class EpisodeConfig:
     episode's, and 1 mm of start pose moves a long poke's rest by 13 mm.
     90 frames rescued 2 of 17 closed-loop misses of the accuracy table
     (accuracy_table_closed_final_frames90_failures.json), so it is off.
+  confirm_frames: frames of a second look, in a closed loop with pokes left,
+    when the observed pose is inside the tolerance by less than
+    CONFIRM_SIGMAS standard errors of the camera's average (0.8 mm / 0.004
+    rad at 24 frames): the loop stops only if the average of both looks is
+    inside too, and pokes again from it otherwise. None: off (the loop
+    stops on the first look).
   camera_latency [s], camera_noise ([m], [rad]).
   plan_method, plan_model, key_seed: passed to jaxpoke.planning.plan.
   plan_budget: ((option, value), ...) solver budget for plan_method (None:
@@ -405,6 +414,11 @@ class EpisodeConfig:
     keep it is planned again without. None: off. With LAST_POKE_MARGIN and
     LAST_POKE_ROOM, 98 of the 120 closed-loop problems of the accuracy
     table reached 5 mm / 0.02 rad, against 88 without either.
+  last_poke_travel: [m] the least travel of the same poke in those plans
+    (make_problem's last_poke_travel): the pokes before it stop short of the
+    goal by at least this much, so that their overshoot (up to 15 mm on the
+    accuracy table) is still ahead of it; a last poke cannot pull the object
+    back. Kept with the margin, dropped with it. None: off.
   """
 
   closed_loop: bool = True
@@ -446,7 +460,9 @@ class EpisodeConfig:
   undershoot: float = 1.0
   last_poke_fallback: tuple | None = LAST_POKE_ROOM
   last_poke_margin: tuple | None = LAST_POKE_MARGIN
+  last_poke_travel: float | None = None
   final_rest_frames: int | None = None
+  confirm_frames: int | None = None
 
 
 @dataclasses.dataclass
@@ -595,6 +611,24 @@ def pose_error(pose, goal, symmetry: int = 1) -> np.ndarray:
   period = 2 * math.pi / symmetry
   d = (float(goal[2]) - float(pose[2]) + period / 2) % period - period / 2
   return np.array([math.hypot(pose[0] - goal[0], pose[1] - goal[1]), abs(d)])
+
+
+def near_tolerance_edge(err, tolerance, camera_noise, frames: int,
+                        sigmas: float = CONFIRM_SIGMAS) -> bool:
+  """Whether a pose error (translation [m], rotation [rad]) observed as the
+  average of `frames` camera frames (noise per frame (m, rad)) is within
+  `sigmas` standard errors of the tolerance's edge, or beyond it."""
+  sigma = np.asarray(camera_noise, float) / math.sqrt(frames)
+  return bool(np.any(np.asarray(err, float) > np.asarray(tolerance, float) - sigmas * sigma))
+
+
+def pooled_pose(first, first_frames: int, second, second_frames: int) -> np.ndarray:
+  """The average of two camera averages of a resting pose, weighted by their
+  frames (the angle on the circle about the first)."""
+  first, second = np.asarray(first, float), np.asarray(second, float)
+  turn = (second[2] - first[2] + math.pi) % (2 * math.pi) - math.pi
+  weight = second_frames / (first_frames + second_frames)
+  return first + weight * np.array([*(second[:2] - first[:2]), turn])
 
 
 def _rot(theta: float) -> np.ndarray:
@@ -1195,14 +1229,16 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
         "[cone_fraction, 1], impulse-space margin in [impulse_space_margin, 1]), got "
         f"{room!r}"
       )
-  from jaxpoke.planning.problem import check_last_poke_margin
+  from jaxpoke.planning.problem import check_last_poke_margin, check_last_poke_travel
 
   check_last_poke_margin(config.last_poke_margin)
-  if config.last_poke_margin is not None and not config.plan_pokes_left:
-    raise ValueError(
-      "last_poke_margin needs plan_pokes_left=True: the margin belongs to the budget's last poke"
-    )
-  for name in ("rest_frames", "final_rest_frames"):
+  check_last_poke_travel(config.last_poke_travel)
+  for name in ("last_poke_margin", "last_poke_travel"):
+    if getattr(config, name) is not None and not config.plan_pokes_left:
+      raise ValueError(
+        f"{name} needs plan_pokes_left=True: it belongs to the budget's last poke"
+      )
+  for name in ("rest_frames", "final_rest_frames", "confirm_frames"):
     count = getattr(config, name)
     if (count is not None or name == "rest_frames") and (
       isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1
@@ -1252,6 +1288,11 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
     ),
     last_poke_margin=(
       config.last_poke_margin if config.closed_loop and config.last_poke_margin is not None
+      else None
+    ),
+    last_poke_travel=(
+      float(config.last_poke_travel)
+      if config.closed_loop and config.last_poke_travel is not None
       else None
     ),
   )
@@ -1323,6 +1364,7 @@ def run_episode(
   q_now, _ = sim.robot_state()
   observed, _ = sim.observe(q_now)
   initial_observed = observed.copy()
+  observed_frames = int(config.rest_frames)  # the camera frames `observed` averages
   e_r_estimates: list[float] = []
   e_r = float(config.restitution)
   contact_centroids: list[float] = []  # [s] half of each tactile contact window
@@ -1362,10 +1404,13 @@ def run_episode(
       # One poke left: nothing to trade; zeros keep the compiled planner.
       spread = (0.0, 0.0)
 
-    staging = {}
-    if options["last_poke_margin"] is not None and left <= 1:
-      # The last poke itself uses all the room (same compiled planner).
-      staging["last_poke_margin"] = (1.0, 1.0)
+    # The last poke itself uses all the room (same compiled planner).
+    no_margin = {
+      name: free
+      for name, free in (("last_poke_margin", (1.0, 1.0)), ("last_poke_travel", 0.0))
+      if options[name] is not None
+    }
+    staging = dict(no_margin) if left <= 1 else {}
 
     def call(pokes, impulse_bound=bound):
       return jax.tree.map(
@@ -1387,11 +1432,9 @@ def run_episode(
       if bool(fewer.reachable):
         return fewer
     p = call(left)
-    if left >= 2 and options["last_poke_margin"] is not None and (
-      plan_miss(p) > 0.5 or float(p.violation) > 0
-    ):
+    if left >= 2 and no_margin and (plan_miss(p) > 0.5 or float(p.violation) > 0):
       # No plan keeps the margin and reaches the goal: the best without it.
-      staging["last_poke_margin"] = (1.0, 1.0)
+      staging.update(no_margin)
       p_free = call(left)
       # Feasible first, then nearer.
       if (float(p_free.violation) > 0, plan_miss(p_free)) < (float(p.violation) > 0, plan_miss(p)):
@@ -1447,6 +1490,23 @@ def run_episode(
       return
     options["impulse_space"] = space_without_poke(obj, space, plan, index, pose)
 
+  def near_the_edge(err, frames) -> bool:
+    return near_tolerance_edge(err, config.tolerance, config.camera_noise, frames)
+
+  def second_look(first, err, first_frames):
+    frames = int(config.confirm_frames)
+    again, _ = sim.observe(sim.robot_state()[0], frames=frames)
+    total = first_frames + frames
+    both = pooled_pose(first, first_frames, again, frames)
+    err_both = pose_error(both, goal, config.symmetry)
+    inside = err_both[0] <= tol_t and err_both[1] <= tol_r
+    notes.append(
+      f"poke {len(records) + 1}: a second look ({frames} frames) at a pose "
+      f"{err[0] * 1e3:.1f} mm / {err[1]:.3f} rad from the goal: {err_both[0] * 1e3:.1f} mm / "
+      f"{err_both[1]:.3f} rad, " + ("inside the tolerance" if inside else "poking again")
+    )
+    return both, err_both, total
+
   plans, plan_times, records = [], [], []
   twin = None  # the scene's copy for rehearsals (EpisodeConfig.rehearsals), made once
   first_plan = None
@@ -1463,6 +1523,10 @@ def run_episode(
     n = len(records) + 1  # the poke being planned
     if config.closed_loop:
       err = pose_error(observed, goal, config.symmetry)
+      if err[0] <= tol_t and err[1] <= tol_r and config.confirm_frames is not None and (
+        near_the_edge(err, observed_frames)
+      ):
+        observed, err, observed_frames = second_look(observed, err, observed_frames)
       if err[0] <= tol_t and err[1] <= tol_r:
         break
     report("plan", fraction, f"planning poke {n}")
@@ -1655,12 +1719,13 @@ def run_episode(
       q_stop, _ = sim.robot_state()
       sim.hold(q_stop, ABORT_HOLD)
       observed, _ = sim.observe(sim.robot_state()[0])
+      observed_frames = int(config.rest_frames)
       continue
     # Before the budget's last poke, which nothing corrects, a longer look.
     last_next = config.closed_loop and config.poke_budget - n == 1
-    observed, t_rest = sim.observe(
-      traj.q[-1], frames=config.final_rest_frames if last_next else None
-    )
+    frames = config.final_rest_frames if last_next and config.final_rest_frames else None
+    observed, t_rest = sim.observe(traj.q[-1], frames=frames)
+    observed_frames = int(frames or config.rest_frames)
     true_pose = sim.object_pose()
 
     # Tactile reconstruction of the impulse over the contact window.
