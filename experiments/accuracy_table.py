@@ -53,11 +53,14 @@ def draw_reachable_problem(rng, obj, config, tries: int = 50):
   from jaxpoke.planning import plan
   from jaxpoke.sim.episode import planner_options
 
-  # Drawn without the closed loop's execution spread and last-poke margin,
-  # so runs that differ only in them face the same problems (those of the
-  # tables before either existed).
+  # Drawn without the closed loop's execution spread, last-poke margin and
+  # least travel, so runs that differ only in them face the same problems
+  # (those of the tables before any existed).
   options = planner_options(
-    obj, dataclasses.replace(config, execution_spread=None, last_poke_margin=None)
+    obj,
+    dataclasses.replace(
+      config, execution_spread=None, last_poke_margin=None, last_poke_travel=None
+    ),
   )
   for n in range(1, tries + 1):
     start, goal = draw_problem(rng)
@@ -293,6 +296,7 @@ def run_one(job, settings) -> dict:
         slide_gain=float(r.slide_gain),
         rehearsal_gain=float(r.rehearsal_gain),
         rehearsed_travel_m=[float(v) for v in r.rehearsed_travel],
+        rehearsal_miss=[float(v) for v in r.rehearsal_miss],
         contact_delay_s=float(r.contact_delay),
         error_m=float(r.error[0]),
         error_rad=float(r.error[1]),

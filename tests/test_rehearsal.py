@@ -256,6 +256,10 @@ def test_rehearsals_execute_the_nearest_rehearsed_poke(monkeypatch):
   rest = short_world(executed.point, executed.impulse)
   assert pose_error_of(rest, target) == pytest.approx(min(misses))
   assert len(executed.rehearsed_travel) == len(log) <= 4
+  # Its miss in the twin is reported: translation [m] and rotation [rad].
+  d = rest - np.asarray(target)
+  np.testing.assert_allclose(executed.rehearsal_miss, [math.hypot(d[0], d[1]), abs(d[2])],
+                             rtol=1e-9, atol=1e-12)
 
   # A world where every correction lands far off: the plan's own poke goes out.
   planned_point = None

@@ -491,7 +491,10 @@ class PokeRecord:
   slide_gain: the estimate the impulse was scaled with (EpisodeConfig.slide_gain;
   NaN when off); contact_delay [s]: first contact minus the planned impact time.
   rehearsal_gain: the impulse scale the rehearsals chose (EpisodeConfig.rehearsals;
-  1: none or off); rehearsed_travel [m]: each rehearsal's travel in the twin.
+  1: none or off); rehearsed_travel [m]: each rehearsal's travel in the twin;
+  rehearsal_miss: the executed (nearest) rehearsal's rest pose from the
+  planner's (translation [m], rotation [rad]; () without rehearsals): what the
+  twin left of the miss, against `error`'s share that it could not see.
   """
 
   index: int
@@ -527,6 +530,7 @@ class PokeRecord:
   contact_delay: float = math.nan
   rehearsal_gain: float = 1.0
   rehearsed_travel: tuple = ()
+  rehearsal_miss: tuple = ()
 
   def row(self) -> dict:
     """A flat dict for tables (JSON-ready floats)."""
@@ -1055,8 +1059,9 @@ def _predicted_pose(obj, p, j, pose_ref, scale: float) -> np.ndarray:
 class _Executed(NamedTuple):
   """What the arm executes for a poke: its motion, the body-frame point (2,) [m],
   impulse (2,) [N s] and contour parameter it was planned with (the plan's, or
-  the rehearsals' correction), the impulse scale the rehearsals chose and each
-  rehearsal's travel [m]."""
+  the rehearsals' correction), the impulse scale the rehearsals chose, each
+  rehearsal's travel [m] and the kept rehearsal's miss from the target
+  (translation [m], rotation [rad]; () without rehearsals)."""
 
   motion: Any
   point: np.ndarray
@@ -1064,6 +1069,7 @@ class _Executed(NamedTuple):
   u: float
   gain: float
   rehearsed_travel: tuple
+  rehearsal_miss: tuple = ()
 
 
 def _rehearse_poke(twin, obj, p, j, pose_ref, scale, target, motion, config, plan_motion, notes, n):
@@ -1156,9 +1162,12 @@ def _rehearse_poke(twin, obj, p, j, pose_ref, scale, target, motion, config, pla
       notes.append(f"poke {n}: {fraction:g} of the rehearsed correction was feasible")
     motion, current = better, step
     point, impulse, u = candidate.points[j], candidate.impulses[j], float(candidate.u[j])
+  miss = ()
   if best is not None:
-    _, current, motion, point, impulse, u, _ = best
-  return _Executed(motion, point, impulse, u, current.magnitude / planned.magnitude, tuple(travel))
+    _, current, motion, point, impulse, u, rest = best
+    miss = tuple(float(v) for v in pose_error(rest, target))
+  return _Executed(motion, point, impulse, u, current.magnitude / planned.magnitude, tuple(travel),
+                   miss)
 
 
 def _with_command(obj, p, j, command):
@@ -1835,6 +1844,7 @@ def run_episode(
         slide_gain=gain_used if config.slide_gain is not None else math.nan,
         rehearsal_gain=executed.gain,
         rehearsed_travel=executed.rehearsed_travel,
+        rehearsal_miss=executed.rehearsal_miss,
         contact_delay=contact_delay if contact else math.nan,
       )
     )
