@@ -41,8 +41,8 @@ def test_twin_reset_places_robot_and_object_at_rest():
 
 def test_rehearsals_are_checked():
   box = TABLE_I["box1"]
-  for bad in (-1, 6, 1.5, True, "2"):
-    with pytest.raises(ValueError, match="rehearsals must be"):
+  for bad in (-1, 11, 1.5, True, "2"):
+    with pytest.raises(ValueError, match=r"rehearsals must be an integer in \[0, 10\]"):
       planner_options(box, EpisodeConfig(rehearsals=bad, impulse_space=False))
 
 

@@ -184,6 +184,7 @@ SLIDE_GAIN_PRIOR = 0.88
 # Rehearsals stop once the impulse scale they ask for is within this of 1
 # ("travel"), or once the rehearsed rest pose is within this of the planned
 # one ([m], [rad]; "pose": a repeated poke scatters by about 1.5% of its travel).
+MAX_REHEARSALS = 10  # EpisodeConfig.rehearsals: each one plays the poke in the twin (~1 s)
 REHEARSAL_SETTLED = 0.01
 REHEARSAL_TOLERANCE = (0.001, 0.004)
 REHEARSAL_STEP_FRACTIONS = (1.0, 0.5, 0.25)
@@ -1220,9 +1221,11 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
       f"undershoot must be a fraction of the planned travel in (0, 1], got {config.undershoot!r}"
     )
   if isinstance(config.rehearsals, bool) or not isinstance(config.rehearsals, int) or not (
-    0 <= config.rehearsals <= 5
+    0 <= config.rehearsals <= MAX_REHEARSALS
   ):
-    raise ValueError(f"rehearsals must be an integer in [0, 5], got {config.rehearsals!r}")
+    raise ValueError(
+      f"rehearsals must be an integer in [0, {MAX_REHEARSALS}], got {config.rehearsals!r}"
+    )
   room = config.last_poke_fallback
   if room is not None:
     try:
