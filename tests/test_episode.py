@@ -71,7 +71,7 @@ def test_last_poke_gets_room_where_its_plan_misses():
   obj = TABLE_I["box1"]
   start = np.array([0.5, -0.12, 0.0])
   goal = start + np.array([0.2 * np.cos(1.0), 0.2 * np.sin(1.0), 0.0])
-  config = EpisodeConfig(poke_budget=1, rehearsals=0)
+  config = EpisodeConfig(poke_budget=1, rehearsals=0, rest_frames=24)  # the numbers above
   result = run_episode(obj, start, goal, config, seed=0)
   assert any("planned with the last poke's room" in n for n in result.notes), result.notes
   assert len(result.pokes) == 1
@@ -304,7 +304,8 @@ def _stops_or_plans(offset: float, seed: int, confirm_frames):
       raise _Planning
 
   start = np.array([0.55, 0.0, 0.0])
-  config = EpisodeConfig(poke_budget=1, confirm_frames=confirm_frames)
+  # 24 frames a first look (a band of 0.8 mm): the seeds below were chosen for it.
+  config = EpisodeConfig(poke_budget=1, rest_frames=24, confirm_frames=confirm_frames)
   try:
     result = run_episode(TABLE_I["box1"], start, start + np.array([offset, 0.0, 0.0]), config,
                          seed=seed, progress=progress)

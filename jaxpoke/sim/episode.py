@@ -300,24 +300,30 @@ class EpisodeConfig:
     until a poke is executed, so the replans look elsewhere; without it they
     found the same poke again (the cylinder's last pokes: 3 x 3 replans with
     launch points within 5 mm of each other, all out of reach).
-  rest_frames: camera frames averaged for one observation (24: 0.8 s at
-    30 Hz; the observed pose then misses by a median 0.75 mm / 0.002 rad,
-    experiments/twin_vs_real.py). The rehearsals start from the observed
-    pose; from the true pose the twin lands on the real rest pose to 2 um,
-    from the observed one a median 1.0 mm / 0.006 rad off (4.4 mm / 0.019
-    rad on a 159 mm poke), and 1 mm of start pose moved a 158 mm Box 1
-    poke's rest by 13 mm.
+  rest_frames: camera frames averaged for one observation (96: 3.2 s at
+    30 Hz, a standard error of 0.2 mm / 0.001 rad; at 24 the observed pose
+    missed by a median 0.75 mm / 0.002 rad, experiments/twin_vs_real.py).
+    The rehearsals start from the observed pose; from the true pose the twin
+    lands on the real rest pose to 2 um, from a 24-frame observation a
+    median 1.0 mm / 0.006 rad off (4.4 mm / 0.019 rad on a 159 mm poke): 1 mm
+    of start pose moved a 158 mm Box 1 poke's rest by 13 mm. With 96 the
+    real miss follows the twin's (correlation 0.92 over 390 pokes of the
+    accuracy table), so what is left of it is the rehearsals' to close.
   final_rest_frames: frames averaged for the observation before the budget's
     last poke, in a closed loop (None: rest_frames): that poke's miss is the
     episode's, and 1 mm of start pose moves a long poke's rest by 13 mm.
-    90 frames rescued 2 of 17 closed-loop misses of the accuracy table
-    (accuracy_table_closed_final_frames90_failures.json), so it is off.
+    With 24 frames a look, 90 here rescued 2 of 17 closed-loop misses of the
+    accuracy table (accuracy_table_closed_final_frames90_failures.json); every
+    look now averages 96, so it is off.
   confirm_frames: frames of a second look, in a closed loop with pokes left,
     when the observed pose is inside the tolerance by less than
     CONFIRM_SIGMAS standard errors of the camera's average (0.8 mm / 0.004
-    rad at 24 frames): the loop stops only if the average of both looks is
-    inside too, and pokes again from it otherwise. None: off (the loop
-    stops on the first look).
+    rad at 24 frames, 0.4 mm / 0.002 rad at 96): the loop stops only if the
+    average of both looks is inside too, and pokes again from it otherwise.
+    None: off (the loop stops on the first look). On the accuracy table (24
+    frames a look) it rescued the 2 episodes that had stopped on a pose seen
+    inside whose true rotation was 0.021-0.022 rad, and every other episode
+    that took it ended as before (15 rerun).
   camera_latency [s], camera_noise ([m], [rad]).
   plan_method, plan_model, key_seed: passed to jaxpoke.planning.plan.
   plan_budget: ((option, value), ...) solver budget for plan_method (None:
@@ -347,8 +353,12 @@ class EpisodeConfig:
     own model, so this is model-predictive aiming with a perfect twin. On
     the same 20 Box 1 problems, closed loop, 80-85% of episodes reached 5 mm
     / 0.02 rad with 4 (Box 4: 50-65% in three runs), 75% with 2 unverified
-    ones (Box 4: 50%), 45% without; a rehearsal costs about 0.3 s of wall
-    time, a corrected motion 0.3-1 s more.
+    ones (Box 4: 50%), 45% without; a rehearsal costs about 0.3-0.5 s of
+    wall time, a corrected motion 0.3-1 s more. 8 (the default, at most
+    MAX_REHEARSALS): with 96 camera frames, 4 left 91% of the pokes that
+    used them all unconverged in the twin (median 1.5 mm, p90 6.8 mm); 8
+    leave a median 1.0 mm, p90 4.7 mm, and the accuracy table reached 105
+    of 120 against 100 with 4 (accuracy_table_closed_s10.json).
   rehearsal_correction: "travel" scales the impulse by sqrt(planned /
     rehearsed travel) (60% on those problems with 2 rehearsals; the miss
     along the path fell from an IQR of 18% of the travel to 3%, across it
@@ -419,7 +429,10 @@ class EpisodeConfig:
     (make_problem's last_poke_travel): the pokes before it stop short of the
     goal by at least this much, so that their overshoot (up to 15 mm on the
     accuracy table) is still ahead of it; a last poke cannot pull the object
-    back. Kept with the margin, dropped with it. None: off.
+    back. Kept with the margin, dropped with it. None: off: at 0.02 m (with
+    24 frames a look and the second look) the accuracy table reached 99 of
+    120 against 98, 12 episodes won and 11 lost (accuracy_table_closed_travel20.json):
+    the plans it changes re-roll episodes as much as they mend them.
   """
 
   closed_loop: bool = True
@@ -430,7 +443,7 @@ class EpisodeConfig:
   restitution: float = DEFAULT_RESTITUTION
   identify: bool = False
   poke_height: float | None = None
-  rest_frames: int = 24
+  rest_frames: int = 96
   camera_latency: float = 0.05
   camera_noise: tuple = (0.002, 0.01)
   cone_fraction: float = 0.6
@@ -446,7 +459,7 @@ class EpisodeConfig:
   plan_budget: tuple | None = None
   key_seed: int = 0
   record_timings: bool = True
-  rehearsals: int = 4
+  rehearsals: int = 8
   exclude_infeasible: bool = True
   rehearsal_correction: str = "pose"
   slide_gain: float | None = SLIDE_GAIN_PRIOR
@@ -463,7 +476,7 @@ class EpisodeConfig:
   last_poke_margin: tuple | None = LAST_POKE_MARGIN
   last_poke_travel: float | None = None
   final_rest_frames: int | None = None
-  confirm_frames: int | None = None
+  confirm_frames: int | None = 96
 
 
 @dataclasses.dataclass
