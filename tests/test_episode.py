@@ -64,20 +64,25 @@ def test_short_closed_loop_episode(tmp_path):
   assert len(loaded) == 1 and loaded.force_trace is not None and loaded.pose_track is not None
 
 
-def test_last_poke_gets_room_where_its_plan_misses():
+@pytest.mark.parametrize("frames", [24, 96], ids=["24_frames", "96_frames_within_slack"])
+def test_last_poke_gets_room_where_its_plan_misses(frames):
   # One poke 0.2 m to the left and ahead: Box 1's plan at the 1 m/s bound
   # ends 129 mm short; with the room (1.5 m/s, 0.8 of the cone, all of the
   # impulse space) 91 mm, so the arm pokes faster than the other plans may.
+  # From the 96-frame look the plans end 96 and 62 mm off, the room's 5 um
+  # past its bounds (ROOM_VIOLATION_SLACK): it was turned down for that.
   obj = TABLE_I["box1"]
   start = np.array([0.5, -0.12, 0.0])
   goal = start + np.array([0.2 * np.cos(1.0), 0.2 * np.sin(1.0), 0.0])
-  config = EpisodeConfig(poke_budget=1, rehearsals=0, rest_frames=24)  # the numbers above
+  config = EpisodeConfig(poke_budget=1, rehearsals=0, rest_frames=frames)
   result = run_episode(obj, start, goal, config, seed=0)
   assert any("planned with the last poke's room" in n for n in result.notes), result.notes
   assert len(result.pokes) == 1
   rec = result.pokes[0]
-  assert rec.tool_speed > config.tool_speed  # beyond the bound of the other plans
-  assert np.linalg.norm(rec.predicted_pose[:2] - goal[:2]) < 0.11
+  if frames == 24:
+    assert rec.tool_speed > config.tool_speed  # beyond the bound of the other plans
+  # Nearer than the plan without the room (129 and 96 mm): 91 and 62 mm.
+  assert np.linalg.norm(rec.predicted_pose[:2] - goal[:2]) < (0.11 if frames == 24 else 0.07)
   v = result.violations
   assert v.position == 0 and v.torque == 0
 

@@ -220,6 +220,10 @@ ROD_SAMPLES = (0.025, 0.06, 0.1, 0.14)  # [m] behind the tip along the tool axis
 # 98 reached 5 mm / 0.02 rad against 88 without (89 with 1.3 m/s alone).
 LAST_POKE_MARGIN = (0.75, 0.85)
 LAST_POKE_ROOM = (1.5, 0.8, 1.0)
+# [m] constraint violation a room plan may keep (0.1 mm outside W, or 0.1% of
+# the space's peak tool speed beyond it): a plan ending 62 mm off instead of
+# 96 mm was turned down for 5 um.
+ROOM_VIOLATION_SLACK = 1e-4
 # A pose observed inside the tolerance by less than this many standard
 # errors of the camera's average gets a second look (EpisodeConfig.confirm_frames).
 CONFIRM_SIGMAS = 2.0
@@ -1480,7 +1484,9 @@ def run_episode(
         )
       staging.update(room)
       p_room = call(left, bound * speed / float(config.tool_speed))
-      if plan_miss(p_room) < plan_miss(p) and float(p_room.violation) <= 0:
+      # A room plan's poke sits on the widened bounds, often a few um past them
+      # (ROOM_VIOLATION_SLACK): the arm's own check (IK, Ruckig) judges it next.
+      if plan_miss(p_room) < plan_miss(p) and float(p_room.violation) <= ROOM_VIOLATION_SLACK:
         notes.append(
           f"poke {len(records) + 1}: planned with the last poke's room ({speed:g} m/s, "
           f"{cone_fraction:g} of the cone, {margin:g} of the impulse space; without it the plan "
