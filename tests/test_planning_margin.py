@@ -97,20 +97,27 @@ def test_the_last_poke_gets_its_speed_share_of_the_space():
   np.testing.assert_allclose(excess, [0.0, expected, 0.0, 0.0], rtol=1e-4, atol=1e-9)
 
 
-@pytest.mark.parametrize("with_space", [True, False], ids=["space", "margin_only"])
-def test_structured_jacobian_matches_autodiff_and_is_finite_at_zero_impulse(with_space):
-  extra = dict(impulse_space=_space(0.8), max_impulse=0.4) if with_space else {}
-  problem = _problem((0.6, 0.8), **extra).replace(last_poke_index=np.int32(2))
-  mask = P.poke_masks(4)[2]
-  for z in (jnp.array([[0.1, 0.3, 1.5], [0.4, 0.2, -1.2], [0.7, -0.5, 2.0], [0.2, 0.0, 0.0]]),
-            jnp.array([[0.1, -40.0, 0.5], [0.4, -60.0, 0.0], [0.7, -60.0, -0.3],
-                       [0.2, 0.0, 0.0]])):
+def _check_structured_jacobian(problem, mask, candidates):
+  """The structured residual Jacobian of each candidate z against autodiff, with
+  finite values and gradients; returns the last candidate's residuals."""
+  for z in candidates:
     r, jac = residuals_and_jacobian(problem, z, mask)
     ref = jax.jacfwd(lambda zz: P.residuals(problem, zz, mask))(z).reshape(r.shape[0], -1)
     np.testing.assert_allclose(r, P.residuals(problem, z, mask), rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(jac, ref, atol=1e-4 * float(jnp.max(jnp.abs(ref))) + 1e-7)
     grad = jax.grad(lambda zz: jnp.sum(P.residuals(problem, zz, mask) ** 2))(z)
     assert np.all(np.isfinite(np.asarray(jac))) and np.all(np.isfinite(np.asarray(grad)))
+  return r
+
+
+@pytest.mark.parametrize("with_space", [True, False], ids=["space", "margin_only"])
+def test_structured_jacobian_matches_autodiff_and_is_finite_at_zero_impulse(with_space):
+  extra = dict(impulse_space=_space(0.8), max_impulse=0.4) if with_space else {}
+  problem = _problem((0.6, 0.8), **extra).replace(last_poke_index=np.int32(2))
+  mask = P.poke_masks(4)[2]
+  _check_structured_jacobian(problem, mask, (
+      jnp.array([[0.1, 0.3, 1.5], [0.4, 0.2, -1.2], [0.7, -0.5, 2.0], [0.2, 0.0, 0.0]]),
+      jnp.array([[0.1, -40.0, 0.5], [0.4, -60.0, 0.0], [0.7, -60.0, -0.3], [0.2, 0.0, 0.0]])))
   # The margin binds in the first candidate: its 3rd poke is beyond 0.6 of the cone.
   r, _ = residuals_and_jacobian(problem, jnp.array([[0.1, 0.3, 1.5], [0.4, 0.2, -1.2],
                                                     [0.7, -0.5, 2.0], [0.2, 0.0, 0.0]]), mask)
@@ -181,15 +188,9 @@ def test_least_travel_jacobian_matches_autodiff_and_is_finite_at_zero_impulse():
       last_poke_index=np.int32(2))
   mask = P.poke_masks(4)[2]
   # The second candidate's 3rd poke has no impulse at all: zero travel.
-  for z in (jnp.array([[0.1, 0.3, 1.5], [0.4, 0.2, -1.2], [0.7, -0.5, 2.0], [0.2, 0.0, 0.0]]),
-            jnp.array([[0.1, -40.0, 0.5], [0.4, -60.0, 0.0], [0.7, -1e4, -0.3],
-                       [0.2, 0.0, 0.0]])):
-    r, jac = residuals_and_jacobian(problem, z, mask)
-    ref = jax.jacfwd(lambda zz: P.residuals(problem, zz, mask))(z).reshape(r.shape[0], -1)
-    np.testing.assert_allclose(r, P.residuals(problem, z, mask), rtol=1e-5, atol=1e-7)
-    np.testing.assert_allclose(jac, ref, atol=1e-4 * float(jnp.max(jnp.abs(ref))) + 1e-7)
-    grad = jax.grad(lambda zz: jnp.sum(P.residuals(problem, zz, mask) ** 2))(z)
-    assert np.all(np.isfinite(np.asarray(jac))) and np.all(np.isfinite(np.asarray(grad)))
+  r = _check_structured_jacobian(problem, mask, (
+      jnp.array([[0.1, 0.3, 1.5], [0.4, 0.2, -1.2], [0.7, -0.5, 2.0], [0.2, 0.0, 0.0]]),
+      jnp.array([[0.1, -40.0, 0.5], [0.4, -60.0, 0.0], [0.7, -1e4, -0.3], [0.2, 0.0, 0.0]])))
   # The tiny 3rd poke of the second candidate is short of 5 cm: it pays nearly all of it.
   assert float(r[3 + 2]) == pytest.approx(problem.penalty * 0.05, rel=1e-3)
 

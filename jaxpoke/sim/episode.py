@@ -181,10 +181,10 @@ CONTACT_TIME_PRIOR = 0.03
 # object; 0.88 for Box 1 with 3.5% scatter, whatever the poke's size), while
 # the additive contact loss left short pokes 20-35% long and long ones 10% short.
 SLIDE_GAIN_PRIOR = 0.88
+MAX_REHEARSALS = 10  # EpisodeConfig.rehearsals: each one plays the poke in the twin (~1 s)
 # Rehearsals stop once the impulse scale they ask for is within this of 1
 # ("travel"), or once the rehearsed rest pose is within this of the planned
 # one ([m], [rad]; "pose": a repeated poke scatters by about 1.5% of its travel).
-MAX_REHEARSALS = 10  # EpisodeConfig.rehearsals: each one plays the poke in the twin (~1 s)
 REHEARSAL_SETTLED = 0.01
 REHEARSAL_TOLERANCE = (0.001, 0.004)
 REHEARSAL_STEP_FRACTIONS = (1.0, 0.5, 0.25)
@@ -1521,9 +1521,6 @@ def run_episode(
       return
     options["impulse_space"] = space_without_poke(obj, space, plan, index, pose)
 
-  def near_the_edge(err, frames) -> bool:
-    return near_tolerance_edge(err, config.tolerance, config.camera_noise, frames)
-
   def second_look(first, err, first_frames):
     frames = int(config.confirm_frames)
     again, _ = sim.observe(sim.robot_state()[0], frames=frames)
@@ -1555,7 +1552,7 @@ def run_episode(
     if config.closed_loop:
       err = pose_error(observed, goal, config.symmetry)
       if err[0] <= tol_t and err[1] <= tol_r and config.confirm_frames is not None and (
-        near_the_edge(err, observed_frames)
+        near_tolerance_edge(err, config.tolerance, config.camera_noise, observed_frames)
       ):
         observed, err, observed_frames = second_look(observed, err, observed_frames)
       if err[0] <= tol_t and err[1] <= tol_r:
