@@ -342,3 +342,35 @@ def test_slide_gain_is_checked_and_excludes_contact_loss():
     planner_options(box, EpisodeConfig(contact_loss=True, impulse_space=False))
   loss_only = EpisodeConfig(slide_gain=None, contact_loss=True, impulse_space=False)
   assert planner_options(box, loss_only)
+
+
+@pytest.mark.parametrize("guard_distance", [None, 0.0])
+def test_a_slow_run_up_keeps_its_clearance_beyond_the_guard_distance(monkeypatch, guard_distance):
+  from jaxpoke.sim import episode
+  from jaxpoke.contour import contour_point
+  from jaxpoke.robot import JointState, plan_poke_motion
+  from jaxpoke.robot.model import Q_HOME, TOOL_TIP_RADIUS
+
+  if guard_distance is not None:
+    monkeypatch.setattr(episode, "APPROACH_GUARD_DISTANCE", guard_distance)
+  obj = TABLE_I["box1"]
+  pose = np.array([0.55, 0.0, 0.0])
+  point, normal = (np.asarray(v, float) for v in contour_point(obj, 0.6, 0.01))
+  angle = np.radians(30.0)  # the run-up against the inward normal
+  inward = -normal
+  side = np.array([-inward[1], inward[0]])
+  direction = np.cos(angle) * inward + np.sin(angle) * side
+  target = np.array([*(pose[:2] + point + TOOL_TIP_RADIUS * normal), 0.1])
+  speed = 0.05  # [m/s] a last poke's few millimetres
+  e_r, mass = 0.1, float(obj.mass)
+  motion = plan_poke_motion(
+    JointState(Q_HOME), (0.4, 0.0), target, (*direction, 0.0), speed * (1 + e_r) * mass, mass,
+    e_r, 0.2, transit_height=float(obj.size[2]) + episode.TRANSIT_CLEARANCE,
+  )
+  assert motion.solution.speed == pytest.approx(speed, rel=0.5)
+  # On the straight run-up s before the impact the tip sphere is s cos(angle)
+  # from the face: the nearest sample is at the guard, in distance or in time.
+  guard = max(episode.APPROACH_GUARD_DISTANCE, motion.solution.speed * episode.APPROACH_GUARD)
+  expected = guard * np.cos(angle)
+  assert episode.approach_clearance(obj, pose, motion) == pytest.approx(expected, abs=3e-4)
+  assert (expected >= episode.APPROACH_CLEARANCE) == (guard_distance is None)

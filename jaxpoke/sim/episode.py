@@ -206,9 +206,15 @@ IMPULSE_SPACE_ERODE = None
 # and position limits after the impact; 0.7 avoided that there, but over 10
 # Box 1 episodes it needed more pokes and ended further from the goals.
 IMPULSE_SPACE_MARGIN = 0.85
-# Before APPROACH_GUARD [s] ahead of the planned impact, the tool tip keeps
-# APPROACH_CLEARANCE [m] from the object (`approach_clearance`).
+# Before APPROACH_GUARD [s] ahead of the planned impact, and farther than
+# APPROACH_GUARD_DISTANCE [m] from where the tip meets the object, the tool tip
+# keeps APPROACH_CLEARANCE [m] from the object (`approach_clearance`). The
+# distance is for slow pokes: at 0.02-0.08 m/s the last 20 ms are 0.4-1.6 mm
+# of a straight run-up, which meets the surface at an angle and so passed
+# 0.4-1.2 mm from it: last pokes of 3 accuracy-table episodes were refused
+# for that (2 of them then missed).
 APPROACH_GUARD = 0.02
+APPROACH_GUARD_DISTANCE = 0.005
 APPROACH_CLEARANCE = 0.002
 TOOL_ROD_RADIUS = 0.01  # [m] models/panda.xml tool_rod_col
 ROD_SAMPLES = (0.025, 0.06, 0.1, 0.14)  # [m] behind the tip along the tool axis
@@ -955,10 +961,13 @@ def approach_clearance(obj, pose, motion) -> float:
   """Smallest gap [m] between the tool tip and the object (at `pose`) before the impact.
 
   Over the samples of motion.trajectory up to APPROACH_GUARD before the
-  planned impact, with the tip low enough to touch the object's sides: the
-  joint-space segments between waypoints do not move the tip along straight
-  lines, and a tilted approach near a corner can meet the object early
-  (then the object is pushed, not poked). Negative: the path goes through it.
+  planned impact and farther than APPROACH_GUARD_DISTANCE from the planned tip
+  position at impact (motion.waypoints["poke"]), with the tip low enough to
+  touch the object's sides: the joint-space segments between waypoints do not
+  move the tip along straight lines, and a tilted approach near a corner can
+  meet the object early (then the object is pushed, not poked). The run-up
+  itself nears the surface as s cos(angle to its normal) at s from the impact.
+  Negative: the path goes through it.
   """
   from jaxpoke.robot.kinematics import tool_kinematics
 
@@ -972,6 +981,11 @@ def approach_clearance(obj, pose, motion) -> float:
   if not before.any():
     return math.inf
   tip, axis = tool_kinematics(traj.q[before])[:2]
+  far = np.linalg.norm(tip - np.asarray(motion.waypoints["poke"], float), axis=1)
+  far = far > APPROACH_GUARD_DISTANCE
+  if not far.any():
+    return math.inf
+  tip, axis = tip[far], axis[far]
   # The tip sphere and points of the rod behind it (both horizontal at impact).
   spheres = [(tip, TOOL_TIP_RADIUS)] + [(tip - d * axis, TOOL_ROD_RADIUS) for d in ROD_SAMPLES]
   top = float(np.asarray(obj.size)[2])
