@@ -13,7 +13,7 @@ import pytest
 
 from jaxpoke import TABLE_I, contour_point, distance_to_contour
 from jaxpoke.planning import (Weights, cem, gradient, hybrid, make_problem, plan, plan_batch,
-                              random_search, trace_count)
+                              random_search, restart_keys, trace_count)
 from jaxpoke.planning import problem as P
 from jaxpoke.planning.gradient import cholesky_solve, damped_step, residuals_and_jacobian
 from jaxpoke.planning.hybrid import GPU_BUDGET
@@ -323,6 +323,28 @@ def test_deterministic_for_a_key(problems):
   b = plan(OBJ, s, g, key=jax.random.key(7))
   for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
     np.testing.assert_array_equal(x, y)
+
+
+def test_restarts_keep_each_k_at_its_best_over_the_restarts(problems):
+  s, g = problems[0][2], problems[1][2]
+  key = jax.random.key(3)
+  keys = restart_keys(key, 4)
+  alone = [plan(OBJ, s, g, key=k) for k in keys]
+  both = plan(OBJ, s, g, key=key, restarts=4)
+  # The first restart is the plain plan, and the best of each k over the
+  # restarts makes the plan the cheapest of the four.
+  np.testing.assert_array_equal(np.asarray(alone[0].cost), np.asarray(plan(OBJ, s, g, key=key).cost))
+  assert float(both.cost) == pytest.approx(min(float(p.cost) for p in alone), rel=1e-6)
+  best = alone[int(np.argmin([float(p.cost) for p in alone]))]
+  np.testing.assert_allclose(np.asarray(both.poses), np.asarray(best.poses), atol=1e-6)
+  batch = plan_batch(OBJ, np.stack([s, s]), np.stack([g, g]), key=key, restarts=2)
+  assert np.asarray(batch.cost).shape == (2,)
+
+
+@pytest.mark.parametrize("restarts", [0, 2.0, True, "4"])
+def test_bad_restarts_are_refused(restarts):
+  with pytest.raises(ValueError, match="restarts must be an integer >= 1"):
+    plan(OBJ, [0.5, 0.0, 0.0], [0.6, 0.0, 0.0], restarts=restarts)
 
 
 def test_replanning_does_not_recompile(problems):

@@ -10,7 +10,8 @@
 from jaxpoke.planning.cem import CEMSolver, Solver, cem, random_search
 from jaxpoke.planning.gradient import gauss_newton_polish, gradient
 from jaxpoke.planning.hybrid import GPU_BUDGET, hybrid
-from jaxpoke.planning.plan import DEFAULT_BUDGETS, METHODS, Plan, plan, plan_batch, trace_count
+from jaxpoke.planning.plan import (DEFAULT_BUDGETS, METHODS, Plan, plan, plan_batch, restart_keys,
+                                   trace_count)
 from jaxpoke.planning.plot import plot_plan
 from jaxpoke.planning.problem import (Problem, SolverResult, Weights, default_max_impulse,
                                       make_problem, random_problems)
@@ -19,5 +20,5 @@ __all__ = [
     "CEMSolver", "DEFAULT_BUDGETS", "GPU_BUDGET", "METHODS", "Plan", "Problem", "Solver", "SolverResult",
     "Weights", "cem", "default_max_impulse", "gauss_newton_polish", "gradient", "hybrid",
     "make_problem", "plan", "plan_batch", "plot_plan", "random_problems", "random_search",
-    "trace_count",
+    "restart_keys", "trace_count",
 ]

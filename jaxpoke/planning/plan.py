@@ -126,20 +126,39 @@ def trace_count() -> int:
   return _TRACES["count"]
 
 
+def restart_keys(key: jax.Array, restarts: int) -> jax.Array:
+  """The (restarts,) keys of `plan(..., restarts=)`: the key itself first (so
+  one restart is the plain plan), then `jax.random.fold_in(key, r)`."""
+  if restarts == 1:
+    return key[None]
+  more = jax.vmap(lambda r: jax.random.fold_in(key, r))(jnp.arange(1, restarts))
+  return jnp.concatenate([key[None], more])
+
+
+def _solve_restarts(solver, problem, key, restarts: int):
+  """x_per_k (K, K, 3), cost_per_k (K,): each k's best over the restarts."""
+  if restarts == 1:
+    result = solver.solve(problem, key)
+    return result.x_per_k, result.cost_per_k
+  results = jax.vmap(lambda k: solver.solve(problem, k))(restart_keys(key, restarts))
+  best = jnp.argmin(results.cost_per_k, axis=0)  # (K,) restart per k
+  rows = jnp.arange(problem.max_pokes)
+  return results.x_per_k[best, rows], results.cost_per_k[best, rows]
+
+
 @functools.lru_cache(maxsize=64)
-def _compiled(method: str, budget: tuple, batched: bool, chunk: int | None):
+def _compiled(method: str, budget: tuple, batched: bool, chunk: int | None, restarts: int = 1):
   solver = _FACTORIES[method](**dict(budget))
 
   def one(problem, key, tolerance, pokes_left):
     if problem.last_poke_index is not None:
       # The margin and least travel belong to the budget's last poke (traced: no recompiling).
       problem = problem.replace(last_poke_index=(pokes_left - 1).astype(jnp.int32))
-    result = solver.solve(problem, key)
+    x_per_k, cost_per_k = _solve_restarts(solver, problem, key, restarts)
     # Traced, so a shrinking poke budget in a closed loop does not recompile:
     # the solver still solves every k <= K, only the choice of k is limited.
     allowed = jnp.arange(1, problem.max_pokes + 1) <= pokes_left
-    return _plan_from(problem, choose_k(result.x_per_k,
-                                        jnp.where(allowed, result.cost_per_k, jnp.inf)),
+    return _plan_from(problem, choose_k(x_per_k, jnp.where(allowed, cost_per_k, jnp.inf)),
                       tolerance)
 
   def run(problem, key, tolerance, pokes_left):
@@ -188,6 +207,12 @@ def _check(method, budget, key, tolerance):
   return tuple(sorted(merged.items())), key, tol
 
 
+def _restarts(restarts) -> int:
+  if isinstance(restarts, bool) or not isinstance(restarts, (int, np.integer)) or restarts < 1:
+    raise ValueError(f"restarts must be an integer >= 1 (independent searches), got {restarts!r}")
+  return int(restarts)
+
+
 def _pokes_left(pokes_left, max_pokes) -> np.ndarray:
   if pokes_left is None:
     return np.int32(max_pokes)
@@ -214,7 +239,7 @@ def plan(obj: PlanarObject, start, goal, max_pokes: int = 4, method: str = "hybr
          model: Any = "fast", weights=Weights(), key: jax.Array | None = None,
          workspace: Any = "default", table_bounds=None, symmetry: int = 1,
          max_impulse=None, tolerance=DEFAULT_TOLERANCE, budget: dict | None = None,
-         pokes_left: int | None = None, **problem_options) -> Plan:
+         pokes_left: int | None = None, restarts: int = 1, **problem_options) -> Plan:
   """Plans the fewest pokes that slide `obj` from `start` to `goal`.
 
   Args:
@@ -239,6 +264,12 @@ def plan(obj: PlanarObject, start, goal, max_pokes: int = 4, method: str = "hybr
     pokes_left: the plan takes at most this many pokes, 1..max_pokes (None:
       max_pokes); a closed loop passes its remaining poke budget. Changing it
       does not recompile.
+    restarts: independent searches from `restart_keys(key, restarts)` (one
+      compiled program, vmapped); each k keeps its best, so the plan costs
+      at most the plain one's. The search is key-dependent where the
+      feasible set is small: on the 120 closed-loop accuracy-table problems
+      with the robot's impulse space, 81% of single plans reached the goal,
+      90% of the best of 4 and 93% of the best of 8. Changing it recompiles.
     **problem_options: cone_fraction, corner_margin, workspace_margin,
       penalty, execution_spread, last_poke_margin, last_poke_travel (see
       `make_problem`).
@@ -257,9 +288,10 @@ def plan(obj: PlanarObject, start, goal, max_pokes: int = 4, method: str = "hybr
     budget = GPU_BUDGET
   budget, key, tol = _check(method, budget, key, tolerance)
   left = _pokes_left(pokes_left, max_pokes)
+  restarts = _restarts(restarts)
   problem = make_problem(obj, start, goal, max_pokes, model, weights, workspace, table_bounds,
                          symmetry, max_impulse, **problem_options)
-  return _compiled(method, budget, False, None)(problem, key, tol, left)
+  return _compiled(method, budget, False, None, restarts)(problem, key, tol, left)
 
 
 def plan_batch(obj: PlanarObject, starts, goals, max_pokes: int = 4, method: str = "hybrid",
@@ -267,13 +299,15 @@ def plan_batch(obj: PlanarObject, starts, goals, max_pokes: int = 4, method: str
                workspace: Any = "default", table_bounds=None, symmetry: int = 1,
                max_impulse=None, tolerance=DEFAULT_TOLERANCE, budget: dict | None = None,
                chunk: int | None = "auto", pokes_left: int | None = None,
-               **problem_options) -> Plan:
+               restarts: int = 1, **problem_options) -> Plan:
   """`plan` for B problems of one object: starts, goals (B, 3) -> Plan with leading B.
 
-  Problem b uses `jax.random.fold_in(key, b)`. On a CPU the batch runs in
-  chunks of CPU_BATCH_CHUNK problems (`chunk`; None: all at once).
+  Problem b uses `jax.random.fold_in(key, b)` (and its `restart_keys`). On a
+  CPU the batch runs in chunks of CPU_BATCH_CHUNK problems (`chunk`; None:
+  all at once).
   """
   budget, key, tol = _check(method, budget, key, tolerance)
+  restarts = _restarts(restarts)
   starts = np.asarray(starts, dtype=float)
   goals = np.asarray(goals, dtype=float)
   if starts.ndim != 2 or starts.shape[1] != 3 or goals.shape != starts.shape:
@@ -292,6 +326,6 @@ def plan_batch(obj: PlanarObject, starts, goals, max_pokes: int = 4, method: str
   problem = make_problem(obj, starts, goals, max_pokes, model, weights, workspace, table_bounds,
                          symmetry, max_impulse, validate=False, **problem_options)
   keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n + pad))
-  out = _compiled(method, budget, True, chunk)(problem, keys, tol,
-                                               _pokes_left(pokes_left, max_pokes))
+  out = _compiled(method, budget, True, chunk, restarts)(problem, keys, tol,
+                                                         _pokes_left(pokes_left, max_pokes))
   return jax.tree.map(lambda a: a[:n], out) if pad else out
