@@ -53,13 +53,14 @@ def draw_reachable_problem(rng, obj, config, tries: int = 50):
   from jaxpoke.planning import plan
   from jaxpoke.sim.episode import planner_options
 
-  # Drawn without the closed loop's execution spread, last-poke margin and
-  # least travel, so runs that differ only in them face the same problems
-  # (those of the tables before any existed).
+  # Drawn without the closed loop's execution spread, last-poke margin, least
+  # travel and restarts, so runs that differ only in them face the same
+  # problems (those of the tables before any existed).
   options = planner_options(
     obj,
     dataclasses.replace(
-      config, execution_spread=None, last_poke_margin=None, last_poke_travel=None
+      config, execution_spread=None, last_poke_margin=None, last_poke_travel=None,
+      plan_restarts=1,
     ),
   )
   for n in range(1, tries + 1):

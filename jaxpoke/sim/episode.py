@@ -233,6 +233,13 @@ ROOM_VIOLATION_SLACK = 1e-4
 # A pose observed inside the tolerance by less than this many standard
 # errors of the camera's average gets a second look (EpisodeConfig.confirm_frames).
 CONFIRM_SIGMAS = 2.0
+# EpisodeConfig.plan_restarts' default. From the 120 accuracy-table starts a
+# single search (EPISODE_BUDGET, 0.05 s) planned within half the tolerance
+# for 81% of the goals, the best of 8 for 93% (0.4 s): where the impulse
+# space leaves little room, which basin CEM falls into depends on the key.
+# Restarting only the plans that miss, the closed loop reached 111 of the 120
+# episodes against 105 (8 won, 2 lost; accuracy_table_closed_s11.json).
+PLAN_RESTARTS = 8
 # The hybrid planner's budget in episodes (EpisodeConfig.plan_budget).
 EPISODE_BUDGET = (
   ("num_samples", 512),
@@ -340,6 +347,11 @@ class EpisodeConfig:
     the planner's default, tuned for latency; the impulse space leaves a
     small feasible set, which 24 x 3 CEM samples mostly miss: on 64 random
     Box 1 problems 23% were planned reachable against 80% with EPISODE_BUDGET).
+  plan_restarts: independent searches of a plan, the best kept
+    (jaxpoke.planning.plan's restarts; PLAN_RESTARTS).
+  restart_missed_only: the restarts only where one search's plan misses the
+    goal by more than half the tolerance or violates a constraint (their
+    first search is that one, so they are never worse); False: every plan.
   record_timings: keep every QP tick's timings.
   slide_gain: prior of the rest displacement of a poke over the planner
     model's displacement for the tool's (tactile) impulse, about 0.83-0.90
@@ -467,6 +479,8 @@ class EpisodeConfig:
   plan_method: str = "hybrid"
   plan_model: str = "fast"
   plan_budget: tuple | None = None
+  plan_restarts: int = PLAN_RESTARTS
+  restart_missed_only: bool = True
   key_seed: int = 0
   record_timings: bool = True
   rehearsals: int = 8
@@ -1287,6 +1301,8 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
       isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1
     ):
       raise ValueError(f"{name} must be an integer >= 1 (camera frames), got {count!r}")
+  if not isinstance(config.restart_missed_only, (bool, np.bool_)):
+    raise ValueError(f"restart_missed_only must be True or False, got {config.restart_missed_only!r}")
   if not isinstance(config.exclude_infeasible, (bool, np.bool_)):
     raise ValueError(f"exclude_infeasible must be True or False, got {config.exclude_infeasible!r}")
   if config.rehearsal_correction not in ("pose", "travel"):
@@ -1303,6 +1319,9 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
         "duration; set slide_gain=None to use contact_loss"
       )
   budget = dict(config.plan_budget) if config.plan_budget is not None else None
+  restarts = config.plan_restarts
+  if isinstance(restarts, bool) or not isinstance(restarts, (int, np.integer)) or restarts < 1:
+    raise ValueError(f"plan_restarts must be an integer >= 1 (searches a plan), got {restarts!r}")
   weights = config.plan_weights
   if weights is None:
     tol_t, tol_r = (float(v) for v in config.tolerance)
@@ -1323,6 +1342,7 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
     workspace="default" if config.workspace is None else poking_workspace(*config.workspace),
     impulse_space=space,
     budget=budget,
+    restarts=int(restarts),
     weights=tuple(float(w) for w in weights),
     execution_spread=(
       tuple(float(v) for v in config.execution_spread)
@@ -1456,19 +1476,28 @@ def run_episode(
     staging = dict(no_margin) if left <= 1 else {}
 
     def call(pokes, impulse_bound=bound):
-      return jax.tree.map(
-        np.asarray,
-        plan_pokes(
-          obj,
-          pose,
-          goal,
-          key=plan_key,
-          max_impulse=impulse_bound,
-          workspace=workspace,
-          pokes_left=int(np.clip(pokes, 1, config.max_pokes)),
-          **{**options, "execution_spread": spread, **staging},
-        ),
-      )
+      def search(restarts):
+        return jax.tree.map(
+          np.asarray,
+          plan_pokes(
+            obj,
+            pose,
+            goal,
+            key=plan_key,
+            max_impulse=impulse_bound,
+            workspace=workspace,
+            pokes_left=int(np.clip(pokes, 1, config.max_pokes)),
+            **{**options, "execution_spread": spread, **staging, "restarts": restarts},
+          ),
+        )
+
+      restarts = options["restarts"]
+      if restarts == 1 or not config.restart_missed_only:
+        return search(restarts)
+      p = search(1)
+      if plan_miss(p) > 0.5 or float(p.violation) > 0:
+        p = search(restarts)
+      return p
 
     if config.reserve_correction and config.closed_loop and left >= 2:
       fewer = call(left - 1)
