@@ -374,3 +374,25 @@ def test_a_slow_run_up_keeps_its_clearance_beyond_the_guard_distance(monkeypatch
   expected = guard * np.cos(angle)
   assert episode.approach_clearance(obj, pose, motion) == pytest.approx(expected, abs=3e-4)
   assert (expected >= episode.APPROACH_CLEARANCE) == (guard_distance is None)
+
+
+@pytest.mark.parametrize("args, match", [
+  (dict(err=(np.nan, 0.0)), "err must be two finite numbers"),
+  (dict(err=(0.001,)), "err must be two finite numbers"),
+  (dict(tolerance=(0.005, -0.02)), "tolerance must be two finite numbers"),
+  (dict(camera_noise=(np.inf, 0.01)), "camera_noise must be two finite numbers"),
+  (dict(frames=0), "frames must be an integer >= 1"),
+  (dict(frames=24.0), "frames must be an integer >= 1"),
+  (dict(sigmas=-1.0), "sigmas must be a finite number >= 0"),
+])
+def test_the_second_look_helpers_refuse_bad_input(args, match):
+  from jaxpoke.sim.episode import near_tolerance_edge, pooled_pose
+
+  call = dict(err=(0.001, 0.0), tolerance=(0.005, 0.02), camera_noise=(0.002, 0.01), frames=24)
+  call.update(args)
+  with pytest.raises(ValueError, match=match):
+    near_tolerance_edge(**call)
+  with pytest.raises(ValueError, match="second must be a finite"):
+    pooled_pose(np.zeros(3), 24, [0.0, np.nan, 0.0], 24)
+  with pytest.raises(ValueError, match="first_frames must be an integer"):
+    pooled_pose(np.zeros(3), 0, np.zeros(3), 24)

@@ -659,15 +659,39 @@ def near_tolerance_edge(err, tolerance, camera_noise, frames: int,
                         sigmas: float = CONFIRM_SIGMAS) -> bool:
   """Whether a pose error (translation [m], rotation [rad]) observed as the
   average of `frames` camera frames (noise per frame (m, rad)) is within
-  `sigmas` standard errors of the tolerance's edge, or beyond it."""
-  sigma = np.asarray(camera_noise, float) / math.sqrt(frames)
-  return bool(np.any(np.asarray(err, float) > np.asarray(tolerance, float) - sigmas * sigma))
+  `sigmas` standard errors of the tolerance's edge, or beyond it.
+  Raises ValueError for NaN or negative errors, tolerances or noise, frames < 1."""
+  _check_frames(frames, "frames")
+  err = _non_negative_pair(err, "err")
+  tolerance = _non_negative_pair(tolerance, "tolerance")
+  sigma = _non_negative_pair(camera_noise, "camera_noise") / math.sqrt(frames)
+  if not (math.isfinite(sigmas) and sigmas >= 0):
+    raise ValueError(f"sigmas must be a finite number >= 0, got {sigmas!r}")
+  return bool(np.any(err > tolerance - sigmas * sigma))
+
+
+def _non_negative_pair(value, name: str) -> np.ndarray:
+  pair = np.asarray(value, float)
+  if pair.shape != (2,) or not np.all(np.isfinite(pair)) or np.any(pair < 0):
+    raise ValueError(f"{name} must be two finite numbers >= 0 ([m], [rad]), got {value!r}")
+  return pair
+
+
+def _check_frames(frames, name: str) -> None:
+  if isinstance(frames, bool) or not isinstance(frames, (int, np.integer)) or frames < 1:
+    raise ValueError(f"{name} must be an integer >= 1 (camera frames), got {frames!r}")
 
 
 def pooled_pose(first, first_frames: int, second, second_frames: int) -> np.ndarray:
   """The average of two camera averages of a resting pose, weighted by their
-  frames (the angle on the circle about the first)."""
+  frames (the angle on the circle about the first).
+  Raises ValueError for poses that are not finite (3,) or frames < 1."""
+  _check_frames(first_frames, "first_frames")
+  _check_frames(second_frames, "second_frames")
   first, second = np.asarray(first, float), np.asarray(second, float)
+  for name, pose in (("first", first), ("second", second)):
+    if pose.shape != (3,) or not np.all(np.isfinite(pose)):
+      raise ValueError(f"{name} must be a finite (3,) pose [m, m, rad], got {pose!r}")
   turn = (second[2] - first[2] + math.pi) % (2 * math.pi) - math.pi
   weight = second_frames / (first_frames + second_frames)
   return first + weight * np.array([*(second[:2] - first[:2]), turn])
@@ -1297,10 +1321,8 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
       )
   for name in ("rest_frames", "final_rest_frames", "confirm_frames"):
     count = getattr(config, name)
-    if (count is not None or name == "rest_frames") and (
-      isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1
-    ):
-      raise ValueError(f"{name} must be an integer >= 1 (camera frames), got {count!r}")
+    if count is not None or name == "rest_frames":
+      _check_frames(count, name)
   if not isinstance(config.restart_missed_only, (bool, np.bool_)):
     raise ValueError(f"restart_missed_only must be True or False, got {config.restart_missed_only!r}")
   if not isinstance(config.exclude_infeasible, (bool, np.bool_)):
