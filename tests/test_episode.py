@@ -396,3 +396,46 @@ def test_the_second_look_helpers_refuse_bad_input(args, match):
     pooled_pose(np.zeros(3), 24, [0.0, np.nan, 0.0], 24)
   with pytest.raises(ValueError, match="first_frames must be an integer"):
     pooled_pose(np.zeros(3), 0, np.zeros(3), 24)
+
+
+def test_a_plan_that_misses_is_searched_again_with_restarts(monkeypatch):
+  import jaxpoke.planning as planning
+
+  calls = []
+  plain = planning.plan
+
+  def recorded(*args, **kwargs):
+    p = plain(*args, **kwargs)
+    calls.append((kwargs["restarts"], float(p.cost), float(p.translation_error),
+                  float(p.rotation_error), float(p.violation)))
+    return p
+
+  def progress(stage, fraction, message):
+    if stage == "motion":  # the first poke is planned
+      raise _Planning
+
+  monkeypatch.setattr(planning, "plan", recorded)
+  # Accuracy-table Box 1 episode 14: the first search of the first plan (the
+  # last poke's margin kept) ends 15 mm off.
+  start, goal = np.array([0.5055, -0.1179, 0.2086]), np.array([0.642, 0.001, 0.319])
+  with pytest.raises(_Planning):
+    run_episode(TABLE_I["box1"], start, goal, EpisodeConfig(), seed=14, progress=progress)
+  tol_t, tol_r = EpisodeConfig().tolerance
+  restarts, cost, t, r, v = calls[0]
+  assert restarts == 1 and max(t / tol_t, r / tol_r) > 0.5
+  # Searched again at once with the restarts, the first being the same search.
+  again, cost_again, t_again, r_again, _ = calls[1]
+  assert again == EpisodeConfig().plan_restarts and cost_again <= cost
+  assert max(t_again / tol_t, r_again / tol_r) < max(t / tol_t, r / tol_r)
+
+
+def test_plan_restarts_are_checked():
+  from jaxpoke.sim.episode import planner_options
+
+  box = TABLE_I["box1"]
+  for bad in (0, -2, 2.5, "8", True):
+    with pytest.raises(ValueError, match="plan_restarts must be an integer >= 1"):
+      planner_options(box, EpisodeConfig(plan_restarts=bad, impulse_space=False))
+  with pytest.raises(ValueError, match="restart_missed_only must be True or False"):
+    planner_options(box, EpisodeConfig(restart_missed_only="yes", impulse_space=False))
+  assert planner_options(box, EpisodeConfig(plan_restarts=1, impulse_space=False))["restarts"] == 1
