@@ -267,9 +267,11 @@ def plan(obj: PlanarObject, start, goal, max_pokes: int = 4, method: str = "hybr
     restarts: independent searches from `restart_keys(key, restarts)` (one
       compiled program, vmapped); each k keeps its best, so the plan costs
       at most the plain one's. The search is key-dependent where the
-      feasible set is small: on the 120 closed-loop accuracy-table problems
-      with the robot's impulse space, 81% of single plans reached the goal,
-      90% of the best of 4 and 93% of the best of 8. Changing it recompiles.
+      feasible set is small: from the 120 accuracy-table starts, with the
+      episode's options (the robot's impulse space), 72% of single searches
+      planned within half the episode's tolerance, 87% of the best of 4 and
+      93% of the best of 8 (experiments/bench_restarts.py). Changing it
+      recompiles.
     **problem_options: cone_fraction, corner_margin, workspace_margin,
       penalty, execution_spread, last_poke_margin, last_poke_travel (see
       `make_problem`).
