@@ -328,23 +328,36 @@ def test_deterministic_for_a_key(problems):
 def test_restarts_keep_each_k_at_its_best_over_the_restarts(problems):
   s, g = problems[0][2], problems[1][2]
   key = jax.random.key(3)
-  keys = restart_keys(key, 4)
-  alone = [plan(OBJ, s, g, key=k) for k in keys]
-  both = plan(OBJ, s, g, key=key, restarts=4)
-  # The first restart is the plain plan, and the best of each k over the
-  # restarts makes the plan the cheapest of the four.
-  np.testing.assert_array_equal(np.asarray(alone[0].cost), np.asarray(plan(OBJ, s, g, key=key).cost))
-  assert float(both.cost) == pytest.approx(min(float(p.cost) for p in alone), rel=1e-6)
-  best = alone[int(np.argmin([float(p.cost) for p in alone]))]
-  np.testing.assert_allclose(np.asarray(both.poses), np.asarray(best.poses), atol=1e-6)
-  batch = plan_batch(OBJ, np.stack([s, s]), np.stack([g, g]), key=key, restarts=2)
-  assert np.asarray(batch.cost).shape == (2,)
+  keys = restart_keys(key, 3)
+  # The first restart's key is the plain plan's.
+  np.testing.assert_array_equal(jax.random.key_data(keys[0]), jax.random.key_data(key))
+  # A weak search, so that each key ends elsewhere and the choice matters.
+  weak = dict(budget=dict(num_samples=8, num_elites=2, iterations=1, num_polished=2,
+                          polish_steps=2))
+  alone = [plan(OBJ, s, g, key=k, **weak) for k in keys]
+  costs = [float(p.cost) for p in alone]
+  assert np.ptp(costs) > 1e-3 * max(costs)
+  both = plan(OBJ, s, g, key=key, restarts=3, **weak)
+  # The best of each k over the restarts makes the plan the cheapest of the
+  # three (vmapped, a search rounds differently in float32: 2e-5 here,
+  # against the keys' 1e-3 spread).
+  assert float(both.cost) == pytest.approx(min(costs), rel=1e-4)
+  best = alone[int(np.argmin(costs))]
+  assert int(both.k) == int(best.k)
+  np.testing.assert_allclose(np.asarray(both.poses), np.asarray(best.poses), atol=1e-4)
+  # plan_batch: row b is plan with fold_in(key, b) and the same restarts.
+  batch = plan_batch(OBJ, np.stack([s, s]), np.stack([g, g]), key=key, restarts=2, **weak)
+  for b in range(2):
+    row = plan(OBJ, s, g, key=jax.random.fold_in(key, b), restarts=2, **weak)
+    assert float(batch.cost[b]) == pytest.approx(float(row.cost), rel=1e-4)
 
 
 @pytest.mark.parametrize("restarts", [0, 2.0, True, "4"])
 def test_bad_restarts_are_refused(restarts):
   with pytest.raises(ValueError, match="restarts must be an integer >= 1"):
     plan(OBJ, [0.5, 0.0, 0.0], [0.6, 0.0, 0.0], restarts=restarts)
+  with pytest.raises(ValueError, match="restarts must be an integer >= 1"):
+    restart_keys(jax.random.key(0), restarts)
 
 
 def test_replanning_does_not_recompile(problems):

@@ -129,6 +129,7 @@ def trace_count() -> int:
 def restart_keys(key: jax.Array, restarts: int) -> jax.Array:
   """The (restarts,) keys of `plan(..., restarts=)`: the key itself first (so
   one restart is the plain plan), then `jax.random.fold_in(key, r)`."""
+  restarts = _restarts(restarts)
   if restarts == 1:
     return key[None]
   more = jax.vmap(lambda r: jax.random.fold_in(key, r))(jnp.arange(1, restarts))
@@ -141,9 +142,11 @@ def _solve_restarts(solver, problem, key, restarts: int):
     result = solver.solve(problem, key)
     return result.x_per_k, result.cost_per_k
   results = jax.vmap(lambda k: solver.solve(problem, k))(restart_keys(key, restarts))
-  best = jnp.argmin(results.cost_per_k, axis=0)  # (K,) restart per k
+  # A NaN cost must not win over finite ones (argmin would pick it).
+  cost = jnp.where(jnp.isnan(results.cost_per_k), jnp.inf, results.cost_per_k)
+  best = jnp.argmin(cost, axis=0)  # (K,) restart per k
   rows = jnp.arange(problem.max_pokes)
-  return results.x_per_k[best, rows], results.cost_per_k[best, rows]
+  return results.x_per_k[best, rows], cost[best, rows]
 
 
 @functools.lru_cache(maxsize=64)
@@ -265,8 +268,11 @@ def plan(obj: PlanarObject, start, goal, max_pokes: int = 4, method: str = "hybr
       max_pokes); a closed loop passes its remaining poke budget. Changing it
       does not recompile.
     restarts: independent searches from `restart_keys(key, restarts)` (one
-      compiled program, vmapped); each k keeps its best, so the plan costs
-      at most the plain one's. The search is key-dependent where the
+      compiled program, vmapped); each k keeps its cheapest, so the plan
+      costs at most the plain one's (up to float round-off: the vmapped
+      first search is not bit-identical to the plain one). Cheaper is not
+      better by every measure: it may end a little farther off in fewer
+      pokes, or a few nanometres outside a constraint. The search is key-dependent where the
       feasible set is small: from the 120 accuracy-table starts, with the
       episode's options (the robot's impulse space), 72% of single searches
       planned within half the episode's tolerance, 87% of the best of 4 and
