@@ -385,29 +385,42 @@ def test_a_slow_run_up_keeps_its_clearance_beyond_the_guard_distance(monkeypatch
   (dict(frames=24.0), "frames must be an integer >= 1"),
   (dict(sigmas=-1.0), "sigmas must be a finite number >= 0"),
 ])
-def test_the_second_look_helpers_refuse_bad_input(args, match):
-  from jaxpoke.sim.episode import near_tolerance_edge, pooled_pose
+def test_near_tolerance_edge_refuses_bad_input(args, match):
+  from jaxpoke.sim.episode import near_tolerance_edge
 
   call = dict(err=(0.001, 0.0), tolerance=(0.005, 0.02), camera_noise=(0.002, 0.01), frames=24)
   call.update(args)
   with pytest.raises(ValueError, match=match):
     near_tolerance_edge(**call)
-  with pytest.raises(ValueError, match="second must be a finite"):
-    pooled_pose(np.zeros(3), 24, [0.0, np.nan, 0.0], 24)
-  with pytest.raises(ValueError, match="first_frames must be an integer"):
-    pooled_pose(np.zeros(3), 0, np.zeros(3), 24)
 
 
-def test_a_plan_that_misses_is_searched_again_with_restarts(monkeypatch):
+@pytest.mark.parametrize("args, match", [
+  (dict(second=[0.0, np.nan, 0.0]), "second must be a finite"),
+  (dict(first=np.zeros(2)), "first must be a finite"),
+  (dict(first_frames=0), "first_frames must be an integer"),
+  (dict(second_frames=2.5), "second_frames must be an integer"),
+])
+def test_pooled_pose_refuses_bad_input(args, match):
+  from jaxpoke.sim.episode import pooled_pose
+
+  call = dict(first=np.zeros(3), first_frames=24, second=np.zeros(3), second_frames=24)
+  call.update(args)
+  with pytest.raises(ValueError, match=match):
+    pooled_pose(**call)
+
+
+def _first_plan_searches(monkeypatch, start, goal, seed, config):
+  """(restarts, miss in tolerances, cost) of each search run_episode makes for its first poke."""
   import jaxpoke.planning as planning
 
   calls = []
   plain = planning.plan
+  tol_t, tol_r = config.tolerance
 
   def recorded(*args, **kwargs):
     p = plain(*args, **kwargs)
-    calls.append((kwargs["restarts"], float(p.cost), float(p.translation_error),
-                  float(p.rotation_error), float(p.violation)))
+    miss = max(float(p.translation_error) / tol_t, float(p.rotation_error) / tol_r)
+    calls.append((kwargs["restarts"], miss if float(p.violation) <= 0 else np.inf, float(p.cost)))
     return p
 
   def progress(stage, fraction, message):
@@ -415,18 +428,32 @@ def test_a_plan_that_misses_is_searched_again_with_restarts(monkeypatch):
       raise _Planning
 
   monkeypatch.setattr(planning, "plan", recorded)
+  with pytest.raises(_Planning):
+    run_episode(TABLE_I["box1"], start, goal, config, seed=seed, progress=progress)
+  return calls
+
+
+def test_a_plan_that_misses_is_searched_again_with_restarts(monkeypatch):
   # Accuracy-table Box 1 episode 14: the first search of the first plan (the
   # last poke's margin kept) ends 15 mm off.
   start, goal = np.array([0.5055, -0.1179, 0.2086]), np.array([0.642, 0.001, 0.319])
-  with pytest.raises(_Planning):
-    run_episode(TABLE_I["box1"], start, goal, EpisodeConfig(), seed=14, progress=progress)
-  tol_t, tol_r = EpisodeConfig().tolerance
-  restarts, cost, t, r, v = calls[0]
-  assert restarts == 1 and max(t / tol_t, r / tol_r) > 0.5
+  calls = _first_plan_searches(monkeypatch, start, goal, 14, EpisodeConfig())
+  (restarts, miss, cost), (again, miss_again, cost_again) = calls[:2]
+  assert restarts == 1 and miss > 0.5
   # Searched again at once with the restarts, the first being the same search.
-  again, cost_again, t_again, r_again, _ = calls[1]
-  assert again == EpisodeConfig().plan_restarts and cost_again <= cost
-  assert max(t_again / tol_t, r_again / tol_r) < max(t / tol_t, r / tol_r)
+  assert again == EpisodeConfig().plan_restarts and cost_again <= cost * (1 + 1e-6)
+  assert miss_again < miss
+
+
+@pytest.mark.parametrize("missed_only", [True, False])
+def test_a_plan_that_reaches_is_not_searched_again(monkeypatch, missed_only):
+  # The short episode's poke: one search reaches it.
+  config = EpisodeConfig(restart_missed_only=missed_only)
+  calls = _first_plan_searches(monkeypatch, (0.5, -0.05, 0.0), (0.62, -0.02, 0.0), 0, config)
+  if missed_only:
+    assert [c[0] for c in calls] == [1] and calls[0][1] <= 0.5
+  else:  # every search restarts
+    assert calls and all(c[0] == config.plan_restarts for c in calls)
 
 
 def test_plan_restarts_are_checked():

@@ -353,7 +353,7 @@ class EpisodeConfig:
     (jaxpoke.planning.plan's restarts; PLAN_RESTARTS).
   restart_missed_only: the restarts only where one search's plan misses the
     goal by more than half the tolerance or violates a constraint (their
-    first search is that one, so they are never worse); False: every plan.
+    first search is that one, so they are never costlier); False: every plan.
   record_timings: keep every QP tick's timings.
   slide_gain: prior of the rest displacement of a poke over the planner
     model's displacement for the tool's (tactile) impulse, about 0.83-0.90
@@ -680,8 +680,12 @@ def _non_negative_pair(value, name: str) -> np.ndarray:
 
 
 def _check_frames(frames, name: str) -> None:
-  if isinstance(frames, bool) or not isinstance(frames, (int, np.integer)) or frames < 1:
-    raise ValueError(f"{name} must be an integer >= 1 (camera frames), got {frames!r}")
+  _check_positive_int(frames, name, "camera frames")
+
+
+def _check_positive_int(value, name: str, what: str) -> None:
+  if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+    raise ValueError(f"{name} must be an integer >= 1 ({what}), got {value!r}")
 
 
 def pooled_pose(first, first_frames: int, second, second_frames: int) -> np.ndarray:
@@ -1271,6 +1275,7 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
   from jaxpoke.planning import default_max_impulse
 
   height = config.poke_height or default_poke_height(obj)
+  _check_positive_int(config.plan_restarts, "plan_restarts", "searches a plan")
   space = None
   if config.impulse_space:
     from jaxpoke.robot.workspace_map import cached_impulse_space
@@ -1344,8 +1349,6 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
       )
   budget = dict(config.plan_budget) if config.plan_budget is not None else None
   restarts = config.plan_restarts
-  if isinstance(restarts, bool) or not isinstance(restarts, (int, np.integer)) or restarts < 1:
-    raise ValueError(f"plan_restarts must be an integer >= 1 (searches a plan), got {restarts!r}")
   weights = config.plan_weights
   if weights is None:
     tol_t, tol_r = (float(v) for v in config.tolerance)
@@ -1520,7 +1523,12 @@ def run_episode(
         return search(restarts)
       p = search(1)
       if plan_miss(p) > 0.5 or float(p.violation) > 0:
+        # The restarts' program compiles at its first use, often a replan:
+        # those traces are not the replanning recompiles noted below.
+        before = trace_count()
         p = search(restarts)
+        if traces_before is not None:  # counted from the first replan on
+          restart_traces[0] += trace_count() - before
       return p
 
     if config.reserve_correction and config.closed_loop and left >= 2:
@@ -1606,6 +1614,7 @@ def run_episode(
   twin = None  # the scene's copy for rehearsals (EpisodeConfig.rehearsals), made once
   first_plan = None
   traces_before = None
+  restart_traces = [0]  # traces of the restarts' program (compiled at its first use)
   # A poke the robot cannot make after its replans costs an attempt, not a
   # poke of the budget: the next attempt plans again with new keys.
   attempts = config.poke_budget + (INFEASIBLE_ATTEMPTS if config.closed_loop else 0)
@@ -1963,8 +1972,10 @@ def run_episode(
   final_pose = sim.object_pose()
   final_error = pose_error(final_pose, goal, config.symmetry)
   success = bool(final_error[0] <= tol_t and final_error[1] <= tol_r)
-  if traces_before is not None and trace_count() != traces_before:
-    notes.append(f"replanning recompiled the planner ({trace_count() - traces_before} traces)")
+  if traces_before is not None:
+    recompiled = trace_count() - traces_before - restart_traces[0]
+    if recompiled > 0:
+      notes.append(f"replanning recompiled the planner ({recompiled} traces)")
   report(
     "done",
     1.0,
