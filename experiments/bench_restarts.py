@@ -26,7 +26,7 @@ import numpy as np
 from machine_info import describe
 
 from jaxpoke import TABLE_I
-from jaxpoke.planning import plan
+from jaxpoke.planning import plan, trace_count
 from jaxpoke.sim.episode import EpisodeConfig, planner_options
 
 
@@ -62,12 +62,13 @@ def main():
     for r in counts:
       options = _options(obj, r)
       key = jax.random.key(row["episode"])
+      traces = trace_count()
       t0 = time.perf_counter()
       p = jax.tree.map(np.asarray, plan(obj, start, goal, key=key, workspace="default",
                                         pokes_left=4, **options))
       dt = time.perf_counter() - t0
-      if f"{name}/{r}" not in compile_s:
-        # The first call of an object and R compiles: compile time only.
+      if trace_count() != traces:
+        # A call that compiled (an object shape's first for this R): compile time only.
         compile_s[f"{name}/{r}"], dt = dt, None
       miss = max(float(p.translation_error) / tol_t, float(p.rotation_error) / tol_r)
       out[r] = dict(miss=miss, violation=float(p.violation), cost=float(p.cost), k=int(p.k),
@@ -92,11 +93,11 @@ def main():
       reached=float(np.mean([reached(x[1]) or reached(x[big]) for x in rows])),
       seconds_p50=float(np.median(policy_times)), seconds_mean=float(np.mean(policy_times)))
   result = dict(
-      machine=describe(), table=args.table, problems=len(rows),
+      machine=describe(), arguments=vars(args), table=args.table, problems=len(rows),
       criterion="within half of 5 mm / 0.02 rad, no violation", summary=summary,
       compile_seconds={k: v for k, v in compile_s.items()}, rows=rows,
-      note="compile_seconds: the first call of each object and R (compile + one run); "
-           "its run is left out of the run times")
+      note="compile_seconds: the calls that traced the planner (compile + one run), by "
+           "object and R; their runs are left out of the run times")
   os.makedirs(args.out, exist_ok=True)
   path = os.path.join(args.out, "bench_restarts.json")
   with open(path, "w") as f:

@@ -21,7 +21,8 @@ def add_parser(sub) -> None:
       "--robot", action="store_true",
       help="plan as `jaxpoke demo` does: within the Panda's impulse space at the poke height "
       "(where and along which directions it pokes how hard), the episode's cone fraction "
-      "and solver budget")
+      "and solver budget, with its restarts (EpisodeConfig.plan_restarts) on every plan (the "
+      "episode restarts only a plan whose first search misses)")
   p.set_defaults(run=run)
 
 
