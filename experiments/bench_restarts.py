@@ -54,7 +54,7 @@ def main():
   problems = problems[: args.limit] if args.limit else problems
   tol_t, tol_r = EpisodeConfig().tolerance
 
-  compile_s, rows = {}, []
+  compile_s, setup_s, rows = {}, {}, []
   for i, (name, row) in enumerate(problems):
     obj = TABLE_I[name]
     start, goal = np.asarray(row["start"]), np.asarray(row["goal"])
@@ -70,6 +70,11 @@ def main():
       if trace_count() != traces:
         # A call that compiled (an object shape's first for this R): compile time only.
         compile_s[f"{name}/{r}"], dt = dt, None
+      elif name not in setup_s:
+        # An object's first plan builds its friction lookup (the fast model):
+        # setup. The first call that did not trace is taken for it, so where the
+        # first calls compiled, one ordinary run is dropped too.
+        setup_s[name], dt = dt, None
       miss = max(float(p.translation_error) / tol_t, float(p.rotation_error) / tol_r)
       out[r] = dict(miss=miss, violation=float(p.violation), cost=float(p.cost), k=int(p.k),
                     seconds=dt)
@@ -95,9 +100,11 @@ def main():
   result = dict(
       machine=describe(), arguments=vars(args), table=args.table, problems=len(rows),
       criterion="within half of 5 mm / 0.02 rad, no violation", summary=summary,
-      compile_seconds={k: v for k, v in compile_s.items()}, rows=rows,
+      compile_seconds=compile_s, setup_seconds=setup_s, rows=rows,
       note="compile_seconds: the calls that traced the planner (compile + one run), by "
-           "object and R; their runs are left out of the run times")
+           "object and R; setup_seconds: an object's first call that did not trace (where "
+           "its friction lookup is built; after compiling calls, an ordinary run); both "
+           "are left out of the run times")
   os.makedirs(args.out, exist_ok=True)
   path = os.path.join(args.out, "bench_restarts.json")
   with open(path, "w") as f:

@@ -234,9 +234,9 @@ ROOM_VIOLATION_SLACK = 1e-4
 # errors of the camera's average gets a second look (EpisodeConfig.confirm_frames).
 CONFIRM_SIGMAS = 2.0
 # EpisodeConfig.plan_restarts' default. From the 120 accuracy-table starts a
-# single search (EPISODE_BUDGET, 75 ms) planned within half the tolerance
-# for 72% of the goals, the best of 8 for 93% (0.38 s), one search and 8
-# where it missed for 94% (a mean 0.19 s; experiments/bench_restarts.py):
+# single search (EPISODE_BUDGET, 73 ms) planned within half the tolerance
+# for 72% of the goals, the best of 8 for 93% (0.36 s), one search and 8
+# where it missed for 94% (a mean 0.20 s; experiments/bench_restarts.py):
 # where the impulse space leaves little room, which basin CEM falls into
 # depends on the key.
 # Restarting only the plans that miss, the closed loop reached 111 of the 120
