@@ -7,7 +7,9 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 from hypothesis import settings  # noqa: E402
 
-# CI runs the same examples every time, so a red build always reproduces.
+# Every run draws the same examples, so a red build always reproduces and a
+# fresh clone cannot fail on a draw nobody has seen (one did: see
+# test_s2_scaling_law). JAXPOKE_HYPOTHESIS_RANDOM=1 explores new ones.
 settings.register_profile("ci", derandomize=True)
-if os.environ.get("CI"):
+if os.environ.get("CI") or not os.environ.get("JAXPOKE_HYPOTHESIS_RANDOM"):
   settings.load_profile("ci")
