@@ -456,7 +456,9 @@ class EpisodeConfig:
     back. Kept with the margin, dropped with it. None: off: at 0.02 m (with
     24 frames a look and the second look) the accuracy table reached 99 of
     120 against 98, 12 episodes won and 11 lost (accuracy_table_closed_travel20.json):
-    the plans it changes re-roll episodes as much as they mend them.
+    the plans it changes re-roll episodes as much as they mend them; on top
+    of the restarts, 105 against 111, 4 won and 10 lost
+    (accuracy_table_closed_s11_travel20.json).
   """
 
   closed_loop: bool = True
