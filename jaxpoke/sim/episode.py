@@ -1332,10 +1332,9 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
     count = getattr(config, name)
     if count is not None or name == "rest_frames":
       _check_frames(count, name)
-  if not isinstance(config.restart_missed_only, (bool, np.bool_)):
-    raise ValueError(f"restart_missed_only must be True or False, got {config.restart_missed_only!r}")
-  if not isinstance(config.exclude_infeasible, (bool, np.bool_)):
-    raise ValueError(f"exclude_infeasible must be True or False, got {config.exclude_infeasible!r}")
+  for name in ("restart_missed_only", "exclude_infeasible"):
+    if not isinstance(getattr(config, name), (bool, np.bool_)):
+      raise ValueError(f"{name} must be True or False, got {getattr(config, name)!r}")
   if config.rehearsal_correction not in ("pose", "travel"):
     raise ValueError(
       f"rehearsal_correction must be 'pose' or 'travel', got {config.rehearsal_correction!r}"
@@ -1350,7 +1349,6 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
         "duration; set slide_gain=None to use contact_loss"
       )
   budget = dict(config.plan_budget) if config.plan_budget is not None else None
-  restarts = config.plan_restarts
   weights = config.plan_weights
   if weights is None:
     tol_t, tol_r = (float(v) for v in config.tolerance)
@@ -1371,7 +1369,7 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
     workspace="default" if config.workspace is None else poking_workspace(*config.workspace),
     impulse_space=space,
     budget=budget,
-    restarts=int(restarts),
+    restarts=int(config.plan_restarts),
     weights=tuple(float(w) for w in weights),
     execution_spread=(
       tuple(float(v) for v in config.execution_spread)
