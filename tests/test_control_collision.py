@@ -14,7 +14,7 @@ from jaxpoke.control import (
   object_distances,
   object_geometry,
 )
-from jaxpoke.control.collision import object_clearance_bound
+from jaxpoke.control.collision import object_clearance_bound, placed_footprint, point_distance
 from jaxpoke.robot import Q_HOME, tool_pose
 
 # [m] Nearest-sample distance to a surface sampled every 1 mm overestimates
@@ -89,6 +89,29 @@ def test_object_distances_match_sampled_surface(name):
   np.testing.assert_allclose(normal_w[smooth], gradient[smooth], atol=1e-4)
 
 
+@pytest.mark.parametrize("name", ["box1", "box4", "cylinder", "prism"])
+def test_point_distance_matches_object_distances(name):
+  """The tracker's plain-Python distance against the vectorised one it replaces,
+  inside, outside, above and beside the object, at moved poses."""
+  geometry = object_geometry(TABLE_I[name])
+  rng = np.random.default_rng(1)
+  for pose in (np.zeros(3), np.array([0.5, -0.1, 0.7]), np.array([0.4, 0.2, -2.9])):
+    centre = pose[:2] + geometry.centre
+    points = np.column_stack(
+      [
+        centre[0] + rng.uniform(-1.5, 1.5, 300) * geometry.bound,
+        centre[1] + rng.uniform(-1.5, 1.5, 300) * geometry.bound,
+        rng.uniform(-0.02, 2.0 * geometry.height, 300),
+      ]
+    )
+    distance, normal = object_distances(geometry, pose, points, np.zeros(len(points)))
+    footprint = placed_footprint(geometry, pose)
+    single = np.array([point_distance(footprint, *p) for p in points.tolist()])
+    assert (distance < 0).mean() > 0.05 and (distance > 0).mean() > 0.5  # both sides drawn
+    np.testing.assert_allclose(single[:, 0], distance, atol=_EXACT_TOL)
+    np.testing.assert_allclose(single[:, 1:], normal, atol=_EXACT_TOL)
+
+
 def _centres(tracker, q):
   data = tracker.model.createData()
   pin.forwardKinematics(tracker.model, data, q)
@@ -108,12 +131,20 @@ def test_witness_rows_match_finite_differences():
     geometry = ObjectGeometry(contour, 0.0, np.zeros(2), tip[2] - 0.02, 0.15)
     obstacle = Obstacle(geometry, np.array([tip[0] + 0.05, tip[1], 0.4]))
     pin.computeAllTerms(tracker.model, tracker.data, q, np.zeros(7))
-    distance, rows, active, _ = tracker._witness_rows(obstacle)
+    distance, rows, active, min_distance = tracker._witness_rows(obstacle)
     n = len(tracker.witnesses)
     d_obj, normal = object_distances(geometry, obstacle.pose, centres, tracker.radii)
     np.testing.assert_allclose(distance[:n], centres[:, 2] - tracker.radii, atol=_EXACT_TOL)
-    np.testing.assert_allclose(distance[n:], d_obj, atol=_EXACT_TOL)
-    assert active.all() and distance[n:].min() < tracker.collision.d_influence
+    # Exact where the clearance bound is within the damper's reach; the others
+    # are reported 1 m away with zero rows, and really are beyond its reach.
+    reach = object_clearance_bound(geometry, obstacle.pose, centres) - tracker.radii
+    near = reach <= tracker.collision.d_influence
+    assert active.all() and near.any() and not near.all()
+    np.testing.assert_allclose(distance[n:][near], d_obj[near], atol=_EXACT_TOL)
+    assert np.all(distance[n:][~near] == 1.0) and np.all(rows[n:][~near] == 0.0)
+    assert np.all(d_obj[~near] > tracker.collision.d_influence)
+    assert min_distance[1] == d_obj[near].min()
+    normal = np.where(near[:, None], normal, 0.0)
     step = 1e-6
     for j in range(7):
       e = np.zeros(7)

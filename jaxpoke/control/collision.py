@@ -196,6 +196,82 @@ def object_distances(geometry: ObjectGeometry, pose, centres: np.ndarray, radii:
   return dist - radii, normal
 
 
+class PlacedFootprint(NamedTuple):
+  """The object at one pose as Python floats, for point_distance (see there).
+
+  edges: per edge (nx, ny, n_offset, tx, ty, t_offset, length): world normal,
+  tangent and their offsets as in _Footprint, () for a cylinder; centre: (x, y)
+  [m] world centre; radius [m] (0 for polygons); height [m].
+  """
+
+  edges: tuple
+  centre: tuple
+  radius: float
+  height: float
+
+
+def placed_footprint(geometry: ObjectGeometry, pose) -> PlacedFootprint:
+  """The footprint at `pose` (3,) [m, m, rad] for point_distance (once per pose)."""
+  footprint = _footprint(geometry, pose)
+  edges = ()
+  if geometry.radius <= 0:
+    n_edges = len(footprint.length)
+    edges = tuple(
+      zip(
+        *footprint.normal.T.tolist(),
+        footprint.offsets[:n_edges].tolist(),
+        *footprint.tangent.T.tolist(),
+        footprint.offsets[n_edges:].tolist(),
+        footprint.length.tolist(),
+      )
+    )
+  centre = tuple(footprint.centre.tolist())
+  return PlacedFootprint(edges, centre, float(geometry.radius), float(geometry.height))
+
+
+def point_distance(footprint: PlacedFootprint, x: float, y: float, z: float):
+  """object_distances for one world point (x, y, z) [m] and radius 0, in plain
+  Python: (distance [m], nx, ny, nz). The tracker asks for the few spheres near
+  the object at 1 kHz, where object_distances' ~40 numpy calls cost ~100 us
+  whatever the number of points, and this ~1 us a point. Same arithmetic and
+  tie-breaking (first nearest edge, first deepest), so the two agree to rounding."""
+  if footprint.radius > 0:
+    rx, ry = x - footprint.centre[0], y - footprint.centre[1]
+    r = math.hypot(rx, ry)
+    d_plane = r - footprint.radius
+    scale = 1.0 / max(r, 1e-9)
+    gx, gy = rx * scale, ry * scale
+  else:
+    nearest_d2, deepest_across = math.inf, -math.inf
+    for edge in footprint.edges:
+      nx, ny, n_offset, tx, ty, t_offset, length = edge
+      across = nx * x + ny * y - n_offset
+      along = tx * x + ty * y - t_offset
+      # Past the edge's ends: along - clip(along, 0, length), without calls.
+      beyond = along if along < 0.0 else (along - length if along > length else 0.0)
+      d2 = across * across + beyond * beyond
+      if d2 < nearest_d2:
+        nearest_d2, nearest, nearest_across, nearest_beyond = d2, edge, across, beyond
+      if across > deepest_across:
+        deepest_across, deepest = across, edge
+    if deepest_across <= 0:  # behind every edge's line
+      d_plane, gx, gy = deepest_across, deepest[0], deepest[1]
+    else:
+      d_plane = math.sqrt(nearest_d2)
+      scale = 1.0 / max(d_plane, 1e-9)
+      gx = (nearest_across * nearest[0] + nearest_beyond * nearest[3]) * scale
+      gy = (nearest_across * nearest[1] + nearest_beyond * nearest[4]) * scale
+  dz = z - footprint.height
+  if max(d_plane, dz) <= 0:  # inside: the nearest face alone
+    if d_plane >= dz:
+      return d_plane, gx, gy, 0.0
+    return dz, 0.0, 0.0, 1.0
+  side, top = max(d_plane, 0.0), max(dz, 0.0)
+  norm = math.hypot(side, top)
+  scale = 1.0 / max(norm, 1e-9)
+  return norm, gx * side * scale, gy * side * scale, top * scale
+
+
 # Tangent lines standing in for a cylinder's rim in clearance_planes (a
 # circumscribed 16-gon: the bound is short of the distance by < 2% of the
 # distance to the axis).

@@ -8,8 +8,8 @@ The tick has a budget of ~150 us and numpy spends ~1-3 us per call on arrays
 this small, whatever the call computes: the model update reads pinocchio once
 (computeAllTerms: M, h, the joint Jacobians and placements), the witness
 spheres come out of one matrix product with the placements, and the object
-distances are computed only when a sphere is within reach of the damper
-(experiments/bench_tracker.py measures it).
+distances are computed, in plain Python (collision.point_distance), only for
+the spheres within reach of the damper (experiments/bench_tracker.py measures it).
 """
 
 from __future__ import annotations
@@ -24,8 +24,9 @@ from jaxpoke.control.collision import (
   ObjectGeometry,
   WitnessSphere,
   clearance_planes,
-  object_distances,
   panda_witnesses,
+  placed_footprint,
+  point_distance,
 )
 from jaxpoke.control.limits import TrackerLimits, franka_limits
 from jaxpoke.control.qp import (
@@ -107,7 +108,8 @@ class Command(NamedTuple):
   """tau: (7,) [N m]; ddq: (7,) commanded [rad/s^2]; status: OSQP status;
   relaxed: blocks relaxed; timings: TickTimings; clipped: tau beyond the
   actuator range (should never be True); min_distance: (2,) [m] smallest
-  table and object clearance of the witness spheres; method: Solution.method
+  table and enforced object clearance of the witness spheres (the object's is
+  exact within the damper's reach, else 1 m; inf with none enforced); method: Solution.method
   ("box", "one_row": exact without OSQP; "osqp"; "fallback")."""
 
   tau: np.ndarray
@@ -148,6 +150,7 @@ class QPTracker:
     self.gains, self.collision, self.box = gains, collision, box
     self.witnesses = panda_witnesses() if witnesses is None else witnesses
     self.radii = np.array([w.radius for w in self.witnesses])
+    self._radii = self.radii.tolist()
     self.names = [w.name for w in self.witnesses]
     self.ctrl_range = (
       franka_limits().tau_max if ctrl_range is None else np.asarray(ctrl_range, float)
@@ -163,7 +166,7 @@ class QPTracker:
     self._far_distance = np.ones(n_w)
     self._far_margin = self.radii + collision.d_influence
     self._active_cache: dict = {}
-    self._map_key, self._map = None, None
+    self._map_key, self._map, self._placed = None, None, None
     self.solver = QPSolver(2 * n_w, projection=projection)
     self.reset()
 
@@ -191,22 +194,29 @@ class QPTracker:
       hit = self._active_cache[key] = (active, 1.0 if not all(exempt) else np.inf)
     return hit
 
-  def _feature_map(self, obstacle: Obstacle | None) -> np.ndarray:
-    """_features, followed with an obstacle by its clearance_planes' values at the
-    sphere centres ((K n, 16 J): planes (K, 4) applied to the [p; 1] rows), so that
-    one matrix product gives both. Recomputed only when the pose or geometry
-    changes (the camera updates the pose at its frame rate, the tracker runs at 1 kHz)."""
+  def _feature_map(self, obstacle: Obstacle | None, active: np.ndarray) -> np.ndarray:
+    """_features, followed with an obstacle by its clearance_planes' slack at the
+    sphere centres ((K n, 16 J)): plane values minus the sphere's reach (radius +
+    d_influence), plus 1e6 for spheres whose object row is not `active`, so that
+    one matrix product gives both and a sphere needs its exact distance only
+    where its largest slack is <= 0. Also sets self._placed (placed_footprint).
+    Recomputed only when the pose, geometry or exemptions change (the camera
+    updates the pose at its frame rate, the tracker runs at 1 kHz)."""
     if obstacle is None:
       return self._features
     pose = np.asarray(obstacle.pose, float)
-    key = (obstacle.geometry, pose.tobytes())
+    key = (obstacle.geometry, pose.tobytes(), active)
     cached = self._map_key
-    if cached is None or key[0] is not cached[0] or key[1] != cached[1]:
+    if cached is None or key[0] is not cached[0] or key[1] != cached[1] or active is not cached[2]:
       n = len(self.witnesses)
       planes = clearance_planes(obstacle.geometry, pose)
-      points = self._features[: 4 * n].reshape(4, -1)  # the [p; 1] rows, (4, n 16 J)
-      values = (planes @ points).reshape(len(planes) * n, -1)
-      self._map_key, self._map = key, np.concatenate((self._features, values))
+      points = self._features[: 4 * n].reshape(4, n, -1)  # the [p; 1] rows
+      offset = self._far_margin + 1e6 * (active[n:] - 1.0)  # (n,) [m], -1e6 if not active
+      # The [p; 1] rows' last one is 1 for every placement: it carries the offset.
+      values = np.einsum("kc,cnf->knf", planes, points) - offset[:, None] * points[3]
+      self._map_key = key
+      self._map = np.concatenate((self._features, values.reshape(len(planes) * n, -1)))
+      self._placed = placed_footprint(obstacle.geometry, pose)
     return self._map
 
   def _witness_rows(self, obstacle: Obstacle | None):
@@ -217,32 +227,40 @@ class QPTracker:
     [o_i x z_i; z_i] for the revolute joints): see _sphere_features.
     """
     n = len(self.witnesses)
+    active, far_clearance = self._active(obstacle)
     placements = np.array([self._placements[j].homogeneous for j in self._joints])
     # ndarray.dot: ~1 us faster than @ on these small operands.
-    out = self._feature_map(obstacle).dot(placements.reshape(-1))
+    out = self._feature_map(obstacle, active).dot(placements.reshape(-1))
     jac = self.data.J  # (6, 7) view, valid until the next pinocchio call
     weights = out[4 * n : 22 * n].reshape(3 * n, 6)  # rows (axis, sphere)
     table_rows = weights[2 * n :].dot(jac) * self._chain_mask  # the table normal is +z
     d_table = out[22 * n : 23 * n]
     table_min = min(d_table.tolist())
-    active, far_clearance = self._active(obstacle)
-    near = False
+    near = ()
     if obstacle is not None:  # exact distances only within reach of the damper
-      bound = out[23 * n :].reshape(-1, n).max(0)
-      near = bool(np.count_nonzero(bound <= self._far_margin))
+      slack = out[23 * n :].reshape(-1, n).max(0)
+      if slack.min() <= 0.0:
+        near = np.flatnonzero(slack <= 0.0).tolist()
     if not near:  # every object row inactive (1 m: beyond any influence distance)
       jac_rows = np.concatenate((table_rows, self._zero_rows))
       distance = np.concatenate((d_table, self._far_distance))
       return distance, jac_rows, active, np.array([table_min, far_clearance])
-    centres = out[: 3 * n].reshape(3, n).T
-    d_obj, normal = object_distances(obstacle.geometry, obstacle.pose, centres, self.radii)
-    point_jacobians = weights[: 2 * n].dot(jac).reshape(2, n, 7)  # x and y rows
-    object_rows = normal[:, 2:] * table_rows + (normal.T[:2, :, None] * point_jacobians).sum(0)
-    jac_rows = np.concatenate((table_rows, object_rows * self._chain_mask))
+    # Enforced spheres within reach: exact distance and normal; the others stay
+    # 1 m away with zero rows, like the far ones (their rows are inactive either way).
+    centres = out[: 3 * n].tolist()
+    d_obj = [1.0] * n
+    normal = [[0.0] * n, [0.0] * n, [0.0] * n]  # (3, n) x, y, z
+    for k in near:
+      d, normal[0][k], normal[1][k], normal[2][k] = point_distance(
+        self._placed, centres[k], centres[n + k], centres[2 * n + k]
+      )
+      d_obj[k] = d - self._radii[k]
+    # Row k = (sum over axes of n_a,k w_a,k) . J: the normal's weights, then one product.
+    normal_weights = (np.array(normal)[:, :, None] * weights.reshape(3, n, 6)).sum(0)
+    object_rows = normal_weights.dot(jac) * self._chain_mask
+    jac_rows = np.concatenate((table_rows, object_rows))
     distance = np.concatenate((d_table, d_obj))
-    enforced = d_obj[active[n:]]
-    object_min = enforced.min() if len(enforced) else np.inf
-    return distance, jac_rows, active, np.array([table_min, object_min])
+    return distance, jac_rows, active, np.array([table_min, min(d_obj[k] for k in near)])
 
   def command(self, q, dq, reference: Reference, obstacle: Obstacle | None = None) -> Command:
     """One tick: torques for the measured (q, dq) [rad, rad/s] tracking `reference`."""
