@@ -144,6 +144,13 @@ def test_witness_rows_match_finite_differences():
     assert np.all(distance[n:][~near] == 1.0) and np.all(rows[n:][~near] == 0.0)
     assert np.all(d_obj[~near] > tracker.collision.d_influence)
     assert min_distance[1] == d_obj[near].min()
+    # Exempt spheres (the poke window's) are neither enforced nor measured.
+    exempt = frozenset(w.name for w, k in zip(tracker.witnesses, near) if k)
+    _, exempt_rows, exempt_active, exempt_min = tracker._witness_rows(
+      obstacle._replace(exempt=exempt)
+    )
+    assert not exempt_active[n:][near].any() and exempt_active[n:][~near].all()
+    assert np.all(exempt_rows[n:] == 0.0) and exempt_min[1] == 1.0
     normal = np.where(near[:, None], normal, 0.0)
     step = 1e-6
     for j in range(7):
