@@ -233,7 +233,7 @@ def point_distance(footprint: PlacedFootprint, x: float, y: float, z: float):
   """object_distances for one world point (x, y, z) [m] and radius 0, in plain
   Python: (distance [m], nx, ny, nz). The tracker asks for the few spheres near
   the object at 1 kHz, where object_distances' ~40 numpy calls cost ~100 us
-  whatever the number of points, and this ~1 us a point. Same arithmetic and
+  whatever the number of points, and this ~4 us a point. Same arithmetic and
   tie-breaking (first nearest edge, first deepest), so the two agree to rounding."""
   if footprint.radius > 0:
     rx, ry = x - footprint.centre[0], y - footprint.centre[1]
