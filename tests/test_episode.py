@@ -466,3 +466,35 @@ def test_plan_restarts_are_checked():
   with pytest.raises(ValueError, match="restart_missed_only must be True or False"):
     planner_options(box, EpisodeConfig(restart_missed_only="yes", impulse_space=False))
   assert planner_options(box, EpisodeConfig(plan_restarts=1, impulse_space=False))["restarts"] == 1
+
+
+def test_contact_runs_split_the_impact_from_later_touches():
+  """The tactile impulse integrates the impact's touch only: ticks within the
+  gap stay one run (a bounce inside the impact), a touch seconds later is apart."""
+  from jaxpoke.sim.episode import CONTACT_RUN_GAP, contact_runs
+
+  dt = 1e-3
+  impact = [1.0 + k * dt for k in range(35)]
+  bounce = [impact[-1] + 0.05 + k * dt for k in range(3)]  # 50 ms later, within the gap
+  later = [4.2 + k * dt for k in range(4)]  # the tool back against the resting object
+  runs = contact_runs(impact + bounce + later, CONTACT_RUN_GAP)
+  assert runs == [(impact[0], bounce[-1]), (later[0], later[-1])]
+  assert contact_runs(impact, CONTACT_RUN_GAP) == [(impact[0], impact[-1])]
+  assert contact_runs([], CONTACT_RUN_GAP) == []
+  assert contact_runs([2.0], CONTACT_RUN_GAP) == [(2.0, 2.0)]
+  # A gap of exactly `gap` joins; a hair more splits.
+  assert len(contact_runs([0.0, 0.1], 0.1)) == 1 and len(contact_runs([0.0, 0.1001], 0.1)) == 2
+
+
+def test_impact_window_cuts_a_push_and_drops_later_touches():
+  from jaxpoke.sim.episode import IMPACT_WINDOW, impact_window
+
+  dt = 1e-3
+  impact = [1.0 + k * dt for k in range(35)]
+  assert impact_window(impact) == (impact[0], impact[-1], impact[-1] - impact[0], [])
+  # The tool stays against the object for 1.5 s, then touches it again at 4.2 s.
+  push = [1.0 + k * dt for k in range(1500)]
+  later = [4.2, 4.201]
+  t0, t1, held, touches = impact_window(push + later)
+  assert t0 == 1.0 and t1 == pytest.approx(1.0 + IMPACT_WINDOW) and held == pytest.approx(1.499)
+  assert touches == [(4.2, 4.201)]

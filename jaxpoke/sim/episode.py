@@ -164,6 +164,16 @@ TRACKING_ABORT = 0.01
 # held-back arm that catches up later does so at its velocity limits).
 TRANSIT_ABORT = 0.1
 ABORT_HOLD = 0.3
+# [s] tool-object contact ticks further apart than this are separate touches:
+# the impact is the first run, and only it is the tactile impulse. After a
+# poke of a few mm the tool can stay against the object, or touch it again,
+# for seconds (5 of the 385 pokes of session 12's table, 1-5.5 mm of travel):
+# over the whole span the "impulse" read 2-30 times the planned one, for no
+# momentum change (a push against static friction).
+CONTACT_RUN_GAP = 0.1
+# [s] the longest impact: the first run is cut this long after its first
+# tick (every other poke of that table touched for 14-39 ms).
+IMPACT_WINDOW = 0.06
 GRAVITY = 9.81  # [m/s^2]
 # Tool deceleration at impact, in units of the object's mu_d g: the tool must
 # fall behind the sliding object at once or it catches up and pushes it.
@@ -751,10 +761,18 @@ class EpisodeSim:
     self.theta = float(start[2])
     self.obstacle_pose = np.asarray(start, float)
     self.loop_wall = 0.0
-    self.contact_times: list = []
-    self.table_impulse = np.zeros(3)  # [N s] table on object while the tool touches it
+    self.reset_contacts()
     self._wrench = np.zeros(6)
     self.frame_hook: Callable | None = None
+
+  def reset_contacts(self) -> None:
+    """Forgets the tool's contacts (before a poke): contact_times [s], every
+    tick the tool touched the object; table_impulse [N s], the table on the
+    object during the impact (the first touch, at most IMPACT_WINDOW) and
+    2.5 ticks after it."""
+    self.contact_times: list = []
+    self.table_impulse = np.zeros(3)
+    self._touched_again = False  # a touch after the impact's (CONTACT_RUN_GAP)
 
   # -- state -------------------------------------------------------------
   def object_pose(self) -> np.ndarray:
@@ -813,8 +831,15 @@ class EpisodeSim:
     v.robot_table += int(table)
     v.arm_object += int(arm)
     if tool:
+      if self.contact_times and d.time - self.contact_times[-1] > CONTACT_RUN_GAP:
+        self._touched_again = True
       self.contact_times.append(d.time)
-    if tool or (self.contact_times and d.time - self.contact_times[-1] < 2.5 * DT):
+    if (
+      self.contact_times
+      and not self._touched_again
+      and d.time - self.contact_times[-1] < 2.5 * DT
+      and d.time - self.contact_times[0] < IMPACT_WINDOW + 2.5 * DT
+    ):
       self.table_impulse += self._table_force() * m.opt.timestep
     self.tactile.step(d, m.opt.timestep)
     true_pose = self.object_pose()
@@ -1001,6 +1026,27 @@ def _poke_motion(
       if "impulse infeasible" not in reasons[-1] and "trajectory" not in reasons[-1]:
         break  # unreachable: a smaller impulse does not help
   return None, 1.0, reasons
+
+
+def contact_runs(times, gap: float = CONTACT_RUN_GAP) -> list[tuple[float, float]]:
+  """Contact ticks `times` [s] (ascending) grouped into touches: (first, last)
+  [s] of each run whose consecutive ticks are at most `gap` [s] apart."""
+  runs: list[list[float]] = []
+  for t in times:
+    if runs and t - runs[-1][1] <= gap:
+      runs[-1][1] = t
+    else:
+      runs.append([t, t])
+  return [(a, b) for a, b in runs]
+
+
+def impact_window(times, gap: float = CONTACT_RUN_GAP, longest: float = IMPACT_WINDOW):
+  """The impact's contact window in a poke's contact ticks `times` [s] (not empty):
+  (t0, t1, held, later). [t0, t1] is the first touch (contact_runs with `gap`),
+  cut `longest` [s] after t0; held [s]: that touch's full length; later: the
+  touches after it, (first, last) [s] each."""
+  (t0, end), *later = contact_runs(times, gap)
+  return t0, min(end, t0 + longest), end - t0, later
 
 
 def approach_clearance(obj, pose, motion) -> float:
@@ -1779,8 +1825,7 @@ def run_episode(
     labels = [s.label for s in motion.segments]
     exempt_mask = np.array([labels[k] in POKE_WINDOW_SEGMENTS for k in traj.segment])
     t_start = sim.data.time
-    sim.contact_times = []
-    sim.table_impulse = np.zeros(3)
+    sim.reset_contacts()
     k_impact = int(round(motion.impact_time / DT))
     impact_error = math.nan
     buffer = {}  # tick -> (q, dq, object velocity) around the impact
@@ -1841,7 +1886,18 @@ def run_episode(
     t_impact = t_start + motion.impact_time
     duration, segment = math.nan, ""
     if contact:
-      t0, t1 = sim.contact_times[0], sim.contact_times[-1]
+      t0, t1, held, later = impact_window(sim.contact_times)
+      if held > IMPACT_WINDOW:
+        notes.append(
+          f"poke {n}: the tool stayed against the object for {held:.2f} s (a push); "
+          f"the tactile impulse is its first {IMPACT_WINDOW * 1e3:.0f} ms"
+        )
+      if later:
+        notes.append(
+          f"poke {n}: the tool touched the object again {later[0][0] - t0 - held:.2f} s after "
+          f"the first touch ended ({len(later)} more touch(es)); the tactile impulse is the "
+          "first touch's alone"
+        )
       t_impact = t0
       duration = t1 - t0 + DT
       contact_centroids.append(duration / 2)

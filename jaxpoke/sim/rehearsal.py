@@ -71,7 +71,7 @@ def _reset(twin, q, pose) -> None:
   twin.theta = float(pose[2])
   twin.obstacle_pose = np.asarray(pose, float).copy()
   twin.camera.frames.clear()
-  twin.contact_times = []
+  twin.reset_contacts()
 
 
 def run_up_start(motion) -> int:
