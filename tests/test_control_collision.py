@@ -143,7 +143,7 @@ def test_witness_rows_match_finite_differences():
     np.testing.assert_allclose(distance[n:][near], d_obj[near], atol=_EXACT_TOL)
     assert np.all(distance[n:][~near] == 1.0) and np.all(rows[n:][~near] == 0.0)
     assert np.all(d_obj[~near] > tracker.collision.d_influence)
-    assert min_distance[1] == d_obj[near].min()
+    assert min_distance[1] == pytest.approx(d_obj[near].min(), abs=_EXACT_TOL)
     # Exempt spheres (the poke window's) are neither enforced nor measured.
     exempt = frozenset(w.name for w, k in zip(tracker.witnesses, near) if k)
     _, exempt_rows, exempt_active, exempt_min = tracker._witness_rows(

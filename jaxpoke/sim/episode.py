@@ -172,7 +172,9 @@ ABORT_HOLD = 0.3
 # momentum change (a push against static friction).
 CONTACT_RUN_GAP = 0.1
 # [s] the longest impact: the first run is cut this long after its first
-# tick (every other poke of that table touched for 14-39 ms).
+# tick (every other poke of that table touched for 14-39 ms). On a cut poke
+# the 100 Hz tactile samples overlapping the cut still count whole, so up to
+# 10 ms of the push's force is read past it.
 IMPACT_WINDOW = 0.06
 GRAVITY = 9.81  # [m/s^2]
 # Tool deceleration at impact, in units of the object's mu_d g: the tool must
