@@ -769,12 +769,20 @@ class EpisodeSim:
 
   def reset_contacts(self) -> None:
     """Forgets the tool's contacts (before a poke): contact_times [s], every
-    tick the tool touched the object; table_impulse [N s], the table on the
-    object during the impact (the first touch, at most IMPACT_WINDOW) and
-    2.5 ticks after it."""
+    tick the tool touched the object; table_ticks: (t [s], impulse (3,) [N s])
+    of the table on the object in each tick while the tool touched it and
+    2.5 ticks after (table_impulse sums a window of them)."""
     self.contact_times: list = []
-    self.table_impulse = np.zeros(3)
-    self._touched_again = False  # a touch after the impact's (CONTACT_RUN_GAP)
+    self.table_ticks: list = []
+
+  def table_impulse(self, t0: float, t1: float) -> np.ndarray:
+    """(3,) [N s] world impulse of the table on the object over the contact
+    window [t0, t1] [s] (impact_window's) and 2.5 ticks after it."""
+    total = np.zeros(3)
+    for t, impulse in self.table_ticks:
+      if t0 <= t < t1 + 2.5 * DT:
+        total += impulse
+    return total
 
   # -- state -------------------------------------------------------------
   def object_pose(self) -> np.ndarray:
@@ -833,16 +841,9 @@ class EpisodeSim:
     v.robot_table += int(table)
     v.arm_object += int(arm)
     if tool:
-      if self.contact_times and d.time - self.contact_times[-1] > CONTACT_RUN_GAP:
-        self._touched_again = True
       self.contact_times.append(d.time)
-    if (
-      self.contact_times
-      and not self._touched_again
-      and d.time - self.contact_times[-1] < 2.5 * DT
-      and d.time - self.contact_times[0] < IMPACT_WINDOW + 2.5 * DT
-    ):
-      self.table_impulse += self._table_force() * m.opt.timestep
+    if self.contact_times and d.time - self.contact_times[-1] < 2.5 * DT:
+      self.table_ticks.append((d.time, self._table_force() * m.opt.timestep))
     self.tactile.step(d, m.opt.timestep)
     true_pose = self.object_pose()
     n_frames = len(self.camera.frames)
@@ -1917,7 +1918,7 @@ def run_episode(
         vb = np.zeros(2)
       va = buffer[after[0]][2] if after else sim.data.qvel[sim.object_qvel : sim.object_qvel + 2]
       momentum_world = mass * (np.asarray(va) - np.asarray(vb))
-      friction_world = sim.table_impulse[:2].copy()
+      friction_world = sim.table_impulse(t0, t1)[:2]
       object_speed = float(recon_world @ direction) / mass
       if tool_speed_measured and tool_speed_measured > 0.05:
         if config.impact_model == "rigid":
