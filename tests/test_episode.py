@@ -498,3 +498,5 @@ def test_impact_window_cuts_a_push_and_drops_later_touches():
   t0, t1, held, touches = impact_window(push + later)
   assert t0 == 1.0 and t1 == pytest.approx(1.0 + IMPACT_WINDOW) and held == pytest.approx(1.499)
   assert touches == [(4.2, 4.201)]
+  with pytest.raises(ValueError, match="impact_window needs the contact ticks"):
+    impact_window([])

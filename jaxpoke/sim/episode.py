@@ -1048,6 +1048,8 @@ def impact_window(times, gap: float = CONTACT_RUN_GAP, longest: float = IMPACT_W
   (t0, t1, held, later). [t0, t1] is the first touch (contact_runs with `gap`),
   cut `longest` [s] after t0; held [s]: that touch's full length; later: the
   touches after it, (first, last) [s] each."""
+  if not len(times):
+    raise ValueError("impact_window needs the contact ticks of a poke that touched, got none")
   (t0, end), *later = contact_runs(times, gap)
   return t0, min(end, t0 + longest), end - t0, later
 
