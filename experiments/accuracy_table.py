@@ -1,7 +1,11 @@
 """Accuracy of poking episodes in MuJoCo, open and closed loop, per Table I object.
 
-    python experiments/accuracy_table.py --episodes 20 --out experiments/results --seed 0
+    python experiments/accuracy_table.py --modes closed --episodes 20 --out experiments/results
     python experiments/accuracy_table.py --workers 14 ...   # episodes in parallel
+
+Writes <out>/accuracy_table_closed.json with --modes closed (accuracy_table_open.json
+with --modes open, accuracy_table.json with both, the default); a --tag goes before
+the .json.
 
 Episode e of an object draws, from the seed (seed, e), a start and a goal
 pose (0.15-0.25 m apart, rotation within +-0.8 rad) inside the Panda's poking
@@ -28,7 +32,7 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # machine_info
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # provenance
 
 PAPER = (0.05, 0.2)
 TARGET = (0.005, 0.02)
@@ -111,7 +115,10 @@ def main():
     help="tool velocity from eq. (15) along the impulse, or from the "
     "object's inverse mass at the poke point (EpisodeConfig)",
   )
-  parser.add_argument("--tag", default="", help="writes accuracy_table<tag>.json")
+  parser.add_argument(
+    "--tag", default="",
+    help="writes accuracy_table_<mode><tag>.json for one mode, accuracy_table<tag>.json for both",
+  )
   parser.add_argument(
     "--reachable",
     action=argparse.BooleanOptionalAction,
@@ -313,13 +320,21 @@ def _tick_percentiles(timings) -> dict:
   return dict(p50=float(np.percentile(ticks, 50)), p99=float(np.percentile(ticks, 99)))
 
 
+def output_name(modes, tag: str = "") -> str:
+  """accuracy_table_closed.json and accuracy_table_open.json are the two tables a run of
+  one mode writes; a run of both writes them in one file."""
+  modes = list(dict.fromkeys(modes))
+  return f"accuracy_table{'_' + modes[0] if len(modes) == 1 else ''}{tag}.json"
+
+
 def _write(args, table, raw, partial: bool):
-  from machine_info import describe
+  from provenance import describe, provenance
 
   os.makedirs(args.out, exist_ok=True)
-  with open(os.path.join(args.out, f"accuracy_table{args.tag}.json"), "w") as f:
+  with open(os.path.join(args.out, output_name(args.modes, args.tag)), "w") as f:
     json.dump(
       dict(
+        provenance=provenance(),
         settings=vars(args),
         machine=describe(),
         partial=partial,

@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # machine_info
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # provenance
 
 
 def main():
@@ -30,7 +30,7 @@ def main():
   from jaxpoke import TABLE_I
   from jaxpoke.contour import distance_to_contour
   from jaxpoke.sim.episode import _contour_distances
-  from machine_info import describe
+  from provenance import describe, provenance
 
   obj = TABLE_I["box1"]
   rng = np.random.default_rng(args.seed)
@@ -47,6 +47,7 @@ def main():
     times["eager_baseline"].append(time.perf_counter() - t)
     worst = max(worst, float(np.max(np.abs(padded - eager))))
   result = dict(
+    provenance=provenance(),
     machine=describe(),
     calls=int(args.calls),
     lengths=[int(min(lengths)), int(max(lengths))],

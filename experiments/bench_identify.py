@@ -11,6 +11,8 @@ Speed options measured side by side: the default coupled integrator
 (step 0.2, 4 + 2 LM iterations) and the fast setting (step 0.4, 3 + 1).
 
   python experiments/bench_identify.py --out experiments/results
+
+Writes bench_identify.json and .png (bench_identify_gpu.* on a GPU).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import socket
 import time
 
 import numpy as np
+from provenance import provenance
 
 
 def _truths(n, seed):
@@ -65,7 +68,8 @@ def main():
   guess = TABLE_I["box1"]
   noise = dict(noise_xy=0.002, noise_theta=0.01, corrupt_frac=0.1, missed_frac=0.1)
   fast = dict(step=0.4, iterations=(3, 1))
-  out = {"machine": {"host": socket.gethostname(), "cpu": platform.processor() or platform.machine(),
+  out = {"provenance": provenance(),
+         "machine": {"host": socket.gethostname(), "cpu": platform.processor() or platform.machine(),
                      "cores": os.cpu_count(), "python": platform.python_version()},
          "args": vars(args)}
   import jax
@@ -139,12 +143,14 @@ def main():
       out["mujoco"] = {"error": str(e)}
 
   os.makedirs(args.out, exist_ok=True)
-  with open(os.path.join(args.out, "bench_identify.json"), "w") as f:
+  # A GPU run keeps its own file beside the CPU one.
+  stem = "bench_identify" if out["machine"]["backend"] == "cpu" else "bench_identify_gpu"
+  with open(os.path.join(args.out, stem + ".json"), "w") as f:
     json.dump(out, f, indent=1)
-  _table_and_plot(sweep, args.out)
+  _table_and_plot(sweep, os.path.join(args.out, stem + ".png"))
 
 
-def _table_and_plot(sweep, folder):
+def _table_and_plot(sweep, png):
   import matplotlib
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
@@ -170,7 +176,7 @@ def _table_and_plot(sweep, folder):
   axes[0].legend()
   fig.suptitle("Identification accuracy (2 mm / 0.01 rad x noise, 10% corrupted, 10% missed)")
   fig.tight_layout()
-  fig.savefig(os.path.join(folder, "bench_identify.png"), dpi=120)
+  fig.savefig(png, dpi=120)
 
 
 if __name__ == "__main__":

@@ -38,7 +38,7 @@ from mujoco import mjx
 
 from jaxpoke import TABLE_I, impulse_to_twist, slide
 from jaxpoke.sim import free_object, mjx_rollout, mjx_scene
-from machine_info import describe
+from provenance import describe, provenance
 
 SEED = 0
 POKE_POINT = np.array([0.55 - 0.1185 - 0.015, 0.0])  # tip centre on Box 1's -x face
@@ -277,8 +277,8 @@ def main():
   info = describe(mujoco=mujoco.__version__)
   print(info, flush=True)
   scene = mjx_scene.load_scene()
-  report = dict(machine=info, timestep=mjx_scene.TIMESTEP, iterations=mjx_scene.ITERATIONS,
-                ls_iterations=mjx_scene.LS_ITERATIONS)
+  report = dict(provenance=provenance(), machine=info, timestep=mjx_scene.TIMESTEP,
+                iterations=mjx_scene.ITERATIONS, ls_iterations=mjx_scene.LS_ITERATIONS)
   name = "bench_mjx.json" if info["backend"] == "cpu" else "bench_mjx_gpu.json"
   path = args.out / name
 

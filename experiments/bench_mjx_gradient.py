@@ -235,12 +235,12 @@ def main():
   args = parser.parse_args()
   if args.x64:
     jax.config.update("jax_enable_x64", True)
-  from machine_info import describe
+  from provenance import describe, provenance
 
   args.out.mkdir(parents=True, exist_ok=True)
   info = describe(mujoco=mujoco.__version__)
   print(info, flush=True)
-  report = dict(machine=info, **run(args))
+  report = dict(provenance=provenance(), machine=info, **run(args))
   suffix = "_x64" if args.x64 else ""
   name = (
     f"bench_mjx_gradient{suffix}.json"

@@ -36,7 +36,7 @@ import time
 import jax
 import mujoco
 import numpy as np
-from machine_info import describe
+from provenance import describe, provenance
 from mujoco import mjx
 
 from jaxpoke import TABLE_I, wrap_angle
@@ -277,7 +277,7 @@ def main():
   args.out.mkdir(parents=True, exist_ok=True)
   info = describe(mujoco=mujoco.__version__)
   print(info, flush=True)
-  report = dict(machine=info, small=args.small, **run(args))
+  report = dict(provenance=provenance(), machine=info, small=args.small, **run(args))
   name = "bench_mjx_refine.json" if info["backend"] == "cpu" else "bench_mjx_refine_gpu.json"
   path = args.out / name
   path.write_text(json.dumps(report, indent=1))

@@ -26,7 +26,7 @@ import numpy as np
 
 import jaxpoke as jp
 from jaxpoke import friction as F
-from machine_info import describe
+from provenance import describe, provenance
 
 
 def time_fn(fn, *args, repeats=5):
@@ -206,7 +206,7 @@ def main():
                      rotation_p95_rad=float(np.percentile(err[:, 2], 95)))
   print("ratios:", {k: round(v, 2) for k, v in ratios.items()})
   print("accuracy against a 4x finer integrator:", acc)
-  result = dict(machine=describe(), object=args.object, dtype="float32",
+  result = dict(provenance=provenance(), machine=describe(), object=args.object, dtype="float32",
                 slide_table_build_s=table_s, slide_table_cells_s=cells_s, models=rows,
                 ratios=ratios, accuracy_vs_fine=acc)
   out = Path(args.out)

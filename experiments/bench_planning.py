@@ -13,6 +13,8 @@ interleaved problem by problem in one process, then plan_batch throughput
 of both budgets; it writes bench_planning_compare.json:
 
   .venv/bin/python experiments/bench_planning.py --compare --out experiments/results
+
+On a GPU the files are bench_planning_gpu.json / .png and bench_planning_compare_gpu.json.
 """
 
 from __future__ import annotations
@@ -30,10 +32,15 @@ from jaxpoke import TABLE_I, contour_point, impulse_from_angle, rollout, wrap_an
 from jaxpoke.planning import DEFAULT_BUDGETS, hybrid, plan, plan_batch
 from jaxpoke.planning import problem as P
 from jaxpoke.planning.hybrid import GPU_BUDGET
-from machine_info import describe
+from provenance import describe, provenance
 
 TRANSLATION_TOLERANCE = 1e-3  # [m]
 ROTATION_TOLERANCE = 1e-2  # [rad]
+
+
+def _name(stem: str, ext: str = ".json") -> str:
+  """A GPU run keeps its own file beside the CPU one (bench_planning_gpu.json)."""
+  return stem + ("" if jax.default_backend() == "cpu" else "_gpu") + ext
 
 
 def _stats(times) -> dict:
@@ -263,7 +270,8 @@ def main():
     os.makedirs(args.out, exist_ok=True)
     obj = TABLE_I[args.object]
     starts, goals = P.random_problems(args.seed, args.problems, obj)
-    result = dict(machine=describe(), object=args.object, seed=args.seed,
+    result = dict(provenance=provenance(), machine=describe(), object=args.object,
+                  seed=args.seed,
                   problems=dict(n=args.problems, max_distance_m=0.6, max_turn_rad=1.5))
     t0 = time.perf_counter()
     P.make_problem(obj, starts[0], goals[0], model="fast")  # builds the SlideTable
@@ -271,7 +279,7 @@ def main():
 
     def save():
       result["machine"]["load_average_at_end"] = os.getloadavg()
-      with open(os.path.join(args.out, "bench_planning_compare.json"), "w") as f:
+      with open(os.path.join(args.out, _name("bench_planning_compare")), "w") as f:
         json.dump(result, f, indent=1)
 
     compare(obj, starts, goals, [int(b) for b in args.batches.split(",") if b], args.seed,
@@ -280,16 +288,19 @@ def main():
   if args.interleaved_only:
     obj = TABLE_I[args.object]
     starts, goals = P.random_problems(args.seed, args.problems, obj)
-    path = os.path.join(args.out, "bench_planning.json")
-    result = json.load(open(path)) if os.path.exists(path) else dict(machine=describe())
-    result["interleaved"] = interleaved(obj, starts, goals)
+    path = os.path.join(args.out, _name("bench_planning"))
+    result = (json.load(open(path)) if os.path.exists(path)
+              else dict(provenance=provenance(), machine=describe()))
+    # The file's provenance is its main run's; this part carries its own.
+    result["interleaved"] = dict(interleaved(obj, starts, goals), provenance=provenance())
     with open(path, "w") as f:
       json.dump(result, f, indent=1)
     return
   os.makedirs(args.out, exist_ok=True)
   obj = TABLE_I[args.object]
   starts, goals = P.random_problems(args.seed, args.problems, obj)
-  result = dict(machine=describe(), object=args.object, seed=args.seed,
+  result = dict(provenance=provenance(), machine=describe(), object=args.object,
+                seed=args.seed,
                 problems=dict(n=args.problems, max_distance_m=0.6, max_turn_rad=1.5),
                 tolerance=dict(translation_m=TRANSLATION_TOLERANCE,
                                rotation_rad=ROTATION_TOLERANCE), runs=[])
@@ -307,7 +318,7 @@ def main():
           f"  ok {acc['success_rate']:.3f}  med {acc['translation_median_mm']:.3f} mm"
           + (f"  mujoco {mjc['translation_median_mm']:.2f} mm {mjc['rotation_median_rad']:.4f} rad"
              if mjc else ""), flush=True)
-    with open(os.path.join(args.out, "bench_planning.json"), "w") as f:
+    with open(os.path.join(args.out, _name("bench_planning")), "w") as f:
       json.dump(result, f, indent=1)
 
   # Baseline first.
@@ -370,11 +381,11 @@ def main():
     result["batches"].append(entry)
     print(f"batch {size}: {size / run:.1f} plans/s (first call {compile_and_run:.1f}s)  ok "
           f"{acc['success_rate']:.3f}", flush=True)
-    with open(os.path.join(args.out, "bench_planning.json"), "w") as f:
+    with open(os.path.join(args.out, _name("bench_planning")), "w") as f:
       json.dump(result, f, indent=1)
   result["interleaved"] = interleaved(obj, starts, goals)
   result["machine"]["load_average_at_end"] = os.getloadavg()
-  with open(os.path.join(args.out, "bench_planning.json"), "w") as f:
+  with open(os.path.join(args.out, _name("bench_planning")), "w") as f:
     json.dump(result, f, indent=1)
   _figure(obj, args, starts, goals)
 
@@ -389,7 +400,7 @@ def _figure(obj, args, starts, goals):
     executed = free_object.execute_plan(obj, p, True)
   except ImportError:
     pass
-  plot_plan(obj, p, goals[1], os.path.join(args.out, "bench_planning.png"),
+  plot_plan(obj, p, goals[1], os.path.join(args.out, _name("bench_planning", ".png")),
             workspace=AnnulusSector(), executed=executed)
 
 

@@ -23,7 +23,7 @@ import time
 
 import jax
 import numpy as np
-from machine_info import describe
+from provenance import describe, provenance
 
 from jaxpoke import TABLE_I
 from jaxpoke.planning import plan, trace_count
@@ -38,7 +38,7 @@ def _options(obj, restarts):
 
 def main():
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument("--table", default="experiments/results/accuracy_table_closed_s10.json")
+  parser.add_argument("--table", default="experiments/results/accuracy_table_closed.json")
   parser.add_argument("--restarts", default="1,2,4,8,16")
   parser.add_argument("--policy-restarts", type=int, default=8,
                       help="R of the 'missed only' policy (one search, then R)")
@@ -98,7 +98,8 @@ def main():
       reached=float(np.mean([reached(x[1]) or reached(x[big]) for x in rows])),
       seconds_p50=float(np.median(policy_times)), seconds_mean=float(np.mean(policy_times)))
   result = dict(
-      machine=describe(), arguments=vars(args), table=args.table, problems=len(rows),
+      provenance=provenance(), machine=describe(), arguments=vars(args), table=args.table,
+      problems=len(rows),
       criterion="within half of 5 mm / 0.02 rad, no violation", summary=summary,
       compile_seconds=compile_s, setup_seconds=setup_s, rows=rows,
       note="compile_seconds: the calls that traced the planner (compile + one run), by "

@@ -19,6 +19,8 @@ import pathlib
 import platform
 import time
 
+from provenance import provenance
+
 
 def _cpu_name() -> str:
   try:
@@ -87,6 +89,7 @@ def main(argv=None):
     )
 
   result = {
+    "provenance": provenance(),
     "machine": {
       "cpu": _cpu_name(),
       "cores": os.cpu_count(),

@@ -30,7 +30,7 @@ import numpy as np
 
 from jaxpoke import sweep
 from jaxpoke.sweep.runner import AUTO_BLOCK
-from machine_info import describe
+from provenance import describe, provenance
 
 RTOL, ATOL = 1e-5, 1e-6  # 1 device against N >= 2 (see jaxpoke.sweep.runner)
 
@@ -118,8 +118,8 @@ def main() -> int:
   if args.plan_method != "none":
     configs["plan_" + args.plan_method] = plan_config(*sizes("plan", 64, 32), args.plan_method)
 
-  results = dict(machine=describe(), command=" ".join(["python"] + os.sys.argv),
-                 device_counts=counts, tasks={})
+  results = dict(provenance=provenance(), machine=describe(),
+                 command=" ".join(["python"] + os.sys.argv), device_counts=counts, tasks={})
   stem = args.name or ("bench_sweep_gpu" if gpu else "bench_sweep")
   os.makedirs(args.out, exist_ok=True)
   path = os.path.join(args.out, stem + ".json")

@@ -30,7 +30,7 @@ import tempfile
 import time
 
 import numpy as np
-from machine_info import describe
+from provenance import describe, provenance
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # The last commit whose tracker solved every tick with OSQP (and built the
@@ -214,6 +214,7 @@ def main():
         for stage in STAGES + ("tick",)
       }
   out = dict(
+    provenance=provenance(),
     machine=describe(),
     targets_us=dict(p50=150, p99=500),
     episode=episode,

@@ -16,6 +16,8 @@ import pathlib
 import platform
 import time
 
+from provenance import provenance
+
 
 def main(argv=None):
   parser = argparse.ArgumentParser(
@@ -56,6 +58,7 @@ def main(argv=None):
   poke_area = float(maps.pokable_mask.sum() * cell)
   front = maps.reachable.cell_centers()[..., 0] >= 0
   result = {
+    "provenance": provenance(),
     "settings": vars(args) | {"out": str(args.out)},
     "reachable_area_m2": reach_area,
     "pokable_area_m2": poke_area,

@@ -13,6 +13,7 @@ import json
 import os
 
 import numpy as np
+from provenance import provenance
 
 
 def one_poke(obj, speed, seed):
@@ -100,7 +101,7 @@ def main():
     results[name] = rows
   os.makedirs(args.out, exist_ok=True)
   with open(os.path.join(args.out, "fig6_restitution.json"), "w") as f:
-    json.dump(results, f, indent=2)
+    json.dump(dict(provenance=provenance(), **results), f, indent=2)
   import matplotlib
 
   matplotlib.use("Agg")

@@ -45,6 +45,7 @@ import os
 import time
 
 import numpy as np
+from provenance import provenance
 
 # Support patterns in units of the footprint's half extents (L/2, W/2),
 # about the geometric centre; "corners" is the box geom itself.
@@ -656,6 +657,7 @@ def main():
 
   t0 = time.perf_counter()
   report = {
+    "provenance": provenance(),
     "args": vars(args),
     "machine": {"cores": os.cpu_count(), "jax": jax.__version__, "backend": jax.default_backend()},
     "targets": TARGETS,

@@ -24,6 +24,7 @@ import socket
 import time
 
 import numpy as np
+from provenance import provenance
 
 MODELS = ("energy", "coupled", "fast")
 
@@ -137,6 +138,7 @@ def main(argv=None):
         f"{os.cpu_count()} cores)")
 
   result = dict(
+      provenance=provenance(),
       machine=socket.gethostname(), platform=platform.platform(), cpu_count=os.cpu_count(),
       timestep=args.timestep, n_twists=args.n_twists, seed=args.seed, runtime_s=runtime,
       contact=dict(solref=list(free_object.SOLREF), solimp=list(free_object.SOLIMP),

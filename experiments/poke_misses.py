@@ -1,6 +1,6 @@
 """Why closed-loop pokes miss: per-poke statistics of an accuracy_table.py JSON.
 
-    python experiments/poke_misses.py experiments/results/accuracy_table_box1_closed.json
+    python experiments/poke_misses.py experiments/ablations/box1_reference/accuracy_table.json
 
 For every executed poke of the table's episodes (rows with the per-poke poses,
 written since this script exists): the measured tool speed over the planned
@@ -17,6 +17,7 @@ import json
 import pathlib
 
 import numpy as np
+from provenance import provenance
 
 
 def poke_rows(table: dict, key: str) -> list[dict]:
@@ -62,7 +63,8 @@ def main():
   parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("experiments/results"))
   args = parser.parse_args()
   table = json.loads(args.table.read_text())
-  result = dict(source=str(args.table), machine=table.get("machine"),
+  # machine: the table's, whose episodes these are; provenance: this summary's.
+  result = dict(provenance=provenance(), source=str(args.table), machine=table.get("machine"),
                 tables={key: statistics(poke_rows(table, key)) for key in table["episodes"]})
   args.out.mkdir(parents=True, exist_ok=True)
   path = args.out / "poke_misses.json"

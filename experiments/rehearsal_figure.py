@@ -1,9 +1,10 @@
 """What rehearsing a poke changes: per-poke misses and episode success, as a PNG and JSON.
 
     python experiments/rehearsal_figure.py \
-        --runs none=experiments/results/accuracy_table_box1_closed.json \
-               travel=experiments/results/accuracy_table_box1_closed_rehearsals.json \
-               pose=experiments/results/accuracy_table.json
+        --runs none=experiments/ablations/box1_reference/accuracy_table.json \
+               travel=experiments/ablations/rehearsal_correction/travel.json \
+               pose=experiments/ablations/rehearsal_correction/pose.json \
+               default=experiments/results/accuracy_table_closed.json
 
 Each run is an accuracy_table.py JSON over the same problems (same seed and
 draw config); only its closed-loop Box 1 rows are read (--key). For every
@@ -21,6 +22,7 @@ import json
 import pathlib
 
 import numpy as np
+from provenance import provenance
 
 
 def poke_misses(episodes: list[dict], min_travel: float) -> dict:
@@ -108,7 +110,8 @@ def main():
   png = args.out / "rehearsal_figure.png"
   fig.savefig(png, dpi=110)
   path = args.out / "rehearsal_figure.json"
-  path.write_text(json.dumps(dict(key=args.key, min_travel_m=args.min_travel, runs=summary),
+  path.write_text(json.dumps(dict(provenance=provenance(), key=args.key,
+                                  min_travel_m=args.min_travel, runs=summary),
                              indent=2, default=float))
   for name, s in summary.items():
     iqr = lambda d: d["p75"] - d["p25"]  # noqa: E731  (std is an outlier's: see the PNG)

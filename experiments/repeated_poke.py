@@ -7,8 +7,8 @@ goal once per sensor-noise seed, without rehearsals (the baseline) and with
 the default ones, in one process. Per poke: the tactile impulse over the
 planned one and the true travel over the planned travel. If the repeats
 scatter much less than different pokes do (std 13.8% of travel along the
-path in accuracy_table_box1_closed.json), the miss belongs to the poke and a
-rehearsal can measure it. Writes <out>/repeated_poke.json.
+path in experiments/ablations/box1_reference/accuracy_table.json), the miss
+belongs to the poke and a rehearsal can measure it. Writes <out>/repeated_poke.json.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ def main():
   except ValueError as error:
     raise SystemExit(f"--start and --goal take x,y,theta: {error}")
   sys.path.insert(0, str(pathlib.Path(__file__).parent))
-  from machine_info import describe
+  from provenance import describe, provenance
 
   from jaxpoke import TABLE_I
   from jaxpoke.sim.episode import EpisodeConfig, run_episode
@@ -76,8 +76,8 @@ def main():
     )
   args.out.mkdir(parents=True, exist_ok=True)
   path = args.out / "repeated_poke.json"
-  path.write_text(json.dumps(dict(machine=describe(), start=start, goal=goal, seeds=args.seeds,
-                                  runs=runs), indent=2))
+  path.write_text(json.dumps(dict(provenance=provenance(), machine=describe(), start=start,
+                                  goal=goal, seeds=args.seeds, runs=runs), indent=2))
   for name, r in runs.items():
     print(f"{name:14s} travel/planned {r['travel_over_planned']['mean']:.3f} "
           f"+- {r['travel_over_planned']['std']:.3f}, tactile/planned "

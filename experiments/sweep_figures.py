@@ -26,6 +26,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from provenance import provenance  # noqa: E402
 
 from jaxpoke import GRAVITY, TABLE_I, sweep  # noqa: E402
 
@@ -70,7 +71,7 @@ def reach(out: str) -> dict:
               max_relative_difference_to_closed_form=float(
                   np.max(np.abs(distance - closed) / closed)))
   with open(os.path.join(out, "sweep_reach.json"), "w") as f:
-    json.dump(data, f)
+    json.dump(dict(provenance=provenance(), **data), f)
   print(f"reach: max |coupled - closed form| / closed form = "
         f"{data['max_relative_difference_to_closed_form']:.2e}")
   return data
@@ -100,7 +101,7 @@ def rotation_gain(out: str) -> dict:
   data = dict(u=u.tolist(), angle=angle.tolist(), rotation_gain=gain.tolist(),
               max_abs_gain=limit)
   with open(os.path.join(out, "sweep_rotation_gain.json"), "w") as f:
-    json.dump(data, f)
+    json.dump(dict(provenance=provenance(), **data), f)
   print(f"rotation gain: |dtheta / J| up to {limit:.2f} rad/(N s)")
   return data
 
@@ -125,7 +126,7 @@ def plan(out: str) -> dict:
   plt.close(fig)
   data = dict(mu_d_bins=centres.tolist(), reachable_fraction=frac, mean_pokes=pokes)
   with open(os.path.join(out, "sweep_plan.json"), "w") as f:
-    json.dump(data, f)
+    json.dump(dict(provenance=provenance(), **data), f)
   return data
 
 

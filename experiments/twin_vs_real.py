@@ -37,6 +37,7 @@ def main():
 
   sys.path.insert(0, str(pathlib.Path(__file__).parent))
   from accuracy_table import draw_reachable_problem
+  from provenance import provenance
 
   from jaxpoke.sim import episode
   from jaxpoke.sim import rehearsal
@@ -98,7 +99,7 @@ def main():
   }
   from jaxpoke.sim.episode import EpisodeConfig
 
-  out = dict(object=args.object, episodes=args.episodes, seed=args.seed,
+  out = dict(provenance=provenance(), object=args.object, episodes=args.episodes, seed=args.seed,
              rest_frames=EpisodeConfig().rest_frames, pokes=rows, summary=summary)
   args.out.mkdir(parents=True, exist_ok=True)
   path = args.out / "twin_vs_real.json"
