@@ -9,7 +9,7 @@ the .json.
 
 Episode e of an object draws, from the seed (seed, e), a start and a goal
 pose (0.15-0.25 m apart, rotation within +-0.8 rad) inside the Panda's poking
-region, runs jaxpoke.sim.episode.run_episode, and records the true final error, the pokes
+region, runs jaxpoke.sim.run_episode, and records the true final error, the pokes
 used, planning time and limit violations. Reported beside the paper's
 0.05 m / 0.2 rad and the closed-loop target 5 mm / 0.02 rad.
 
@@ -55,7 +55,7 @@ def draw_reachable_problem(rng, obj, config, tries: int = 50):
   import jax
 
   from jaxpoke.planning import plan
-  from jaxpoke.sim.episode import planner_options
+  from jaxpoke.sim.replanner import planner_options
 
   # Drawn without the closed loop's execution spread, last-poke margin, least
   # travel and restarts, so runs that differ only in them face the same
@@ -63,8 +63,9 @@ def draw_reachable_problem(rng, obj, config, tries: int = 50):
   options = planner_options(
     obj,
     dataclasses.replace(
-      config, execution_spread=None, last_poke_margin=None, last_poke_travel=None,
-      plan_restarts=1,
+      config,
+      planner=dataclasses.replace(config.planner, execution_spread=None, restarts=1),
+      last_poke=dataclasses.replace(config.last_poke, margin=None, travel=None),
     ),
   )
   for n in range(1, tries + 1):
@@ -134,7 +135,8 @@ def main():
   parser.add_argument(
     "--config",
     default="{}",
-    help="JSON of extra EpisodeConfig fields, e.g. '{\"poke_budget\": 6}'",
+    help="JSON of EpisodeConfig fields, groups nested (EpisodeConfig.from_dict), e.g. "
+    "'{\"poke_budget\": 6, \"camera\": {\"rest_frames\": 24}}'",
   )
   parser.add_argument(
     "--draw-config",
@@ -156,6 +158,12 @@ def main():
       parser.error(f"{flag} must be a JSON object of EpisodeConfig fields: {error}")
     if not isinstance(fields, dict):
       parser.error(f"{flag} must be a JSON object of EpisodeConfig fields, got {text!r}")
+    from jaxpoke.sim import EpisodeConfig
+
+    try:
+      EpisodeConfig.from_dict(fields)
+    except (TypeError, ValueError) as error:
+      parser.error(f"{flag}: {error}")
     return fields
 
   extra = config_fields(args.config, "--config")
@@ -239,16 +247,18 @@ def run_one(job, settings) -> dict:
   object is drawn from seed (seed, e), the same in both modes and for any
   number of workers."""
   from jaxpoke import TABLE_I
-  from jaxpoke.sim.episode import EpisodeConfig, run_episode
+  from jaxpoke.sim import EpisodeConfig, run_episode
 
   name, mode, e = job
   seed, impact_model, reachable, extra, draw_extra = settings
   rng = np.random.default_rng([seed, e])
-  config = EpisodeConfig(closed_loop=mode == "closed", impact_model=impact_model, **extra)
+  config = EpisodeConfig.from_dict(
+    {"closed_loop": mode == "closed", "impact_model": impact_model, **extra}
+  )
   draws = 1
   if reachable:
-    drawn_with = EpisodeConfig(
-      closed_loop=mode == "closed", impact_model=impact_model, **draw_extra
+    drawn_with = EpisodeConfig.from_dict(
+      {"closed_loop": mode == "closed", "impact_model": impact_model, **draw_extra}
     )
     start, goal, draws = draw_reachable_problem(rng, TABLE_I[name], drawn_with)
   else:

@@ -29,7 +29,7 @@ def main():
   args = parser.parse_args()
   from jaxpoke import TABLE_I
   from jaxpoke.contour import distance_to_contour
-  from jaxpoke.sim.episode import _contour_distances
+  from jaxpoke.sim.poke_motion import contour_distances
   from provenance import describe, provenance
 
   obj = TABLE_I["box1"]

@@ -2,7 +2,7 @@
 
 The problems are the 120 closed-loop episodes of an accuracy-table JSON
 (start and goal of each), planned from the start with the episode's own
-options (`planner_options(obj, EpisodeConfig(plan_restarts=R))`: the robot's
+options (`planner_options(obj, EpisodeConfig(planner=PlannerConfig(restarts=R)))`: the robot's
 impulse space, the last poke's margin, EPISODE_BUDGET) for every R in
 --restarts, interleaved problem by problem in one process (R = 1 is the
 baseline). "Reached": within half the episode's tolerance (2.5 mm / 0.01
@@ -27,11 +27,12 @@ from provenance import describe, provenance
 
 from jaxpoke import TABLE_I
 from jaxpoke.planning import plan, trace_count
-from jaxpoke.sim.episode import EpisodeConfig, planner_options
+from jaxpoke.sim.config import EpisodeConfig, PlannerConfig
+from jaxpoke.sim.replanner import planner_options
 
 
 def _options(obj, restarts):
-  options = planner_options(obj, EpisodeConfig(plan_restarts=restarts))
+  options = planner_options(obj, EpisodeConfig(planner=PlannerConfig(restarts=restarts)))
   options.pop("workspace")
   return options
 

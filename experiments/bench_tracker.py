@@ -86,7 +86,7 @@ def record_episode(obj, seed: int):
   """Runs one episode, recording every QPTracker.command call: (result, inputs, methods)."""
   from jaxpoke.control import tracker as tracker_module
   from jaxpoke.demo import DEFAULT_GOAL, DEFAULT_START
-  from jaxpoke.sim.episode import EpisodeConfig, run_episode
+  from jaxpoke.sim import EpisodeConfig, run_episode
 
   inputs, methods = [], []
   command = tracker_module.QPTracker.command
@@ -158,7 +158,7 @@ def main():
   from jaxpoke.demo import DEFAULT_GOAL, DEFAULT_START
   from jaxpoke.objects import load_object
   from jaxpoke.robot.model import load_panda
-  from jaxpoke.sim.episode import EpisodeConfig, run_episode
+  from jaxpoke.sim import EpisodeConfig, run_episode
 
   obj = load_object(args.object)
   warm = run_episode(

@@ -20,7 +20,10 @@ def one_poke(obj, speed, seed):
   from jaxpoke.control import Reference, tracking_planning_limits
   from jaxpoke.robot import JointState, Q_HOME, impulse_from_speed, plan_poke_motion, tool_pose
   from jaxpoke.robot.dynamics import translational_jacobian
-  from jaxpoke.sim.episode import DT, EpisodeConfig, EpisodeSim, TOOL_EXEMPT, default_poke_height
+  from jaxpoke.sim.config import EpisodeConfig
+  from jaxpoke.sim.episode_sim import TOOL_EXEMPT, EpisodeSim
+  from jaxpoke.sim.poke_motion import default_poke_height
+  from jaxpoke.sim.scene import DT
   from jaxpoke.robot.model import TOOL_TIP_RADIUS
 
   pose = np.array([0.55, 0.0, 0.0])

@@ -281,15 +281,11 @@ def robot_poke(obj, pose, speed: float, seed: int, decelerate: bool = True) -> d
     translational_jacobian,
   )
   from jaxpoke.robot.model import TOOL_TIP_RADIUS
-  from jaxpoke.sim.episode import (
-    DT,
-    GRAVITY,
-    IMPACT_DECELERATION,
-    TOOL_EXEMPT,
-    EpisodeConfig,
-    EpisodeSim,
-    default_poke_height,
-  )
+  from jaxpoke.objects import GRAVITY
+  from jaxpoke.sim.config import EpisodeConfig
+  from jaxpoke.sim.episode_sim import TOOL_EXEMPT, EpisodeSim
+  from jaxpoke.sim.poke_motion import IMPACT_DECELERATION, default_poke_height
+  from jaxpoke.sim.scene import DT
 
   pose = np.asarray(pose, float)
   mass = float(obj.mass)

@@ -40,7 +40,7 @@ def main():
   from provenance import describe, provenance
 
   from jaxpoke import TABLE_I
-  from jaxpoke.sim.episode import EpisodeConfig, run_episode
+  from jaxpoke.sim import EpisodeConfig, RehearsalConfig, run_episode
 
   obj = TABLE_I["box1"]
   runs = {}
@@ -48,8 +48,8 @@ def main():
     rows = []
     for seed in range(args.seeds):
       t0 = time.perf_counter()
-      result = run_episode(obj, start, goal, EpisodeConfig(poke_budget=1, rehearsals=rehearsals),
-                           seed=seed)
+      config = EpisodeConfig(poke_budget=1, rehearsal=RehearsalConfig(count=rehearsals))
+      result = run_episode(obj, start, goal, config, seed=seed)
       if not result.pokes:
         raise SystemExit(f"seed {seed}: no poke executed ({result.notes})")
       p = result.pokes[0]

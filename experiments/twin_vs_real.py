@@ -39,20 +39,20 @@ def main():
   from accuracy_table import draw_reachable_problem
   from provenance import provenance
 
-  from jaxpoke.sim import episode
-  from jaxpoke.sim import rehearsal
   from jaxpoke import TABLE_I
+  from jaxpoke.sim import EpisodeConfig, episode, rehearsal
 
   obj = TABLE_I[args.object]
-  config = episode.EpisodeConfig(closed_loop=True)
+  config = EpisodeConfig(closed_loop=True)
   scene = {}
-  make_twin = rehearsal.twin_of
+  # The episode's stages, wrapped to read the true pose beside each rehearsal.
+  make_twin = episode.twin_of
 
   def twin_of(sim):  # the episode's real scene, to read the true pose
     scene["sim"] = sim
     return make_twin(sim)
 
-  rehearse_poke = episode._rehearse_poke
+  rehearse_poke = episode.rehearse_and_correct
   extra = []
 
   def rehearse_and_check(twin, obj, p, j, pose_ref, *rest):
@@ -63,7 +63,7 @@ def main():
     extra.append((np.asarray(pose_ref, float), true, from_observed, from_true))
     return executed
 
-  rehearsal.twin_of, episode._rehearse_poke = twin_of, rehearse_and_check
+  episode.twin_of, episode.rehearse_and_correct = twin_of, rehearse_and_check
   rows = []
   try:
     for e in args.episodes:
@@ -88,7 +88,7 @@ def main():
               f"{r['twin_from_true_minus_real'][0] * 1e3:.2f} mm "
               f"{r['twin_from_true_minus_real'][1]:.4f} rad", flush=True)
   finally:
-    rehearsal.twin_of, episode._rehearse_poke = make_twin, rehearse_poke
+    episode.twin_of, episode.rehearse_and_correct = make_twin, rehearse_poke
   if not rows:
     raise SystemExit("no poke was executed: nothing to compare")
   summary = {
@@ -97,10 +97,8 @@ def main():
                median_rad=float(np.median([r[name][1] for r in rows])))
     for name in ("observed_minus_true", "twin_from_observed_minus_real", "twin_from_true_minus_real")
   }
-  from jaxpoke.sim.episode import EpisodeConfig
-
   out = dict(provenance=provenance(), object=args.object, episodes=args.episodes, seed=args.seed,
-             rest_frames=EpisodeConfig().rest_frames, pokes=rows, summary=summary)
+             rest_frames=EpisodeConfig().camera.rest_frames, pokes=rows, summary=summary)
   args.out.mkdir(parents=True, exist_ok=True)
   path = args.out / "twin_vs_real.json"
   path.write_text(json.dumps(out, indent=1))

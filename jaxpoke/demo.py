@@ -151,7 +151,9 @@ def run_demo(
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
   from jaxpoke.logs import save_log
   from jaxpoke.objects import load_object
-  from jaxpoke.sim.episode import EpisodeConfig, EpisodeSim, run_episode
+  from jaxpoke.sim.config import EpisodeConfig
+  from jaxpoke.sim.episode import run_episode
+  from jaxpoke.sim.episode_sim import EpisodeSim
 
   obj = load_object(object)
   out = pathlib.Path(out_dir)

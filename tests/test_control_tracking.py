@@ -5,7 +5,8 @@ import numpy as np
 from jaxpoke import TABLE_I
 from jaxpoke.control import Reference, tracking_planning_limits
 from jaxpoke.robot import JointState, Q_HOME, plan_poke_motion, tool_pose
-from jaxpoke.sim.episode import EpisodeConfig, EpisodeSim
+from jaxpoke.sim.config import EpisodeConfig
+from jaxpoke.sim.episode_sim import EpisodeSim
 
 # Tool-tip position error at the planned impact time [m] (the brief's target).
 _IMPACT_TOLERANCE = 1e-3

@@ -6,13 +6,18 @@ import numpy as np
 
 from jaxpoke import TABLE_I
 from jaxpoke.logs import load_log, save_log
-from jaxpoke.sim.episode import SLIDE_GAIN_PRIOR, EpisodeConfig, run_episode
+from jaxpoke.sim.config import (SLIDE_GAIN_PRIOR, CameraConfig, EpisodeConfig, EstimateConfig,
+                                LastPokeConfig, PlannerConfig, RehearsalConfig)
+from jaxpoke.sim.episode import run_episode
+from jaxpoke.sim.replanner import planner_options
 
 # Reconstructed (tactile) impulse against the tool's impulse on the object,
 # m dv minus the table's friction impulse over the contact window [relative].
 _IMPULSE_TOLERANCE = 0.10
 # Measured tool speed just before contact against the planned one [relative].
 _SPEED_TOLERANCE = 0.05
+# Checks of the settings alone need no impulse space (it takes seconds to load).
+_NO_SPACE = PlannerConfig(impulse_space=False)
 
 
 def test_short_closed_loop_episode(tmp_path):
@@ -27,7 +32,7 @@ def test_short_closed_loop_episode(tmp_path):
     # see experiments/results/accuracy_table.json); 0.7 keeps it within them.
     # The default 24 camera frames: with 4 the observed pose was 2 mm off,
     # and the tool met the object 8 ms late, 7% below its speed.
-    EpisodeConfig(poke_budget=1, impulse_space_margin=0.7),
+    EpisodeConfig(poke_budget=1, planner=PlannerConfig(impulse_space_margin=0.7)),
     seed=0,
     progress=lambda stage, fraction, message: stages.append(stage),
   )
@@ -44,7 +49,7 @@ def test_short_closed_loop_episode(tmp_path):
   assert abs(rec.contact_delay) < 0.02
   # Rehearsed in the scene's copy (EpisodeConfig.rehearsals), the poke travels
   # as far as the plan predicts (Box 1: an IQR of 18% of the travel without, 6.5% with).
-  assert 1 <= len(rec.rehearsed_travel) <= EpisodeConfig().rehearsals
+  assert 1 <= len(rec.rehearsed_travel) <= EpisodeConfig().rehearsal.count
   travel = np.linalg.norm(rec.true_pose[:2] - rec.pose_before[:2])
   planned = np.linalg.norm(rec.predicted_pose[:2] - rec.pose_before[:2])
   assert abs(travel / planned - 1) < 0.05, (travel, planned, rec.rehearsed_travel)
@@ -74,13 +79,14 @@ def test_last_poke_gets_room_where_its_plan_misses(frames):
   obj = TABLE_I["box1"]
   start = np.array([0.5, -0.12, 0.0])
   goal = start + np.array([0.2 * np.cos(1.0), 0.2 * np.sin(1.0), 0.0])
-  config = EpisodeConfig(poke_budget=1, rehearsals=0, rest_frames=frames)
+  config = EpisodeConfig(poke_budget=1, rehearsal=RehearsalConfig(count=0),
+                         camera=CameraConfig(rest_frames=frames))
   result = run_episode(obj, start, goal, config, seed=0)
   assert any("planned with the last poke's room" in n for n in result.notes), result.notes
   assert len(result.pokes) == 1
   rec = result.pokes[0]
   if frames == 24:
-    assert rec.tool_speed > config.tool_speed  # beyond the bound of the other plans
+    assert rec.tool_speed > config.planner.tool_speed  # beyond the bound of the other plans
   # Nearer than the plan without the room (129 and 96 mm): 91 and 62 mm.
   assert np.linalg.norm(rec.predicted_pose[:2] - goal[:2]) < (0.11 if frames == 24 else 0.07)
   v = result.violations
@@ -89,7 +95,7 @@ def test_last_poke_gets_room_where_its_plan_misses(frames):
 
 def test_tool_velocity_for_impulse_rigid_impact():
   from jaxpoke.impact import tool_velocity_for_impulse
-  from jaxpoke.sim.episode import _restitution_rigid
+  from jaxpoke.sim.estimates import restitution_rigid
 
   obj = TABLE_I["box1"]
   m, izz, e = float(obj.mass), float(obj.inertia), 0.1
@@ -110,14 +116,14 @@ def test_tool_velocity_for_impulse_rigid_impact():
   expected_t = -0.1 * -0.01 / izz  # r_perp = (-0.05, -0.1); r_perp . J = -0.01
   np.testing.assert_allclose(v[1], expected_t, rtol=1e-5)
   # The restitution estimate inverts it (lambda -> infinity).
-  e_hat = _restitution_rigid(obj, r, j, normal, 1e12, v[0])
+  e_hat = restitution_rigid(obj, r, j, normal, 1e12, v[0])
   np.testing.assert_allclose(e_hat, e, rtol=1e-5)
 
 
 def test_tool_solref_out_of_range_is_refused():
   import pytest
 
-  from jaxpoke.sim.episode import episode_mjcf
+  from jaxpoke.sim.scene import episode_mjcf
 
   obj = TABLE_I["box1"]
   for bad in ((0.001, 1.0), (0.005, 0.0), (float("nan"), 1.0), (0.005,)):
@@ -130,13 +136,12 @@ def test_the_planner_weighs_rotation_as_the_episode_tolerance_does():
   import pytest
 
   from jaxpoke.planning import plan
-  from jaxpoke.sim.episode import planner_options
 
   box = TABLE_I["box1"]
   options = planner_options(box, EpisodeConfig(tolerance=(0.005, 0.02)))
   assert options["weights"] == pytest.approx((1.0, 0.25, 1e-3))
-  assert planner_options(box, EpisodeConfig(plan_weights=(1.0, 0.1, 0.0)))["weights"] == (
-    1.0, 0.1, 0.0)
+  weighted = EpisodeConfig(planner=PlannerConfig(weights=(1.0, 0.1, 0.0)))
+  assert planner_options(box, weighted)["weights"] == (1.0, 0.1, 0.0)
   with pytest.raises(ValueError, match="tolerance"):
     planner_options(box, EpisodeConfig(tolerance=(0.005, 0.0)))
   # The planner takes them: a heavier rotation weight costs the same plan more.
@@ -163,29 +168,30 @@ def test_an_undershot_poke_stops_on_the_planned_path_at_the_squared_scale():
 def test_undershoot_outside_zero_to_one_is_refused():
   import pytest
 
-  from jaxpoke.sim.episode import planner_options
 
   box = TABLE_I["box1"]
   for bad in (0.0, -0.5, 1.2, float("nan")):
-    with pytest.raises(ValueError, match="undershoot must be"):
-      planner_options(box, EpisodeConfig(undershoot=bad, impulse_space=False))
-  assert planner_options(box, EpisodeConfig(undershoot=0.85, impulse_space=False))
+    with pytest.raises(ValueError, match="planner.undershoot must be"):
+      planner_options(box, EpisodeConfig(planner=PlannerConfig(undershoot=bad,
+                                                               impulse_space=False)))
+  assert planner_options(box, EpisodeConfig(planner=PlannerConfig(undershoot=0.85,
+                                                                   impulse_space=False)))
 
 
 def test_first_poke_after_skips_zero_impulses():
   from types import SimpleNamespace
 
-  from jaxpoke.sim.episode import _first_poke, _first_poke_after
+  from jaxpoke.sim.replanner import first_poke, first_poke_after
 
   plan = SimpleNamespace(k=4, impulses=np.array([[0, 0], [0.1, 0], [0, 0], [0, 0.2]], float))
-  assert _first_poke(plan) == 1
-  assert _first_poke_after(plan, 1) == 3
-  assert _first_poke_after(plan, 3) is None
+  assert first_poke(plan) == 1
+  assert first_poke_after(plan, 1) == 3
+  assert first_poke_after(plan, 3) is None
 
 
 def test_padded_contour_distances_match_distance_to_contour():
   from jaxpoke.contour import distance_to_contour
-  from jaxpoke.sim.episode import _contour_distances
+  from jaxpoke.sim.poke_motion import contour_distances
 
   rng = np.random.default_rng(0)
   for name in ("box1", "cylinder", "prism"):
@@ -193,12 +199,12 @@ def test_padded_contour_distances_match_distance_to_contour():
     for n in (1, 63, 64, 65, 200):
       body = rng.uniform(-0.15, 0.15, (n, 2))
       np.testing.assert_allclose(
-        _contour_distances(obj, body), np.asarray(distance_to_contour(obj, body)), atol=1e-7
+        contour_distances(obj, body), np.asarray(distance_to_contour(obj, body)), atol=1e-7
       )
 
 
 def test_slide_gain_observation_inverts_the_square_law():
-  from jaxpoke.sim.episode import slide_gain_estimate, slide_gain_observation
+  from jaxpoke.sim.estimates import slide_gain_estimate, slide_gain_observation
 
   # An object that slides 0.87 of the model's travel for the tool's impulse,
   # which was 10% above the planned one: travel = 0.87 planned (1.1)^2.
@@ -219,64 +225,67 @@ def test_slide_gain_observation_inverts_the_square_law():
 
 def test_last_poke_room_and_margin_are_checked():
   from jaxpoke.planning import make_problem
-  from jaxpoke.sim.episode import planner_options
 
   box = TABLE_I["box1"]
   # Room must not be less than the plans already have (speed, cone, impulse space).
   for bad in ((0.9, 0.8, 1.0), (1.5, 0.5, 1.0), (1.5, 1.2, 1.0), (1.5, 0.8, 0.7), (1.5, 0.8),
               "wide", (1.5, float("nan"), 1.0)):
-    with pytest.raises(ValueError, match="last_poke_fallback must be None or"):
-      planner_options(box, EpisodeConfig(last_poke_fallback=bad, impulse_space=False))
-  options = planner_options(box, EpisodeConfig(last_poke_fallback=(1.5, 0.8, 1.0),
-                                               last_poke_margin=(0.75, 0.85), impulse_space=False))
+    with pytest.raises(ValueError, match="last_poke.fallback must be None or"):
+      planner_options(box, EpisodeConfig(last_poke=LastPokeConfig(fallback=bad), planner=_NO_SPACE))
+  last = LastPokeConfig(fallback=(1.5, 0.8, 1.0), margin=(0.75, 0.85))
+  options = planner_options(box, EpisodeConfig(last_poke=last, planner=_NO_SPACE))
   assert options["last_poke_margin"] == (0.75, 0.85)
   # An open loop replans nothing: no margin to keep.
-  assert planner_options(box, EpisodeConfig(closed_loop=False, last_poke_margin=(0.75, 0.85),
-                                            impulse_space=False))["last_poke_margin"] is None
+  open_loop = EpisodeConfig(closed_loop=False, last_poke=LastPokeConfig(margin=(0.75, 0.85)),
+                            planner=_NO_SPACE)
+  assert planner_options(box, open_loop)["last_poke_margin"] is None
   with pytest.raises(ValueError, match="last_poke_margin must be None or two numbers"):
     make_problem(box, np.zeros(3), np.ones(3), last_poke_margin=(0.75, 0.0))
   # Refused before the episode starts, too.
   for bad in ((0.75, 0.0), (1.5, 0.8), "tight"):
     with pytest.raises(ValueError, match="last_poke_margin must be None or two numbers"):
-      planner_options(box, EpisodeConfig(last_poke_margin=bad, impulse_space=False))
-  with pytest.raises(ValueError, match="needs plan_pokes_left"):
-    planner_options(box, EpisodeConfig(last_poke_margin=(0.75, 0.85), plan_pokes_left=False,
-                                       impulse_space=False))
-  with pytest.raises(ValueError, match="last_poke_fallback must be None or"):
-    planner_options(box, EpisodeConfig(last_poke_fallback=(float("inf"), 0.8, 1.0),
-                                       impulse_space=False))
+      planner_options(box, EpisodeConfig(last_poke=LastPokeConfig(margin=bad), planner=_NO_SPACE))
+  with pytest.raises(ValueError, match="needs planner.pokes_left"):
+    planner_options(box, EpisodeConfig(last_poke=LastPokeConfig(margin=(0.75, 0.85)),
+                                       planner=PlannerConfig(pokes_left=False,
+                                                             impulse_space=False)))
+  with pytest.raises(ValueError, match="last_poke.fallback must be None or"):
+    planner_options(box, EpisodeConfig(last_poke=LastPokeConfig(fallback=(float("inf"), 0.8, 1.0)),
+                                       planner=_NO_SPACE))
 
 
 def test_camera_frames_are_checked():
-  from jaxpoke.sim.episode import planner_options
 
   box = TABLE_I["box1"]
   for name in ("rest_frames", "final_rest_frames", "confirm_frames"):
     for bad in (0, -3, 2.5, True, "24"):
       with pytest.raises(ValueError, match=f"{name} must be an integer >= 1"):
-        planner_options(box, EpisodeConfig(**{name: bad}, impulse_space=False))
-  assert planner_options(box, EpisodeConfig(final_rest_frames=np.int64(60), impulse_space=False))
+        planner_options(box, EpisodeConfig(camera=CameraConfig(**{name: bad}),
+                                           planner=_NO_SPACE))
+  assert planner_options(box, EpisodeConfig(camera=CameraConfig(final_rest_frames=np.int64(60)),
+                                            planner=_NO_SPACE))
 
 
 def test_the_least_last_poke_travel_is_checked_and_passed_to_the_planner():
-  from jaxpoke.sim.episode import planner_options
 
   box = TABLE_I["box1"]
   for bad in (-0.01, float("nan"), float("inf"), "2 cm", (0.02,), True):
     with pytest.raises(ValueError, match="last_poke_travel must be None or one finite number"):
-      planner_options(box, EpisodeConfig(last_poke_travel=bad, impulse_space=False))
-  with pytest.raises(ValueError, match="last_poke_travel needs plan_pokes_left"):
-    planner_options(box, EpisodeConfig(last_poke_margin=None, last_poke_travel=0.02,
-                                       plan_pokes_left=False, impulse_space=False))
-  assert planner_options(box, EpisodeConfig(last_poke_travel=0.02,
-                                            impulse_space=False))["last_poke_travel"] == 0.02
+      planner_options(box, EpisodeConfig(last_poke=LastPokeConfig(travel=bad), planner=_NO_SPACE))
+  with pytest.raises(ValueError, match="last_poke.travel needs planner.pokes_left"):
+    planner_options(box, EpisodeConfig(last_poke=LastPokeConfig(margin=None, travel=0.02),
+                                       planner=PlannerConfig(pokes_left=False,
+                                                             impulse_space=False)))
+  travel = EpisodeConfig(last_poke=LastPokeConfig(travel=0.02), planner=_NO_SPACE)
+  assert planner_options(box, travel)["last_poke_travel"] == 0.02
   # An open loop replans nothing: no poke to keep room for.
-  assert planner_options(box, EpisodeConfig(closed_loop=False, last_poke_travel=0.02,
-                                            impulse_space=False))["last_poke_travel"] is None
+  open_loop = EpisodeConfig(closed_loop=False, last_poke=LastPokeConfig(travel=0.02),
+                            planner=_NO_SPACE)
+  assert planner_options(box, open_loop)["last_poke_travel"] is None
 
 
 def test_a_second_look_is_taken_within_two_standard_errors_of_the_edge():
-  from jaxpoke.sim.episode import near_tolerance_edge, pooled_pose
+  from jaxpoke.sim.observation import near_tolerance_edge, pooled_pose
 
   tol, noise = (0.005, 0.02), (0.002, 0.01)
   # 24 frames: standard errors 0.41 mm and 0.0020 rad, so the band is 0.82 mm / 0.0041 rad.
@@ -310,7 +319,8 @@ def _stops_or_plans(offset: float, seed: int, confirm_frames):
 
   start = np.array([0.55, 0.0, 0.0])
   # 24 frames a first look (a band of 0.8 mm): the seeds below were chosen for it.
-  config = EpisodeConfig(poke_budget=1, rest_frames=24, confirm_frames=confirm_frames)
+  config = EpisodeConfig(poke_budget=1,
+                         camera=CameraConfig(rest_frames=24, confirm_frames=confirm_frames))
   try:
     result = run_episode(TABLE_I["box1"], start, start + np.array([offset, 0.0, 0.0]), config,
                          seed=seed, progress=progress)
@@ -332,21 +342,23 @@ def test_a_second_look_near_the_edge_decides_whether_to_poke():
 
 
 def test_slide_gain_is_checked_and_excludes_contact_loss():
-  from jaxpoke.sim.episode import planner_options
 
   box = TABLE_I["box1"]
   for bad in (0.0, -0.5, 3.0, float("nan"), "0.9", True):
-    with pytest.raises(ValueError, match="slide_gain must be"):
-      planner_options(box, EpisodeConfig(slide_gain=bad, impulse_space=False))
-  with pytest.raises(ValueError, match="slide_gain and contact_loss"):
-    planner_options(box, EpisodeConfig(contact_loss=True, impulse_space=False))
-  loss_only = EpisodeConfig(slide_gain=None, contact_loss=True, impulse_space=False)
+    with pytest.raises(ValueError, match="estimates.slide_gain must be"):
+      planner_options(box, EpisodeConfig(estimates=EstimateConfig(slide_gain=bad),
+                                         planner=_NO_SPACE))
+  with pytest.raises(ValueError, match="estimates.slide_gain and estimates.contact_loss"):
+    planner_options(box, EpisodeConfig(estimates=EstimateConfig(contact_loss=True),
+                                       planner=_NO_SPACE))
+  loss_only = EpisodeConfig(estimates=EstimateConfig(slide_gain=None, contact_loss=True),
+                            planner=_NO_SPACE)
   assert planner_options(box, loss_only)
 
 
 @pytest.mark.parametrize("guard_distance", [None, 0.0])
 def test_a_slow_run_up_keeps_its_clearance_beyond_the_guard_distance(monkeypatch, guard_distance):
-  from jaxpoke.sim import episode
+  from jaxpoke.sim import poke_motion as episode
   from jaxpoke.contour import contour_point
   from jaxpoke.robot import JointState, plan_poke_motion
   from jaxpoke.robot.model import Q_HOME, TOOL_TIP_RADIUS
@@ -386,7 +398,7 @@ def test_a_slow_run_up_keeps_its_clearance_beyond_the_guard_distance(monkeypatch
   (dict(sigmas=-1.0), "sigmas must be a finite number >= 0"),
 ])
 def test_near_tolerance_edge_refuses_bad_input(args, match):
-  from jaxpoke.sim.episode import near_tolerance_edge
+  from jaxpoke.sim.observation import near_tolerance_edge
 
   call = dict(err=(0.001, 0.0), tolerance=(0.005, 0.02), camera_noise=(0.002, 0.01), frames=24)
   call.update(args)
@@ -401,7 +413,7 @@ def test_near_tolerance_edge_refuses_bad_input(args, match):
   (dict(second_frames=2.5), "second_frames must be an integer"),
 ])
 def test_pooled_pose_refuses_bad_input(args, match):
-  from jaxpoke.sim.episode import pooled_pose
+  from jaxpoke.sim.observation import pooled_pose
 
   call = dict(first=np.zeros(3), first_frames=24, second=np.zeros(3), second_frames=24)
   call.update(args)
@@ -411,10 +423,10 @@ def test_pooled_pose_refuses_bad_input(args, match):
 
 def _first_plan_searches(monkeypatch, start, goal, seed, config):
   """(restarts, miss in tolerances, cost) of each search run_episode makes for its first poke."""
-  import jaxpoke.planning as planning
+  from jaxpoke.sim import replanner
 
   calls = []
-  plain = planning.plan
+  plain = replanner.plan_pokes
   tol_t, tol_r = config.tolerance
 
   def recorded(*args, **kwargs):
@@ -427,7 +439,7 @@ def _first_plan_searches(monkeypatch, start, goal, seed, config):
     if stage == "motion":  # the first poke is planned
       raise _Planning
 
-  monkeypatch.setattr(planning, "plan", recorded)
+  monkeypatch.setattr(replanner, "plan_pokes", recorded)
   with pytest.raises(_Planning):
     run_episode(TABLE_I["box1"], start, goal, config, seed=seed, progress=progress)
   return calls
@@ -441,37 +453,38 @@ def test_a_plan_that_misses_is_searched_again_with_restarts(monkeypatch):
   (restarts, miss, cost), (again, miss_again, cost_again) = calls[:2]
   assert restarts == 1 and miss > 0.5
   # Searched again at once with the restarts, the first being the same search.
-  assert again == EpisodeConfig().plan_restarts and cost_again <= cost * (1 + 1e-6)
+  assert again == EpisodeConfig().planner.restarts and cost_again <= cost * (1 + 1e-6)
   assert miss_again < miss
 
 
 @pytest.mark.parametrize("missed_only", [True, False])
 def test_a_plan_that_reaches_is_not_searched_again(monkeypatch, missed_only):
   # The short episode's poke: one search reaches it.
-  config = EpisodeConfig(restart_missed_only=missed_only)
+  config = EpisodeConfig(planner=PlannerConfig(restart_missed_only=missed_only))
   calls = _first_plan_searches(monkeypatch, (0.5, -0.05, 0.0), (0.62, -0.02, 0.0), 0, config)
   if missed_only:
     assert [c[0] for c in calls] == [1] and calls[0][1] <= 0.5
   else:  # every search restarts
-    assert calls and all(c[0] == config.plan_restarts for c in calls)
+    assert calls and all(c[0] == config.planner.restarts for c in calls)
 
 
 def test_plan_restarts_are_checked():
-  from jaxpoke.sim.episode import planner_options
 
   box = TABLE_I["box1"]
   for bad in (0, -2, 2.5, "8", True):
-    with pytest.raises(ValueError, match="plan_restarts must be an integer >= 1"):
-      planner_options(box, EpisodeConfig(plan_restarts=bad, impulse_space=False))
-  with pytest.raises(ValueError, match="restart_missed_only must be True or False"):
-    planner_options(box, EpisodeConfig(restart_missed_only="yes", impulse_space=False))
-  assert planner_options(box, EpisodeConfig(plan_restarts=1, impulse_space=False))["restarts"] == 1
+    with pytest.raises(ValueError, match="planner.restarts must be an integer >= 1"):
+      planner_options(box, EpisodeConfig(planner=PlannerConfig(restarts=bad, impulse_space=False)))
+  with pytest.raises(ValueError, match="planner.restart_missed_only must be True or False"):
+    planner_options(box, EpisodeConfig(planner=PlannerConfig(restart_missed_only="yes",
+                                                             impulse_space=False)))
+  one = EpisodeConfig(planner=PlannerConfig(restarts=1, impulse_space=False))
+  assert planner_options(box, one)["restarts"] == 1
 
 
 def test_contact_runs_split_the_impact_from_later_touches():
   """The tactile impulse integrates the impact's touch only: ticks within the
   gap stay one run (a bounce inside the impact), a touch seconds later is apart."""
-  from jaxpoke.sim.episode import CONTACT_RUN_GAP, contact_runs
+  from jaxpoke.sim.estimates import CONTACT_RUN_GAP, contact_runs
 
   dt = 1e-3
   impact = [1.0 + k * dt for k in range(35)]
@@ -487,7 +500,7 @@ def test_contact_runs_split_the_impact_from_later_touches():
 
 
 def test_impact_window_cuts_a_push_and_drops_later_touches():
-  from jaxpoke.sim.episode import IMPACT_WINDOW, impact_window
+  from jaxpoke.sim.estimates import IMPACT_WINDOW, impact_window
 
   dt = 1e-3
   impact = [1.0 + k * dt for k in range(35)]

@@ -102,18 +102,20 @@ def test_bad_values_are_refused():
 
 def test_episode_refuses_a_bad_margin():
   from jaxpoke import TABLE_I
-  from jaxpoke.sim.episode import EpisodeConfig, planner_options
+  from jaxpoke.sim.config import EpisodeConfig, PlannerConfig
+  from jaxpoke.sim.replanner import planner_options
 
   for margin in (0.0, 1.5, float("nan")):
     with pytest.raises(ValueError, match="impulse_space_margin"):
-      planner_options(TABLE_I["box1"], EpisodeConfig(impulse_space_margin=margin))
+      planner_options(TABLE_I["box1"],
+                      EpisodeConfig(planner=PlannerConfig(impulse_space_margin=margin)))
 
 
 @pytest.fixture(scope="module")
 def box1_space():
   from jaxpoke import TABLE_I
   from jaxpoke.robot.workspace_map import impulse_space
-  from jaxpoke.sim.episode import default_poke_height
+  from jaxpoke.sim.poke_motion import default_poke_height
 
   obj = TABLE_I["box1"]
   height = default_poke_height(obj)
@@ -205,7 +207,7 @@ def test_exclusion_looks_the_poke_up_where_the_planner_does():
   from jaxpoke import TABLE_I
   from jaxpoke.planning import plan
   from jaxpoke.planning.problem import Pokes, make_problem, poke_masks, simulate, tool_velocity
-  from jaxpoke.sim.episode import _poke_geometry, space_without_poke
+  from jaxpoke.sim.poke_motion import poke_geometry, space_without_poke
 
   obj = TABLE_I["box1"]
   space = ImpulseSpace(np.zeros(2), 0.3, 0.05, np.ones((8, 36, 36)), restitution=0.3,
@@ -218,12 +220,12 @@ def test_exclusion_looks_the_poke_up_where_the_planner_does():
                  mask)
   velocity = np.asarray(tool_velocity(problem, sim))
   for j in range(int(p.k)):
-    xy, _, direction, _ = _poke_geometry(obj, p, j, np.asarray(p.poses[j], float), 0.3, "rigid",
-                                         directional_mass=1.5)
+    xy, _, direction, _ = poke_geometry(obj, p, j, np.asarray(p.poses[j], float), 0.3, "rigid",
+                                        directional_mass=1.5)
     np.testing.assert_allclose(xy, p.world_points[j], atol=1e-6)
     np.testing.assert_allclose(direction, velocity[j] / np.linalg.norm(velocity[j]), atol=1e-5)
     # The motion's own direction (lambda = inf, the episode's e_r) differs.
-    _, _, motion, _ = _poke_geometry(obj, p, j, np.asarray(p.poses[j], float), 0.11, "rigid")
+    _, _, motion, _ = poke_geometry(obj, p, j, np.asarray(p.poses[j], float), 0.11, "rigid")
     assert np.linalg.norm(motion - direction) > 1e-4
     # The episode's exclusion zeroes the space exactly where the planner looks.
     pruned = space_without_poke(obj, space, p, j, np.asarray(p.poses[j], float))

@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 from jaxpoke import TABLE_I
-from jaxpoke.sim.episode import EpisodeConfig, EpisodeSim, planner_options
-from jaxpoke.sim.rehearsal import SCALE_BOUNDS, _reset, rehearsed_scale, twin_of
+from jaxpoke.sim.config import CameraConfig, EpisodeConfig, PlannerConfig, RehearsalConfig
+from jaxpoke.sim.episode_sim import EpisodeSim
+from jaxpoke.sim.rehearsal import SCALE_BOUNDS, rehearsed_scale, reset_twin, twin_of
+from jaxpoke.sim.replanner import planner_options
 
 
 def test_rehearsed_scale_follows_the_square_law():
@@ -29,9 +31,9 @@ def test_twin_reset_places_robot_and_object_at_rest():
   obj = TABLE_I["box1"]
   sim = EpisodeSim(obj, (0.55, 0.0, 0.0), EpisodeConfig(), np.random.default_rng(0))
   twin = twin_of(sim)
-  assert twin.config.camera_noise == (0.0, 0.0) and not twin.config.record_timings
+  assert twin.config.camera.noise == (0.0, 0.0) and not twin.config.record_timings
   q = np.array([0.1, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8])
-  _reset(twin, q, (0.6, -0.05, 0.7))
+  reset_twin(twin, q, (0.6, -0.05, 0.7))
   np.testing.assert_allclose(twin.robot_state()[0], q)
   np.testing.assert_allclose(twin.object_pose(), (0.6, -0.05, 0.7), atol=1e-12)
   assert not np.any(twin.data.qvel)
@@ -42,36 +44,39 @@ def test_twin_reset_places_robot_and_object_at_rest():
 def test_rehearsals_are_checked():
   box = TABLE_I["box1"]
   for bad in (-1, 11, 1.5, True, "2"):
-    with pytest.raises(ValueError, match=r"rehearsals must be an integer in \[0, 10\]"):
-      planner_options(box, EpisodeConfig(rehearsals=bad, impulse_space=False))
+    with pytest.raises(ValueError, match=r"rehearsal.count must be an integer in \[0, 10\]"):
+      planner_options(box, EpisodeConfig(rehearsal=RehearsalConfig(count=bad),
+                                         planner=PlannerConfig(impulse_space=False)))
 
 
 def test_exclude_infeasible_is_checked():
   box = TABLE_I["box1"]
   for bad in (0, 1, "yes", None):
     with pytest.raises(ValueError, match="exclude_infeasible must be True or False"):
-      planner_options(box, EpisodeConfig(exclude_infeasible=bad, impulse_space=False))
-  planner_options(box, EpisodeConfig(exclude_infeasible=False, impulse_space=False))
+      planner_options(box, EpisodeConfig(planner=PlannerConfig(exclude_infeasible=bad,
+                                                               impulse_space=False)))
+  planner_options(box, EpisodeConfig(planner=PlannerConfig(exclude_infeasible=False,
+                                                           impulse_space=False)))
 
 
 def _model_rest(obj, pose, command):
-  from jaxpoke.sim.rehearsal import _rest_pose_jacobian
+  from jaxpoke.sim.rehearsal import rest_pose_and_jacobian
 
   c = np.array([command.u, command.alpha, math.log(command.magnitude)])
-  return np.asarray(_rest_pose_jacobian(obj, np.asarray(pose, float), c)[0], float)
+  return np.asarray(rest_pose_and_jacobian(obj, np.asarray(pose, float), c)[0], float)
 
 
 def test_rest_pose_jacobian_matches_central_differences():
-  from jaxpoke.sim.rehearsal import _rest_pose_jacobian
+  from jaxpoke.sim.rehearsal import rest_pose_and_jacobian
 
   obj, pose = TABLE_I["box1"], np.array([0.5, 0.0, 0.3])
   c = np.array([0.13, 0.1, math.log(0.12)])
-  _, jac = _rest_pose_jacobian(obj, pose, c)
+  _, jac = rest_pose_and_jacobian(obj, pose, c)
   h = np.array([2e-3, 2e-3, 2e-3])  # float32: steps well above round-off
   fd = np.stack(
     [
-      (np.asarray(_rest_pose_jacobian(obj, pose, c + h[i] * np.eye(3)[i])[0])
-       - np.asarray(_rest_pose_jacobian(obj, pose, c - h[i] * np.eye(3)[i])[0])) / (2 * h[i])
+      (np.asarray(rest_pose_and_jacobian(obj, pose, c + h[i] * np.eye(3)[i])[0])
+       - np.asarray(rest_pose_and_jacobian(obj, pose, c - h[i] * np.eye(3)[i])[0])) / (2 * h[i])
       for i in range(3)
     ],
     -1,
@@ -93,7 +98,7 @@ def test_corrected_command_converges_when_the_twin_is_the_model():
 
 
 def test_corrected_command_keeps_its_face_the_cone_and_the_step_bounds():
-  from jaxpoke.sim.rehearsal import MAX_POINT_SHIFT, PokeCommand, _edge_range, corrected_command
+  from jaxpoke.sim.rehearsal import MAX_POINT_SHIFT, PokeCommand, corrected_command, edge_range
 
   obj, pose = TABLE_I["box1"], np.array([0.5, 0.0, 0.0])
   start = PokeCommand(0.01, 0.2, 0.1)  # near the start of the first edge
@@ -101,7 +106,7 @@ def test_corrected_command_keeps_its_face_the_cone_and_the_step_bounds():
   # A target far beyond what one step may reach, turned the other way.
   target = rest + np.array([0.3, -0.3, -1.0])
   step = corrected_command(obj, pose, start, target, rest, cone=0.22)
-  perimeter, low, high = _edge_range(obj, start.u)
+  perimeter, low, high = edge_range(obj, start.u)
   assert low <= step.u <= high
   assert abs(step.u - start.u) * perimeter <= MAX_POINT_SHIFT + 1e-12
   assert abs(step.alpha) <= 0.22
@@ -119,7 +124,7 @@ def test_toward_interpolates_on_the_periodic_contour():
 
 
 def test_rehearsal_helpers_refuse_bad_input():
-  from jaxpoke.sim.episode import slide_gain_estimate, slide_gain_observation
+  from jaxpoke.sim.estimates import slide_gain_estimate, slide_gain_observation
   from jaxpoke.sim.rehearsal import PokeCommand, corrected_command
 
   obj, pose = TABLE_I["box1"], np.array([0.5, 0.0, 0.0])
@@ -204,13 +209,12 @@ def test_broyden_update_reproduces_the_measured_response():
 
 
 def _fake_rehearsals(monkeypatch, world):
-  """_rehearse_poke with a twin that is `world(point, impulse) -> rest pose` and
+  """rehearse_and_correct with a twin that is `world(point, impulse) -> rest pose` and
   an arm that can make every correction: returns run(rehearsals) -> (executed, log)."""
   from types import SimpleNamespace
 
   from jaxpoke.sim import rehearsal
-  from jaxpoke.sim.episode import _rehearse_poke
-  from jaxpoke.sim.rehearsal import PokeCommand
+  from jaxpoke.sim.rehearsal import PokeCommand, rehearse_and_correct
 
   obj, pose = TABLE_I["box1"], np.array([0.5, 0.0, 0.3])
   planned = PokeCommand(0.13, 0.05, 0.12)
@@ -231,9 +235,9 @@ def _fake_rehearsals(monkeypatch, world):
 
   def run(rehearsals):
     log.clear()
-    config = EpisodeConfig(rehearsals=rehearsals)
-    executed = _rehearse_poke(None, obj, p, 0, pose, 1.0, target, p, config,
-                              lambda candidate: (candidate, []), [], 1)
+    config = EpisodeConfig(rehearsal=RehearsalConfig(count=rehearsals))
+    executed = rehearse_and_correct(None, obj, p, 0, pose, 1.0, target, p, config,
+                                    lambda candidate: (candidate, []), [], 1)
     return executed, list(log), target
 
   return obj, pose, run
@@ -298,11 +302,11 @@ def test_bounded_least_squares_matches_scipy_on_random_problems():
 
 
 def test_observe_averages_the_frames_it_is_asked_for():
-  from jaxpoke.sim.episode import EpisodeSim
   from jaxpoke.sim.sensors import average_pose
 
   obj = TABLE_I["box1"]
-  sim = EpisodeSim(obj, (0.55, 0.0, 0.3), EpisodeConfig(rest_frames=4), np.random.default_rng(2))
+  sim = EpisodeSim(obj, (0.55, 0.0, 0.3), EpisodeConfig(camera=CameraConfig(rest_frames=4)),
+                   np.random.default_rng(2))
   q, _ = sim.robot_state()
   short, t_rest = sim.observe(q)
   long, t_rest_long = sim.observe(q, frames=60)

@@ -15,15 +15,20 @@ grows as the impulse squared). The model's Jacobian is the twin's only to
 first order: `broyden_update` corrects it from each rehearsed step, and
 `bounded_least_squares` keeps the step inside the cone and the poke's edge.
 
-In MuJoCo the twin is the world's own model, so this is the best case of
+`rehearse_and_correct` is the episode's loop: rehearse, correct, rehearse the
+correction, and execute the rehearsed poke that landed nearest the plan. In
+MuJoCo the twin is the world's own model, so this is the best case of
 model-predictive aiming: a real arm's twin would differ from it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import itertools
 import math
-from typing import NamedTuple
+from types import SimpleNamespace
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -31,9 +36,13 @@ import mujoco
 import numpy as np
 
 from jaxpoke.contour import contour_point, impulse_from_angle
+from jaxpoke.control import Reference
 from jaxpoke.planning.problem import DEFAULT_CORNER_MARGIN
 from jaxpoke.robot.model import validate_vector
 from jaxpoke.rollout import poke
+from jaxpoke.sim.config import EpisodeConfig
+from jaxpoke.sim.episode_sim import POKE_WINDOW_SEGMENTS, REST_HOLD, TOOL_EXEMPT, EpisodeSim
+from jaxpoke.sim.observation import pose_error
 
 # The scale applied per rehearsal is kept within these bounds: a poke that
 # travels less than a quarter or more than four times its plan in the twin
@@ -44,19 +53,26 @@ SCALE_BOUNDS = (0.5, 2.0)
 # model's Jacobian is trusted near the planned poke only.
 MAX_POINT_SHIFT = 0.015
 MAX_ANGLE_STEP = 0.15
+# Rehearsals stop once the impulse scale they ask for is within this of 1
+# ("travel"), or once the rehearsed rest pose is within this of the planned
+# one ([m], [rad]; "pose": a repeated poke scatters by about 1.5% of its travel).
+REHEARSAL_SETTLED = 0.01
+REHEARSAL_TOLERANCE = (0.001, 0.004)
+# A correction the arm cannot make (joint range, speed) is tried again at
+# these fractions of its step before it is given up.
+REHEARSAL_STEP_FRACTIONS = (1.0, 0.5, 0.25)
 
 
 def twin_of(sim):
   """A fresh EpisodeSim of sim's scene for rehearsals: noiseless camera, no timings."""
-  import dataclasses
-
-  from jaxpoke.sim.episode import EpisodeSim
-
-  config = dataclasses.replace(sim.config, camera_noise=(0.0, 0.0), record_timings=False)
+  config = dataclasses.replace(
+    sim.config, camera=dataclasses.replace(sim.config.camera, noise=(0.0, 0.0)),
+    record_timings=False,
+  )
   return EpisodeSim(sim.obj, sim.obstacle_pose, config, np.random.default_rng(0))
 
 
-def _reset(twin, q, pose) -> None:
+def reset_twin(twin, q, pose) -> None:
   """Robot at rest at q, object at rest at the planar pose (x, y, theta)."""
   m, d = twin.model, twin.data
   mujoco.mj_resetData(m, d)
@@ -89,13 +105,10 @@ def rehearse(twin, motion, pose, max_wait: float = 4.0) -> tuple[np.ndarray, boo
   The robot starts at rest where the run-up starts (the launch waypoint),
   as in the episode. Returns (the object's rest pose (3,), whether the tool
   touched it)."""
-  from jaxpoke.control import Reference
-  from jaxpoke.sim.episode import POKE_WINDOW_SEGMENTS, REST_HOLD, TOOL_EXEMPT
-
   traj = motion.trajectory
   labels = [s.label for s in motion.segments]
   k0 = run_up_start(motion)
-  _reset(twin, traj.q[k0], pose)
+  reset_twin(twin, traj.q[k0], pose)
   for k in range(k0, len(traj.t)):
     exempt = TOOL_EXEMPT if labels[traj.segment[k]] in POKE_WINDOW_SEGMENTS else frozenset()
     twin.tick(Reference(traj.q[k], traj.dq[k], traj.ddq[k]), exempt)
@@ -178,7 +191,7 @@ def rest_pose_jacobian(obj, pose, command: PokeCommand) -> np.ndarray:
   """(3, 3) Jacobian of the coupled model's rest pose in (u, alpha, log magnitude)."""
   pose = validate_vector(pose, 3, "pose", "[m, m, rad]")
   _check_command(command)
-  _, jac = _rest_pose_jacobian(
+  _, jac = rest_pose_and_jacobian(
     obj, jnp.asarray(pose, float), jnp.array([command.u, command.alpha, math.log(command.magnitude)])
   )
   return np.asarray(jac, float)
@@ -203,7 +216,7 @@ def broyden_update(jacobian, step, response, min_step: float = 1e-9) -> np.ndarr
 
 
 @functools.partial(jax.jit, static_argnames=("corner_margin",))
-def _rest_pose_jacobian(obj, pose, command, corner_margin: float = DEFAULT_CORNER_MARGIN):
+def rest_pose_and_jacobian(obj, pose, command, corner_margin: float = DEFAULT_CORNER_MARGIN):
   """The coupled model's rest pose (3,) and its Jacobian (3, 3) in (u, alpha, log magnitude)."""
 
   def rest(c):
@@ -260,7 +273,7 @@ def corrected_command(
     if not np.all(w > 0):
       raise ValueError(f"weights must be > 0, got {weights!r}")
   residual = pose_difference(target, rehearsed)
-  perimeter, low, high = _edge_range(obj, command.u)
+  perimeter, low, high = edge_range(obj, command.u)
   u0 = float(command.u) % 1.0
   # The step's bounds: the trust region, the poke's own edge and the cone. A
   # step solved without them and clipped afterwards would move the other
@@ -289,8 +302,6 @@ def bounded_least_squares(a, b, lower, upper, rcond: float = 1e-6) -> np.ndarray
   solution: the convex problem's optimum has one of these active sets. A
   single pass that fixes the coordinates leaving their bounds is not enough
   (on random 3 x 3 problems it missed the optimum in 30-70% of cases)."""
-  import itertools
-
   a, b = np.asarray(a, float), np.asarray(b, float)
   lower, upper = np.asarray(lower, float), np.asarray(upper, float)
   if not (np.all(lower <= upper) and np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
@@ -326,7 +337,7 @@ def _check_command(command: PokeCommand) -> None:
     )
 
 
-def _edge_range(obj, u: float, corner_margin: float = DEFAULT_CORNER_MARGIN):
+def edge_range(obj, u: float, corner_margin: float = DEFAULT_CORNER_MARGIN):
   """(usable perimeter [m], u range (low, high)) a correction keeps u in: the
   poke's own edge for a polygon (another face would be another poke), the
   whole contour for a cylinder."""
@@ -340,3 +351,116 @@ def _edge_range(obj, u: float, corner_margin: float = DEFAULT_CORNER_MARGIN):
   i = int(np.clip(np.searchsorted(cumulative, u, side="right") - 1, 0, len(usable) - 1))
   # Just inside the edge's half-open range [u_i, u_i+1).
   return float(usable.sum()), float(cumulative[i]), float(cumulative[i + 1]) - 1e-9
+
+
+class ExecutedPoke(NamedTuple):
+  """What the arm executes for a poke: its motion, the body-frame point (2,) [m],
+  impulse (2,) [N s] and contour parameter it was planned with (the plan's, or
+  the rehearsals' correction), the impulse scale the rehearsals chose, each
+  rehearsal's travel [m] and the kept rehearsal's miss from the target
+  (translation [m], rotation [rad]; () without rehearsals)."""
+
+  motion: Any
+  point: np.ndarray
+  impulse: np.ndarray
+  u: float
+  gain: float
+  rehearsed_travel: tuple
+  rehearsal_miss: tuple = ()
+
+
+def rehearse_and_correct(
+  twin: EpisodeSim, obj, p, j: int, pose_ref, scale: float, target, motion,
+  config: EpisodeConfig, plan_motion: Callable, notes: list, n: int,
+) -> ExecutedPoke:
+  """Rehearses poke j of plan p (RehearsalConfig.count) and corrects it.
+
+  target: the planner model's rest pose for the poke; plan_motion(candidate
+  plan) -> (motion or None, reasons) plans a corrected poke as the episode
+  does. Every command executed has been rehearsed: the one whose rehearsed
+  rest pose came nearest the target (a correction that is not rehearsed
+  again can land further off than the poke it corrects). Returns the
+  ExecutedPoke; notes gets what could not be corrected (n: the poke's number)."""
+  cone = float(config.planner.cone_fraction) * math.atan(float(obj.mu_s))
+  if config.last_poke.fallback is not None and abs(float(p.alpha[j])) > cone:
+    # A last poke planned with more room (LastPokeConfig.fallback)
+    # is corrected within that room's cone.
+    cone = float(config.last_poke.fallback[1]) * math.atan(float(obj.mu_s))
+  tol_t, tol_r = config.tolerance
+  planned = PokeCommand(float(p.u[j]), float(p.alpha[j]), scale * float(p.magnitude[j]))
+  current = planned
+  point, impulse = np.asarray(p.points[j], float), scale * np.asarray(p.impulses[j], float)
+  u = float(p.u[j])
+  travel = []
+  best = None  # (miss, command, motion, point, impulse, u, rest pose) of the nearest rehearsal
+  jacobian = None
+  trust = 1.0  # fraction of the Newton step taken: halved after each step that missed further
+  for r in range(config.rehearsal.count):
+    rest, touched = rehearse(twin, motion, pose_ref)
+    if not np.all(np.isfinite(rest)):
+      notes.append(f"poke {n}: a rehearsal ended with a non-finite pose; kept the nearest")
+      break
+    travel.append(float(np.linalg.norm(rest[:2] - np.asarray(pose_ref)[:2])))
+    if not touched:
+      if best is None:
+        break  # the plan's own poke: nothing better to execute
+      notes.append(f"poke {n}: a rehearsed correction missed the object; kept the nearest")
+      break
+    miss = pose_error(rest, target)
+    score = (miss[0] / tol_t) ** 2 + (miss[1] / tol_r) ** 2
+    if config.rehearsal.correction == "pose" and best is not None:
+      # The secant from the nearest rehearsal to this one, for the next step.
+      jacobian = broyden_update(
+        jacobian, command_step(best[1], current), pose_difference(rest, best[6])
+      )
+    if best is None or score < best[0]:
+      best = (score, current, motion, point, impulse, u, rest)
+    else:
+      trust *= 0.5
+    if r == config.rehearsal.count - 1:
+      break  # a further correction would go out unrehearsed
+    base, base_rest = best[1], best[6]
+    if config.rehearsal.correction == "travel":
+      factor = rehearsed_scale(pose_ref, target, base_rest)
+      if abs(factor - 1.0) < REHEARSAL_SETTLED:
+        break
+      proposal = base._replace(magnitude=base.magnitude * factor)
+    else:
+      nearest = pose_error(base_rest, target)
+      if nearest[0] < REHEARSAL_TOLERANCE[0] and nearest[1] < REHEARSAL_TOLERANCE[1]:
+        break
+      if jacobian is None:
+        jacobian = rest_pose_jacobian(obj, pose_ref, base)
+      proposal = corrected_command(
+        obj, pose_ref, base, target, base_rest, cone, jacobian=jacobian,
+        weights=(1 / tol_t, 1 / tol_t, 1 / tol_r),
+      )
+    for fraction in REHEARSAL_STEP_FRACTIONS:
+      step = base.toward(proposal, trust * fraction)
+      candidate = with_command(obj, p, j, step)
+      better, reasons = plan_motion(candidate)
+      if better is not None:
+        break
+    if better is None:
+      notes.append(f"poke {n}: the rehearsed correction is infeasible ({reasons[-1][:120]}); "
+                   "kept the nearest rehearsed poke")
+      break
+    if fraction < 1.0:
+      notes.append(f"poke {n}: {fraction:g} of the rehearsed correction was feasible")
+    motion, current = better, step
+    point, impulse, u = candidate.points[j], candidate.impulses[j], float(candidate.u[j])
+  miss = ()
+  if best is not None:
+    _, current, motion, point, impulse, u, rest = best
+    miss = tuple(float(v) for v in pose_error(rest, target))
+  return ExecutedPoke(motion, point, impulse, u, current.magnitude / planned.magnitude,
+                      tuple(travel), miss)
+
+
+def with_command(obj, p, j, command):
+  """Plan p's arrays with poke j replaced by a rehearsal's PokeCommand (what
+  `poke_motion` reads: points, impulses, u)."""
+  point, impulse = command.point_and_impulse(obj)
+  points, impulses, u = (np.array(a, float, copy=True) for a in (p.points, p.impulses, p.u))
+  points[j], impulses[j], u[j] = point, impulse, command.u
+  return SimpleNamespace(points=points, impulses=impulses, u=u)
