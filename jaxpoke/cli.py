@@ -7,34 +7,18 @@ import json
 import sys
 import time
 
+import jax.numpy as jnp
+import numpy as np
 
-def _floats(text: str, n: int, name: str) -> list[float]:
-  try:
-    values = [float(x) for x in text.split(",")]
-  except ValueError:
-    raise SystemExit(f"error: --{name} must be {n} comma-separated numbers, got {text!r}")
-  if len(values) != n:
-    raise SystemExit(f"error: --{name} must be {n} comma-separated numbers, got {len(values)}")
-  return values
-
-
-def _object(name: str):
-  from jaxpoke.objects import load_object
-
-  try:
-    return load_object(name)
-  except ValueError as e:
-    raise SystemExit(f"error: {e}")
+from jaxpoke import cli_demo, cli_identify, cli_plan
+from jaxpoke.cli_args import parse_floats, parse_object
+from jaxpoke.friction import slide
+from jaxpoke.sweep import cli as sweep_cli
 
 
 def cmd_slide(args) -> int:
-  import jax.numpy as jnp
-  import numpy as np
-
-  from jaxpoke.friction import slide
-
-  obj = _object(args.object)
-  twist = _floats(args.twist, 3, "twist")
+  obj = parse_object(args.object)
+  twist = parse_floats(args.twist, 3, "twist")
   if not all(np.isfinite(twist)):
     raise SystemExit("error: --twist must be finite")
   start = time.perf_counter()
@@ -69,19 +53,11 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--json", action="store_true", help="print JSON")
   p.set_defaults(run=cmd_slide)
 
-  _add_later_commands(sub)
-  return parser
-
-
-def _add_later_commands(sub) -> None:
-  from jaxpoke import cli_demo, cli_identify, cli_plan
-
   cli_plan.add_parser(sub)
   cli_identify.add_parser(sub)
   cli_demo.add_parser(sub)
-  from jaxpoke.sweep import cli as sweep_cli
-
   sweep_cli.add_parser(sub)
+  return parser
 
 
 def main(argv: list[str] | None = None) -> int:

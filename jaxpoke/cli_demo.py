@@ -6,6 +6,9 @@ import json
 import sys
 import time
 
+from jaxpoke.cli_args import parse_floats
+from jaxpoke.demo import DEFAULT_GOAL, DEFAULT_START, run_demo
+
 
 def add_parser(sub) -> None:
   p = sub.add_parser("demo", help="plan pokes and execute them with a simulated Panda in MuJoCo")
@@ -49,11 +52,8 @@ class _Progress:
 
 
 def run(args) -> int:
-  from jaxpoke.cli import _floats
-  from jaxpoke.demo import DEFAULT_GOAL, DEFAULT_START, run_demo
-
-  start = _floats(args.start, 3, "start") if args.start else list(DEFAULT_START)
-  goal = _floats(args.goal, 3, "goal") if args.goal else list(DEFAULT_GOAL)
+  start = parse_floats(args.start, 3, "start") if args.start else list(DEFAULT_START)
+  goal = parse_floats(args.goal, 3, "goal") if args.goal else list(DEFAULT_GOAL)
   try:
     result = run_demo(
       object=args.object,

@@ -6,6 +6,12 @@ import json
 import math
 import time
 
+import numpy as np
+
+from jaxpoke.cli_args import parse_floats, parse_object
+from jaxpoke.identify import IdentificationError, identify
+from jaxpoke.logs import LogError, load_log
+
 
 def add_parser(sub) -> None:
   p = sub.add_parser("identify", help="identify friction (mu_d, support, e_r) from a poke log")
@@ -24,12 +30,8 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-  from jaxpoke.cli import _floats, _object
-  from jaxpoke.identify import IdentificationError, identify
-  from jaxpoke.logs import LogError, load_log
-
-  obj = _object(args.object)
-  noise = _floats(args.noise, 2, "noise")
+  obj = parse_object(args.object)
+  noise = parse_floats(args.noise, 2, "noise")
   try:
     log = load_log(args.log)
   except (LogError, FileNotFoundError, ValueError) as e:
@@ -79,11 +81,11 @@ def run(args) -> int:
 
 
 def _plot(est, path: str) -> None:
+  # matplotlib loads only for --plot.
   import matplotlib
 
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
-  import numpy as np
 
   res = np.asarray(est.residuals)
   rows = np.arange(len(res))

@@ -5,6 +5,12 @@ from __future__ import annotations
 import json
 import time
 
+import jax
+import numpy as np
+
+from jaxpoke.cli_args import parse_floats, parse_object
+from jaxpoke.planning import plan, plot_plan
+
 
 def add_parser(sub) -> None:
   p = sub.add_parser("plan", help="plan the fewest pokes that slide an object to a goal pose")
@@ -27,20 +33,15 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-  import jax
-  import numpy as np
-
-  from jaxpoke.cli import _floats, _object
-  from jaxpoke.planning import plan, plot_plan
-
-  obj = _object(args.object)
-  start = _floats(args.start, 3, "start")
-  goal = _floats(args.goal, 3, "goal")
+  obj = parse_object(args.object)
+  start = parse_floats(args.start, 3, "start")
+  goal = parse_floats(args.goal, 3, "goal")
   key = jax.random.PRNGKey(args.seed)
   options = dict(max_pokes=args.max_pokes, method=args.method, model=args.model)
   began = time.perf_counter()
   try:
     if args.robot:
+      # MuJoCo, Pinocchio and the controller load only for --robot.
       from jaxpoke.sim.episode import EpisodeConfig, planner_options
 
       options = planner_options(obj, EpisodeConfig(max_pokes=args.max_pokes,

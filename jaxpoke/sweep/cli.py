@@ -1,7 +1,7 @@
 """`jaxpoke sweep CONFIG [--out DIR]`: the command, and its progress bar.
 
-The lead's cli.py wires it with `jaxpoke.sweep.add_parser(subparsers)`; the
-parser's default `run` is `jaxpoke.sweep.run(args)`. This module is the only
+jaxpoke/cli.py wires it with `add_parser(subparsers)`; the parser's default
+`run` is `run(args)`. This module is the only
 part of the sweep that prints (to stderr, so that stdout stays for --json).
 """
 
@@ -12,6 +12,11 @@ import json
 import os
 import sys
 import time
+
+import jax
+
+from jaxpoke.sweep.config import ConfigError, load_config
+from jaxpoke.sweep.runner import init_distributed, run_sweep
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -69,9 +74,6 @@ class ProgressBar:
 
 def run(args) -> int:
   """Runs the `sweep` subcommand; returns the exit status."""
-  from jaxpoke.sweep.config import ConfigError, load_config
-  from jaxpoke.sweep.runner import init_distributed, run_sweep
-
   try:
     process_index, process_count = init_distributed()
   except (ValueError, RuntimeError) as e:
@@ -86,8 +88,6 @@ def run(args) -> int:
   if out is None:
     stem = os.path.splitext(os.path.basename(args.config))[0]
     out = os.path.join(os.path.dirname(os.path.abspath(args.config)), f"sweep_{stem}")
-  import jax
-
   devices = jax.local_devices()
   if args.devices is not None:
     if not 1 <= args.devices <= len(devices):
@@ -119,7 +119,7 @@ def run(args) -> int:
 
 
 def main(argv=None) -> int:
-  """`python -m jaxpoke.sweep.cli CONFIG ...` until the lead wires cli.py."""
+  """`python -m jaxpoke.sweep.cli CONFIG ...`, the same as `jaxpoke sweep CONFIG ...`."""
   parser = argparse.ArgumentParser(prog="jaxpoke")
   sub = parser.add_subparsers(dest="command")
   add_parser(sub)
