@@ -82,11 +82,11 @@ chunks, with the same rows.
 
 from jaxpoke.sweep.cli import add_parser, run
 from jaxpoke.sweep.config import (PARAMS, TASK_PARAMS, TASKS, Axis, ConfigError, SweepConfig,
-                                  auto_chunk_size, load_config, parse_config)
+                                  auto_chunk_size, columns, load_config, parse_config)
 from jaxpoke.sweep.runner import (ChunkDone, Evaluator, SweepStatus, block_size_for, evaluate,
                                   init_distributed, run_sweep)
 from jaxpoke.sweep.store import Store, read_meta, read_results
-from jaxpoke.sweep.tasks import case_object, columns, scaled_box
+from jaxpoke.sweep.tasks import case_object, scaled_box
 
 __all__ = [
     "PARAMS", "TASKS", "TASK_PARAMS", "Axis", "ChunkDone", "ConfigError", "Evaluator", "Store",

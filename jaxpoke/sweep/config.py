@@ -1,4 +1,4 @@
-"""Sweep configuration: the TOML schema, its validation, and `SweepConfig`.
+"""Sweep configuration: the TOML schema, its validation, `SweepConfig` and its columns.
 
 A config names a task, a design over parameters and the fixed values of the
 others. Every error names the key (``design.axes.mu_d``) and what is allowed.
@@ -16,8 +16,11 @@ from typing import Any
 
 import numpy as np
 
+from jaxpoke.friction import MODELS
+from jaxpoke.objects import TABLE_I, from_dict
+from jaxpoke.planning import DEFAULT_BUDGETS, METHODS
+
 TASKS = ("slide", "poke", "plan")
-MODELS = ("energy", "coupled", "fast")
 DESIGNS = ("grid", "random")
 DTYPES = ("float32", "float64")
 
@@ -69,6 +72,18 @@ DEFAULTS = {"vx": 0.0, "vy": 0.0, "omega": 0.0, "u": 0.0, "angle": 0.0, "e_r": 0
             "theta0": 0.0, "gx": 0.0, "gy": 0.0, "gtheta": 0.0, "spread": 1.0}
 # Planning defaults follow jaxpoke.planning (tool speed 1.5 m/s, eq. 15).
 PLAN_DEFAULT_TOOL_SPEED = 1.5
+# Output name -> column kind ("float", "int", "bool"), per task; a row holds them
+# after the parameters. tasks.py computes them.
+OUTPUTS = {
+    "slide": dict(dx="float", dy="float", dtheta="float", distance="float"),
+    "poke": dict(vx="float", vy="float", omega="float", dx="float", dy="float",
+                 dtheta="float", distance="float", x="float", y="float", theta="float",
+                 rotation_gain="float", in_cone="bool"),
+    "plan": dict(k="int", cost="float", translation_error="float", rotation_error="float",
+                 violation="float", reachable="bool", x="float", y="float", theta="float",
+                 total_impulse="float", max_impulse="float", u0="float", alpha0="float",
+                 magnitude0="float"),
+}
 
 TOP_KEYS = {"task", "model", "chunk_size", "block_size", "dtype", "object", "design", "fixed",
             "plan", "name"}
@@ -311,8 +326,6 @@ def _bool(path: str, value: Any) -> bool:
 
 
 def _object_spec(spec: Any) -> dict:
-  from jaxpoke.objects import TABLE_I, from_dict
-
   spec = dict(_table("object", spec))
   if "preset" in spec:
     if set(spec) != {"preset"}:
@@ -329,14 +342,10 @@ def _object_spec(spec: Any) -> dict:
 
 def base_object(spec: dict):
   """The concrete PlanarObject of a validated object spec."""
-  from jaxpoke.objects import TABLE_I, from_dict
-
   return TABLE_I[spec["preset"]] if "preset" in spec else from_dict(spec)
 
 
 def _plan_options(spec: Any, path: str = "plan") -> dict:
-  from jaxpoke.planning import DEFAULT_BUDGETS, METHODS
-
   spec = dict(_table(path, spec))
   _no_unknown(path, spec, PLAN_KEYS)
   out = dict(method=_choice(f"{path}.method", spec.get("method", "hybrid"), METHODS),
@@ -488,10 +497,23 @@ def _same_shape(obj, name: str, value: float) -> bool:
   return bool(np.isclose(current[name], value, rtol=0, atol=0))
 
 
+def output_columns(cfg: SweepConfig) -> dict[str, str]:
+  """Output column -> kind, for cfg's task (derived impulse/tool speed included)."""
+  out = {}
+  if cfg.task == "poke":
+    derived = "tool_speed" if "impulse" in cfg.active_params else "impulse"
+    out[derived] = "float"
+  out.update(OUTPUTS[cfg.task])
+  return out
+
+
+def columns(cfg: SweepConfig) -> dict[str, str]:
+  """Every column of a result row: case, the parameters, the outputs."""
+  return dict(case="int", **{p: "float" for p in cfg.params}, **output_columns(cfg))
+
+
 def bytes_per_case(cfg: SweepConfig) -> int:
   """Host bytes of one output row (every column, 8 bytes each at most)."""
-  from jaxpoke.sweep.tasks import output_columns
-
   return 8 * (1 + len(cfg.params) + len(output_columns(cfg)))
 
 

@@ -33,12 +33,13 @@ import time
 import numpy as np
 
 from jaxpoke.sweep.config import SweepConfig
-from jaxpoke.sweep.tasks import columns as column_kinds
+from jaxpoke.sweep.config import columns as column_kinds
 
 FORMAT = 1
 
 
 def _pa():
+  # pyarrow loads only where a sweep reads or writes its Parquet files.
   try:
     import pyarrow as pa
     import pyarrow.parquet as pq

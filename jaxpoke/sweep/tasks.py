@@ -19,35 +19,11 @@ from jaxpoke.contour import contour_point, impulse_from_angle
 from jaxpoke.friction import slide_coupled, slide_energy, slide_fast, slide_table_for
 from jaxpoke.impact import delivered_impulse, impulse_to_twist, pre_impact_speed
 from jaxpoke.objects import PlanarObject
+from jaxpoke.planning import cem, gradient, hybrid, make_problem, random_search
+from jaxpoke.planning.problem import cost_terms, from_bounded, poke_masks, simulate
 from jaxpoke.rollout import body_to_world
-from jaxpoke.sweep.config import DEFAULTS, PLAN_DEFAULT_TOOL_SPEED, SweepConfig, base_object
-
-# name -> column kind ("float", "int", "bool"), per task, after the parameters.
-OUTPUTS = {
-    "slide": dict(dx="float", dy="float", dtheta="float", distance="float"),
-    "poke": dict(vx="float", vy="float", omega="float", dx="float", dy="float",
-                 dtheta="float", distance="float", x="float", y="float", theta="float",
-                 rotation_gain="float", in_cone="bool"),
-    "plan": dict(k="int", cost="float", translation_error="float", rotation_error="float",
-                 violation="float", reachable="bool", x="float", y="float", theta="float",
-                 total_impulse="float", max_impulse="float", u0="float", alpha0="float",
-                 magnitude0="float"),
-}
-
-
-def output_columns(cfg: SweepConfig) -> dict[str, str]:
-  """Output column -> kind, for cfg's task (derived impulse/tool speed included)."""
-  out = {}
-  if cfg.task == "poke":
-    derived = "tool_speed" if "impulse" in cfg.active_params else "impulse"
-    out[derived] = "float"
-  out.update(OUTPUTS[cfg.task])
-  return out
-
-
-def columns(cfg: SweepConfig) -> dict[str, str]:
-  """Every column of a result row: case, the parameters, the outputs."""
-  return dict(case="int", **{p: "float" for p in cfg.params}, **output_columns(cfg))
+from jaxpoke.sweep.config import (DEFAULTS, PLAN_DEFAULT_TOOL_SPEED, SweepConfig, base_object,
+                                  columns)
 
 
 # --------------------------------------------------------------------------
@@ -115,8 +91,6 @@ def constants(cfg: SweepConfig) -> dict:
 
 
 def _base_problem(cfg: SweepConfig, obj: PlanarObject):
-  from jaxpoke.planning import make_problem
-
   o = cfg.plan
   return make_problem(base_object(cfg.object), np.zeros(3), np.zeros(3), o["max_pokes"],
                       cfg.model, tuple(o["weights"]),
@@ -198,10 +172,6 @@ def _poke(cfg, consts, p, obj):
 
 
 def _plan(cfg, consts, p, obj, index):
-  from jaxpoke.impact import delivered_impulse as delivered
-  from jaxpoke.planning import cem, gradient, hybrid, random_search
-  from jaxpoke.planning.problem import cost_terms, from_bounded, poke_masks, simulate
-
   o = cfg.plan
   factories = dict(hybrid=hybrid, cem=cem, gradient=gradient, random=random_search)
   solver = factories[o["method"]](**o["budget"])
@@ -210,7 +180,7 @@ def _plan(cfg, consts, p, obj, index):
   if "max_impulse" in o:
     max_impulse = base.max_impulse
   else:
-    max_impulse = delivered(p["tool_speed"], obj.mass, p["directional_mass"], p["e_r"])
+    max_impulse = delivered_impulse(p["tool_speed"], obj.mass, p["directional_mass"], p["e_r"])
   problem = base.replace(obj=obj, start=jnp.stack([p["x0"], p["y0"], p["theta0"]]),
                          goal=jnp.stack([p["gx"], p["gy"], p["gtheta"]]),
                          max_impulse=jnp.asarray(max_impulse, dtype),
