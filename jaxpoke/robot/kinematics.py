@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from jaxpoke.robot.model import PandaModel, default_panda
+from jaxpoke.robot.model import PANDA_XML, PandaModel, default_panda
 
 
 @dataclasses.dataclass(frozen=True)
@@ -139,9 +139,8 @@ def arm_capsules() -> Capsules:
   Read from MuJoCo at q = 0 and moved into the frame of the joint that
   carries it, so `joint_frames` places them for any q without MuJoCo.
   """
+  # MuJoCo loads only for this one-off read of the geoms (cached); kinematics is numpy.
   import mujoco
-
-  from jaxpoke.robot.model import PANDA_XML
 
   m = mujoco.MjModel.from_xml_path(str(PANDA_XML))
   d = mujoco.MjData(m)

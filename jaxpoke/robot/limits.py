@@ -6,6 +6,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from jaxpoke.objects import GRAVITY
 from jaxpoke.robot import dynamics
 from jaxpoke.robot.model import (
   CARTESIAN_SPEED_MAX,
@@ -15,8 +16,6 @@ from jaxpoke.robot.model import (
   PandaModel,
   validate_q,
 )
-
-GRAVITY = 9.81  # [m/s^2]
 
 
 class ImpulseLimit(NamedTuple):

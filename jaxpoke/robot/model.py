@@ -11,6 +11,7 @@ import functools
 import pathlib
 
 import numpy as np
+import pinocchio as pin
 
 MODELS_DIR = pathlib.Path(__file__).resolve().parents[2] / "models"
 PANDA_XML = MODELS_DIR / "panda.xml"
@@ -66,8 +67,6 @@ class PandaModel:
 
 def load_panda(xml_path: str | pathlib.Path = PANDA_XML) -> PandaModel:
   """Loads panda.xml into pinocchio (a new model each call)."""
-  import pinocchio as pin
-
   pin_model = pin.buildModelFromMJCF(str(xml_path))
   if pin_model.nq != NUM_JOINTS:
     raise ValueError(f"{xml_path}: expected {NUM_JOINTS} joints, got nq={pin_model.nq}")
@@ -84,6 +83,7 @@ def default_panda() -> PandaModel:
 
 def load_mujoco(xml_path: str | pathlib.Path = SCENE_XML):
   """Returns (mujoco.MjModel, mujoco.MjData) of an MJCF file (default: the scene)."""
+  # MuJoCo loads only where a caller simulates; the robot model itself needs Pinocchio.
   import mujoco
 
   m = mujoco.MjModel.from_xml_path(str(xml_path))

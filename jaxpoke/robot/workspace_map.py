@@ -23,17 +23,21 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import math
 import os
 import pathlib
 
 import numpy as np
 
-from jaxpoke.robot import dynamics
+from jaxpoke.impulse_space import ImpulseSpace
+from jaxpoke.objects import GRAVITY
+from jaxpoke.robot import dynamics, ik, kinematics, model
 from jaxpoke.robot.ik import POSITION_TOLERANCE, AXIS_TOLERANCE, limit_margin, solve_batch
 from jaxpoke.robot.kinematics import tool_kinematics
-from jaxpoke.robot.limits import GRAVITY, max_speed_along
+from jaxpoke.robot.limits import max_speed_along
 from jaxpoke.robot.model import LIMIT_SAFETY, Q_MAX, Q_MIN, default_panda
+from jaxpoke.robot.trajectory import launch_distance_for
 from jaxpoke.workspace import GridWorkspace
 
 TABLE_CLEARANCE = 0.05  # [m] min height of joint origins 2..6 (link capsule radius ~0.06)
@@ -223,10 +227,6 @@ def radial_cache_dir() -> pathlib.Path:
 @functools.cache
 def _radial_cache_key() -> str:
   """Hash of what the tables depend on: the robot model and the solver's code."""
-  import hashlib
-
-  from jaxpoke.robot import ik, kinematics, model
-
   digest = hashlib.sha256()
   for source in (model.PANDA_XML, pathlib.Path(__file__), pathlib.Path(ik.__file__),
                  pathlib.Path(kinematics.__file__), pathlib.Path(model.__file__)):
@@ -361,8 +361,6 @@ def impulse_space(
     planner, None 83%.
   Default solutions: `radial_solutions(z, num_directions=36, radial_step=0.02)`.
   """
-  from jaxpoke.impulse_space import ImpulseSpace
-
   if not (0 <= restitution <= 1 and directional_mass > 0):
     raise ValueError(
       f"need restitution in [0, 1] and directional_mass > 0 kg, got {restitution}, "
@@ -409,8 +407,6 @@ def _launch_fraction(sol: RadialSolutions, azimuths, reach, speed, levels: int =
   """(R, A, P) largest fraction f in {1, 0.9, .., 0} of each sample's impulse whose
   launch point, launch_distance_for(f V) behind the poke point, is reachable
   along the same direction (nearest sample of `reach`, (R, A, P) bool)."""
-  from jaxpoke.robot.trajectory import launch_distance_for
-
   radii, directions = sol.radii, sol.directions
   rr, aa, pp = np.meshgrid(radii, azimuths, directions, indexing="ij")
   world = aa + pp
