@@ -2,10 +2,12 @@
 
 import mujoco
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from jaxpoke.robot import dynamics
-from jaxpoke.robot.kinematics import joint_frames, tool_kinematics
+from jaxpoke.robot.feasibility import table_clearance
+from jaxpoke.robot.kinematics import arm_capsules, capsule_heights, joint_frames, tool_kinematics
 from jaxpoke.robot.model import (
   DQ_MAX,
   PANDA_XML,
@@ -61,8 +63,6 @@ def test_batched_kinematics_matches_pinocchio():
 
 
 def test_joint_frames_match_pinocchio():
-  import pinocchio as pin
-
   panda = default_panda()
   q = _random_q(10, seed=2)
   rotations, origins = joint_frames(q)
@@ -75,9 +75,6 @@ def test_joint_frames_match_pinocchio():
 
 
 def test_capsule_heights_match_mujoco_geoms(mj):
-  from jaxpoke.robot.feasibility import table_clearance
-  from jaxpoke.robot.kinematics import arm_capsules, capsule_heights
-
   m, d = mj
   capsules = arm_capsules()
   assert "link5_wrist_col" in capsules.names and "tool_tip_col" in capsules.names

@@ -3,14 +3,28 @@
 import numpy as np
 import pytest
 
-from jaxpoke.robot.dynamics import translational_jacobian
-from jaxpoke.robot.feasibility import check_poke, plan_poke_motion
+from jaxpoke.control.collision import ObjectGeometry, object_distances
+from jaxpoke.robot import feasibility
+from jaxpoke.robot.dynamics import tool_pose, translational_jacobian
+from jaxpoke.robot.feasibility import (
+  CLEARANCE_SLACK,
+  PATH_CLEARANCE,
+  STRIKE_DISTANCE,
+  check_poke,
+  clear_segments,
+  clearance,
+  nearest_rest_ik,
+  plan_poke_motion,
+  table_clearance,
+)
+from jaxpoke.robot.ik import poking_ik
 from jaxpoke.robot.model import DDDQ_MAX, DDQ_MAX, DQ_MAX, LIMIT_SAFETY, Q_HOME, Q_MAX, Q_MIN
 from jaxpoke.robot.trajectory import (
   CONTROL_PERIOD,
   JointState,
   plan_brake,
   plan_segment,
+  planning_limits,
   sample,
   transition_points,
 )
@@ -107,9 +121,6 @@ def test_full_poke_motion_is_continuous_and_within_limits():
 
 
 def test_strike_meets_the_object_at_the_planned_speed_a_little_early_or_late():
-  from jaxpoke.robot.dynamics import tool_pose, translational_jacobian
-  from jaxpoke.robot.feasibility import STRIKE_DISTANCE
-
   speed = 0.3
   motion = plan_poke_motion(
     JointState(Q_HOME),
@@ -151,9 +162,6 @@ def test_transition_points_geometry():
 
 
 def test_low_tool_lifts_straight_up_before_the_transit():
-  from jaxpoke.robot.dynamics import tool_pose
-  from jaxpoke.robot.ik import poking_ik
-
   low = poking_ik(np.array([0.5, 0.0, 0.08]), np.array([1.0, 0.0, 0.0]), num_random_seeds=8)[0].q
   motion = plan_poke_motion(
     JointState(low),
@@ -176,10 +184,6 @@ def test_low_tool_lifts_straight_up_before_the_transit():
 
 
 def test_a_blocked_straight_lift_backs_away_along_the_tool(monkeypatch):
-  import jaxpoke.robot.feasibility as feasibility
-  from jaxpoke.robot.dynamics import tool_pose
-  from jaxpoke.robot.ik import poking_ik
-
   low = poking_ik(np.array([0.5, 0.0, 0.08]), np.array([1.0, 0.0, 0.0]), num_random_seeds=8)[0].q
   start = tool_pose(low)
   real = feasibility.clear_segments
@@ -209,11 +213,9 @@ def test_a_blocked_straight_lift_backs_away_along_the_tool(monkeypatch):
 
 
 def test_unreachable_retract_falls_back_to_the_mirrored_candidate(monkeypatch):
-  import jaxpoke.robot.feasibility as feasibility
-
   start = np.array([0.35, 0.0])
   points = transition_points((0.55, 0.1), (1.0, 0.0), start, 0.31, 0.1)
-  real = feasibility._nearest_rest_ik
+  real = feasibility.nearest_rest_ik
   refused = []
 
   def no_first_retract(target, u, previous_q):
@@ -222,7 +224,7 @@ def test_unreachable_retract_falls_back_to_the_mirrored_candidate(monkeypatch):
       raise ValueError("no IK solution (test)")
     return real(target, u, previous_q)
 
-  monkeypatch.setattr(feasibility, "_nearest_rest_ik", no_first_retract)
+  monkeypatch.setattr(feasibility, "nearest_rest_ik", no_first_retract)
   motion = plan_poke_motion(
     JointState(Q_HOME), start, np.array([0.55, 0.1, 0.1]), (1.0, 0.0), 0.3, 0.9, 0.5,
     box_diagonal=0.31, transit_height=0.15,
@@ -233,21 +235,12 @@ def test_unreachable_retract_falls_back_to_the_mirrored_candidate(monkeypatch):
 
 
 def test_a_move_that_dips_into_the_table_is_split_above_it():
-  from jaxpoke.robot.feasibility import (
-    CLEARANCE_SLACK,
-    PATH_CLEARANCE,
-    _nearest_rest_ik,
-    clear_segments,
-    table_clearance,
-  )
-  from jaxpoke.robot.trajectory import planning_limits
-
   limits = planning_limits()
   # Two horizontal-tool rest poses 15 cm above the table whose headings differ by 3 rad.
-  q_a = _nearest_rest_ik(np.array([0.5, 0.0, 0.15]), np.array([np.cos(1.5), np.sin(1.5), 0]),
-                         Q_HOME)
-  q_b = _nearest_rest_ik(np.array([0.35, -0.2, 0.15]),
-                         np.array([np.cos(-1.5), np.sin(-1.5), 0]), q_a)
+  q_a = nearest_rest_ik(np.array([0.5, 0.0, 0.15]), np.array([np.cos(1.5), np.sin(1.5), 0]),
+                        Q_HOME)
+  q_b = nearest_rest_ik(np.array([0.35, -0.2, 0.15]),
+                        np.array([np.cos(-1.5), np.sin(-1.5), 0]), q_a)
   plain = sample([plan_segment(JointState(q_a), JointState(q_b))])
   assert table_clearance(plain.q).min() < 0.0, "the joint-space move should dip (test premise)"
   segments = clear_segments(JointState(q_a), q_b, limits, "retract")
@@ -263,9 +256,6 @@ def test_a_move_that_dips_into_the_table_is_split_above_it():
 
 
 def test_clearance_measures_every_geom_and_can_leave_the_tool_out():
-  from jaxpoke.robot.dynamics import tool_pose
-  from jaxpoke.robot.feasibility import clearance, table_clearance
-
   q = Q_HOME[None]
   tip = tool_pose(Q_HOME).position
   # A point obstacle at the tool tip: the tip sphere (15 mm) contains it.
@@ -279,10 +269,6 @@ def test_clearance_measures_every_geom_and_can_leave_the_tool_out():
 
 
 def test_poke_motion_keeps_the_arm_off_the_table_and_the_object():
-  from jaxpoke.control.collision import ObjectGeometry, object_distances
-  from jaxpoke.robot.feasibility import CLEARANCE_SLACK, PATH_CLEARANCE, clearance
-  from jaxpoke.robot.ik import poking_ik
-
   # A 10 cm cube whose -x side the tool pokes at (0.55, 0.1), 8 cm up, from
   # a rest low beside its -y side, as after a poke.
   box = ObjectGeometry(
@@ -318,25 +304,20 @@ def test_poke_motion_keeps_the_arm_off_the_table_and_the_object():
 def test_required_clearance_of_a_move(monkeypatch, start, goal, expected):
   """What a move must clear, from its ends' clearances (the closed form), with
   CONTACT_SLACK as plan_poke_motion asks for it when no clear lift exists."""
-  from jaxpoke.robot import feasibility
-
   assert (feasibility.PATH_CLEARANCE, feasibility.CLEARANCE_SLACK, feasibility.TOUCHING,
           feasibility.CONTACT_SLACK) == (0.003, 0.004, 0.001, 0.002)
   monkeypatch.setattr(feasibility, "clearance", lambda q, obstacle, tool: np.array([start, goal]))
-  need = feasibility._required_clearance(np.zeros(7), np.ones(7), None, True,
-                                         feasibility.CONTACT_SLACK)
+  need = feasibility.required_clearance(np.zeros(7), np.ones(7), None, True,
+                                        feasibility.CONTACT_SLACK)
   assert need == pytest.approx(expected)
   # Without the slack (plan_poke_motion's default) no move goes into contact
   # but one that starts there.
-  strict = feasibility._required_clearance(np.zeros(7), np.ones(7), None, True)
+  strict = feasibility.required_clearance(np.zeros(7), np.ones(7), None, True)
   assert strict == pytest.approx(max(expected, min(start, 0.0)))
 
 
 @pytest.mark.parametrize("slack", [-0.001, float("nan")])
 def test_clear_segments_refuses_a_bad_contact_slack(slack):
-  from jaxpoke.robot.feasibility import clear_segments
-  from jaxpoke.robot.trajectory import planning_limits
-
   with pytest.raises(ValueError, match="contact_slack must be a finite number >= 0"):
     clear_segments(JointState(Q_HOME), Q_HOME, planning_limits(), "lift", contact_slack=slack)
 
@@ -346,7 +327,6 @@ def test_an_unsynchronised_brake_stays_in_range_where_a_synchronised_one_leaves_
   # together, joint 5 travels 0.071 rad; each on its own, 0.038 rad. check_poke
   # plans the brake the poke executes (plan_poke_motion: unsynchronised while
   # the tool decelerates through the impact).
-  from jaxpoke.robot.trajectory import JointState, plan_brake, planning_limits
 
   limits = planning_limits()
   q = np.array([0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0])
@@ -368,9 +348,6 @@ def test_an_unsynchronised_brake_stays_in_range_where_a_synchronised_one_leaves_
 
 
 def test_a_dipping_launch_move_descends_from_above_the_launch_point(monkeypatch):
-  from jaxpoke.robot import feasibility
-  from jaxpoke.robot.dynamics import tool_pose
-
   real = feasibility.clear_segments
 
   def clear_segments(state, q_goal, limits, label, *args, **kwargs):
@@ -401,10 +378,8 @@ def test_a_dipping_launch_move_descends_from_above_the_launch_point(monkeypatch)
 
 
 def test_an_unreachable_midpoint_heading_is_turned(monkeypatch):
-  from jaxpoke.robot import feasibility
-
   asked = []
-  real = feasibility._nearest_rest_ik
+  real = feasibility.nearest_rest_ik
   first_heading = []
 
   def ik(point, u, previous_q):
@@ -416,8 +391,6 @@ def test_an_unreachable_midpoint_heading_is_turned(monkeypatch):
       raise ValueError("unreachable (test)")
     return real(point, u, previous_q)
 
-  from jaxpoke.robot.ik import poking_ik
-
   a = poking_ik(np.array([0.45, -0.15, 0.2]), np.array([1.0, 0.0, 0.0]), num_random_seeds=8)[0].q
   b = poking_ik(np.array([0.45, 0.15, 0.2]), np.array([0.6, 0.8, 0.0]), num_random_seeds=8)[0].q
   calls = {"n": 0}
@@ -427,7 +400,7 @@ def test_an_unreachable_midpoint_heading_is_turned(monkeypatch):
     calls["n"] += 1
     return np.full(len(radii), -0.05 if calls["n"] <= 1 else 1.0)
 
-  monkeypatch.setattr(feasibility, "_nearest_rest_ik", ik)
+  monkeypatch.setattr(feasibility, "nearest_rest_ik", ik)
   segments = feasibility.clear_segments(JointState(a), b, feasibility.planning_limits(),
                                         "retract", obstacle)
   assert len(segments) >= 2 and len(asked) >= 2

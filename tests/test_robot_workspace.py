@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxpoke.robot import workspace_map
 from jaxpoke.robot.ik import poking_ik
 from jaxpoke.robot.workspace_map import radial_solutions, workspace_maps
 from jaxpoke.workspace import AnnulusSector, GridWorkspace
@@ -63,8 +64,6 @@ def test_workspace_map_agrees_with_ik():
 
 
 def test_radial_solutions_are_kept_on_disk_and_read_back(tmp_path, monkeypatch):
-  from jaxpoke.robot import workspace_map
-
   monkeypatch.setenv("JAXPOKE_CACHE_DIR", str(tmp_path))
   workspace_map.cached_radial_solutions.cache_clear()
   try:

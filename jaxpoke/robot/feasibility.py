@@ -11,9 +11,12 @@ import functools
 from typing import Callable, NamedTuple
 
 import numpy as np
+import pinocchio as pin
 
 from jaxpoke.robot import dynamics
 from jaxpoke.robot.ik import IKSolution, horizontal_direction, poking_ik
+from jaxpoke.robot.kinematics import (arm_capsules, arm_spheres, capsule_heights, sphere_centres,
+                                      tool_kinematics)
 from jaxpoke.robot.limits import max_pokable_mass
 from jaxpoke.robot.model import LIMIT_SAFETY, validate_vector
 from jaxpoke.robot.trajectory import (
@@ -219,8 +222,6 @@ def decelerating_acceleration(
   Why: with jerk-limited braking from ddq = 0 the tool decelerates slower
   than the object (mu g) right after impact, catches it up and pushes it.
   """
-  import pinocchio as pin
-
   panda = dynamics._panda(panda)
   model, data = panda.pin_model, panda.pin_data
   q = np.asarray(q, float)
@@ -257,7 +258,7 @@ def decelerating_acceleration(
   return ddq, a
 
 
-def _nearest_rest_ik(point, u, previous_q) -> np.ndarray:
+def nearest_rest_ik(point, u, previous_q) -> np.ndarray:
   """The rest IK solution at point along u nearest previous_q (raises ValueError
   where unreachable). Cached on the exact inputs: an episode's retries of one
   poke (heights, transition offsets, rehearsed corrections) solve the same
@@ -283,8 +284,6 @@ def _cached_rest_ik(point: bytes, u: bytes, previous_q: bytes):
 def table_clearance(q) -> np.ndarray:
   """(N,) [m] gap between the table (z = 0) and the lowest collision geom of
   the arm and tool (models/panda.xml capsules, exact) for q (N, 7)."""
-  from jaxpoke.robot.kinematics import capsule_heights
-
   return np.min(capsule_heights(np.atleast_2d(np.asarray(q, float))), axis=1)
 
 
@@ -301,8 +300,6 @@ def clearance(q, obstacle: Callable | None = None, tool: bool = True) -> np.ndar
   .object_distances), checked with the spheres of `arm_spheres`; None: the
   table alone. tool: False leaves the tool's tip and rod out of the obstacle check.
   """
-  from jaxpoke.robot.kinematics import arm_capsules, arm_spheres, sphere_centres
-
   q = np.atleast_2d(np.asarray(q, float))
   gap = table_clearance(q)
   if obstacle is None:
@@ -328,12 +325,15 @@ def segment_clearance(
   return float(np.min(clearance(q, obstacle, tool)))
 
 
-def _required_clearance(q_a, q_b, obstacle, tool, contact_slack: float = 0.0) -> float:
-  # Low pokes put link 6 within millimetres of the table at the poke state
-  # itself, and a lift starts at the object it poked: a move may come
-  # CLEARANCE_SLACK nearer than its ends, but not into contact, unless it
-  # starts within TOUCHING of it: the robot is where it is, and leaving may
-  # then touch by contact_slack (CONTACT_SLACK for a lift, `plan_poke_motion`).
+def required_clearance(q_a, q_b, obstacle, tool, contact_slack: float = 0.0) -> float:
+  """[m] the least `clearance` a move from q_a to q_b must keep (`check_clearance`).
+
+  Low pokes put link 6 within millimetres of the table at the poke state
+  itself, and a lift starts at the object it poked: a move may come
+  CLEARANCE_SLACK nearer than its ends, but not into contact, unless it
+  starts within TOUCHING of it: the robot is where it is, and leaving may
+  then touch by contact_slack (CONTACT_SLACK for a lift, `plan_poke_motion`).
+  """
   start, goal = clearance(np.stack([q_a, q_b]), obstacle, tool)
   leaving = min(start, 0.0) - (contact_slack if start < TOUCHING else 0.0)
   return min(PATH_CLEARANCE, max(min(start, goal) - CLEARANCE_SLACK, leaving))
@@ -347,7 +347,7 @@ def _clear_rest_ik(target, u, nearer, obstacle, raises=TRANSIT_RAISE):
   best = -np.inf
   for dz in raises:
     point = np.asarray(target, float) + np.array([0.0, 0.0, dz])
-    q = _nearest_rest_ik(point, u, nearer)
+    q = nearest_rest_ik(point, u, nearer)
     gap = float(clearance(q[None], obstacle)[0])
     if gap >= need:
       return point, q
@@ -364,7 +364,7 @@ def check_clearance(segment: Segment, obstacle: Callable | None = None, tool: bo
   than PATH_CLEARANCE, or than CLEARANCE_SLACK nearer than its ends where they
   are nearer (contact_slack [m]: into contact, from a start touching it)."""
   gap = segment_clearance(segment, obstacle, tool)
-  need = _required_clearance(segment.start.q, segment.end.q, obstacle, tool, contact_slack)
+  need = required_clearance(segment.start.q, segment.end.q, obstacle, tool, contact_slack)
   if gap < need:
     raise ValueError(
       f"{segment.label}: the joint-space path passes {gap * 1e3:.0f} mm from the table "
@@ -392,14 +392,12 @@ def clear_segments(
   swing link 6 through the object.
   Raises ValueError when no split clears it.
   """
-  from jaxpoke.robot.kinematics import tool_kinematics
-
   if not (np.isfinite(contact_slack) and contact_slack >= 0):
     raise ValueError(f"contact_slack must be a finite number >= 0 [m], got {contact_slack!r}")
   q_goal = np.asarray(q_goal, float)
   segment = plan_segment(state, JointState(q_goal), limits, label=label)
   gap = segment_clearance(segment, obstacle)
-  need = _required_clearance(segment.start.q, q_goal, obstacle, True, contact_slack)
+  need = required_clearance(segment.start.q, q_goal, obstacle, True, contact_slack)
   if gap >= need:
     return [segment]
   if depth == 0:
@@ -433,7 +431,7 @@ def clear_segments(
       continue
     try:
       h = np.asarray(h, float) / np.linalg.norm(h)
-      q_via = _nearest_rest_ik(via_point, np.array([*h, 0.0]), 0.5 * (q_a + q_goal))
+      q_via = nearest_rest_ik(via_point, np.array([*h, 0.0]), 0.5 * (q_a + q_goal))
       break
     except ValueError as error:
       via_error = error
