@@ -704,8 +704,12 @@ def validate(log: PokeLog, ranges: PlausibleRanges = DEFAULT_RANGES) -> PokeLog:
 # Derived quantities and flags
 
 
-def wrap_angle(angle: np.ndarray) -> np.ndarray:
-  """Angle [rad] wrapped to (-pi, pi]."""
+def wrap_angle_np(angle: np.ndarray) -> np.ndarray:
+  """Angle [rad] wrapped to (-pi, pi], in float64 numpy.
+
+  The numpy twin of `jaxpoke.rollout.wrap_angle` (JAX, [-pi, pi)): a log's
+  half turn reads +pi, and logs stay free of JAX.
+  """
   return np.pi - np.mod(np.pi - np.asarray(angle, dtype=np.float64), 2.0 * np.pi)
 
 
@@ -722,7 +726,7 @@ def relative_displacement(log: PokeLog) -> np.ndarray:
   # R(theta)^T applied to the world displacement.
   dx = cos * delta[:, 0] + sin * delta[:, 1]
   dy = -sin * delta[:, 0] + cos * delta[:, 1]
-  dtheta = wrap_angle(log.pose_after[:, 2] - theta)
+  dtheta = wrap_angle_np(log.pose_after[:, 2] - theta)
   return np.stack([dx, dy, dtheta], axis=1)
 
 
@@ -783,7 +787,7 @@ def flag_rows(
     | ~(has_impulse | has_velocity)
   )
   moved = np.linalg.norm(log.pose_after[:, :2] - log.pose_before[:, :2], axis=1)
-  turned = np.abs(wrap_angle(log.pose_after[:, 2] - log.pose_before[:, 2]))
+  turned = np.abs(wrap_angle_np(log.pose_after[:, 2] - log.pose_before[:, 2]))
   with np.errstate(invalid="ignore"):
     missed = ~non_finite & (moved <= position_tolerance) & (turned <= angle_tolerance)
   return RowFlags(missed=missed, non_finite=non_finite)

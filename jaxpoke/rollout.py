@@ -12,7 +12,10 @@ from jaxpoke.objects import PlanarObject
 
 
 def wrap_angle(angle: jax.Array) -> jax.Array:
-  """Angle wrapped to [-pi, pi)."""
+  """Angle wrapped to [-pi, pi), in JAX (jittable).
+
+  Poke logs wrap with numpy to (-pi, pi]: `jaxpoke.logs.wrap_angle_np`.
+  """
   return jnp.mod(angle + jnp.pi, 2 * jnp.pi) - jnp.pi
 
 
