@@ -9,6 +9,10 @@ import pytest
 
 import jaxpoke as jp
 from jaxpoke.cli import main
+from jaxpoke.contour import contour_point
+from jaxpoke.impact import tool_velocity_for_impulse
+from jaxpoke.logs import save_log
+from jaxpoke.synthetic import synthetic_log
 
 
 def run(capsys, *argv):
@@ -56,9 +60,6 @@ def test_bad_input_is_refused_with_a_reason(argv, message):
 
 
 def test_identify_recovers_mu_from_a_log(capsys, tmp_path):
-  from jaxpoke.logs import save_log
-  from jaxpoke.synthetic import synthetic_log
-
   obj = jp.TABLE_I["box1"].replace(mu_d=jnp.float32(0.25))
   log = synthetic_log(obj, 10, jax.random.PRNGKey(1), corrupt_frac=0.0)
   path = tmp_path / "pokes.csv"
@@ -87,8 +88,7 @@ def test_plan_json_reaches_a_goal_and_plots(capsys, tmp_path):
 
 
 def test_plan_robot_keeps_every_poke_within_the_impulse_space(capsys):
-  from jaxpoke.contour import contour_point
-  from jaxpoke.impact import tool_velocity_for_impulse
+  # MuJoCo and the controller load only for this test, not at collection.
   from jaxpoke.sim.episode import EpisodeConfig, planner_options
 
   code, out = run(capsys, "plan", "--object", "box1", "--start", "0.45,-0.1,0", "--goal",

@@ -4,6 +4,7 @@ The multi-device parts run in subprocesses with JAX_NUM_CPU_DEVICES=4 (set
 before JAX starts there), so this session keeps its single CPU device.
 """
 
+import argparse
 import json
 import os
 import signal
@@ -452,7 +453,6 @@ def test_memory_stays_bounded_on_a_sweep_larger_than_memory(tmp_path):
 
 
 def test_cli_progress_bar_and_results(tmp_path, capsys):
-  import argparse
   config = tmp_path / "tiny.toml"
   config.write_text(textwrap.dedent("""
       task = "poke"
