@@ -27,7 +27,7 @@ def add_parser(sub) -> None:
       "--robot", action="store_true",
       help="plan as `jaxpoke demo` does: within the Panda's impulse space at the poke height "
       "(where and along which directions it pokes how hard), the episode's cone fraction "
-      "and solver budget, with its restarts (EpisodeConfig.plan_restarts) on every plan (the "
+      "and solver budget, with its restarts (EpisodeConfig.planner.restarts) on every plan (the "
       "episode restarts only a plan whose first search misses)")
   p.set_defaults(run=run)
 
@@ -42,12 +42,11 @@ def run(args) -> int:
   try:
     if args.robot:
       # MuJoCo, Pinocchio and the controller load only for --robot.
+      from jaxpoke.sim.config import PlannerConfig
       from jaxpoke.sim.episode import EpisodeConfig, planner_options
 
-      options = planner_options(obj, EpisodeConfig(max_pokes=args.max_pokes,
-                                                   plan_method=args.method,
-                                                   plan_model=args.model,
-                                                   execution_spread=None))
+      planner = PlannerConfig(method=args.method, model=args.model, execution_spread=None)
+      options = planner_options(obj, EpisodeConfig(max_pokes=args.max_pokes, planner=planner))
     result = plan(obj, np.array(start), np.array(goal), key=key, **options)
     jax.block_until_ready(result.cost)
   except ValueError as e:
