@@ -17,19 +17,8 @@ PACKAGE = "jaxpoke"
 # split removes them, and this set then goes. Cycles as sorted module tuples,
 # private imports as (file relative to the root, module, name).
 _BEING_SPLIT = {
-    ("jaxpoke.sim.episode", "jaxpoke.sim.rehearsal"),
-    ("experiments/bench_contour_distances.py", "jaxpoke.sim.episode", "_contour_distances"),
     ("experiments/identify_mujoco.py", "jaxpoke.sim.free_object", "_Sim"),
-    ("tests/test_episode.py", "jaxpoke.sim.episode", "_contour_distances"),
-    ("tests/test_episode.py", "jaxpoke.sim.episode", "_first_poke"),
-    ("tests/test_episode.py", "jaxpoke.sim.episode", "_first_poke_after"),
-    ("tests/test_episode.py", "jaxpoke.sim.episode", "_restitution_rigid"),
     ("tests/test_identify_mujoco.py", "jaxpoke.sim.free_object", "_Sim"),
-    ("tests/test_impulse_space.py", "jaxpoke.sim.episode", "_poke_geometry"),
-    ("tests/test_rehearsal.py", "jaxpoke.sim.episode", "_rehearse_poke"),
-    ("tests/test_rehearsal.py", "jaxpoke.sim.rehearsal", "_edge_range"),
-    ("tests/test_rehearsal.py", "jaxpoke.sim.rehearsal", "_reset"),
-    ("tests/test_rehearsal.py", "jaxpoke.sim.rehearsal", "_rest_pose_jacobian"),
 }
 
 
