@@ -44,6 +44,8 @@ class Poke(NamedTuple):
   directional_mass: () [kg], NaN if unknown.
   displacement: (3,) [m, m, rad] observed rest pose relative to the start
     (`logs.relative_displacement`).
+  contact_delay: () [s] from contact onset to the contact force's centroid
+    (0: an instantaneous impact; see `identify`'s contact_delay).
   """
 
   point: jax.Array
@@ -51,6 +53,7 @@ class Poke(NamedTuple):
   tool_velocity: jax.Array
   directional_mass: jax.Array
   displacement: jax.Array
+  contact_delay: jax.Array = 0.0
 
 
 def poke_from_log(log: PokeLog, i: int) -> Poke:
@@ -187,7 +190,9 @@ def online_identifier(
       observed=d.observed.at[k].set(jnp.where(used, disp, 0.0)),
       sigma=d.sigma.at[k].set(jnp.stack([sig_xy, sig_xy, math.sqrt(2) * sth])),
       used=d.used.at[k].set(used),
-      contact_delay=d.contact_delay,
+      contact_delay=d.contact_delay.at[k].set(
+        jnp.where(used & jnp.isfinite(poke.contact_delay), poke.contact_delay, 0.0)
+      ),
     )
     # e_r enters only through tool-velocity pokes; before one, it stays put.
     free_now = jnp.asarray(free).at[2].set(free[2] & jnp.any(data.used & (data.velocity_row > 0)))

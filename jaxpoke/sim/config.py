@@ -88,7 +88,7 @@ class EstimateConfig:
   slide_gain: float | None = SLIDE_GAIN_PRIOR  # prior slide gain (None: impulses not scaled)
   slide_gain_update: bool = True  # re-estimate the gain after each poke
   contact_loss: bool = False  # add mu_d m g t_bar to each impulse (exclusive with slide_gain)
-  identify: bool = False  # feed each poke to jaxpoke.identify.online_identifier (logged only)
+  identify: bool = False  # identify mu_d online; planning, impulses and twin use it
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,7 +103,6 @@ class EpisodeConfig:
   symmetry: int = 1  # orientation symmetry passed to the planner (1: none)
   poke_height: float | None = None  # [m] tool-tip height (None: default_poke_height)
   impact_model: str = "rigid"  # tool velocity from the rigid impact, or "point" (eq. 15)
-  tool_solref: tuple | None = None  # the scene's tool-contact solref (None: panda.xml's)
   record_timings: bool = True  # keep every QP tick's timings
   camera: CameraConfig = CameraConfig()
   planner: PlannerConfig = PlannerConfig()

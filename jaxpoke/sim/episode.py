@@ -28,10 +28,12 @@ import time
 from typing import Callable
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jaxpoke.contour import contour_point
 from jaxpoke.control import tracking_planning_limits
+from jaxpoke.friction import slide_table_for
 from jaxpoke.identification.online import Poke
 from jaxpoke.identify import online_identifier
 from jaxpoke.logs import LogError
@@ -48,16 +50,18 @@ from jaxpoke.sim.poke_motion import (IMPULSE_RETRIES, default_poke_height, poke_
 from jaxpoke.sim.records import EpisodeResult, PokeRecord, poke_log
 from jaxpoke.sim.rehearsal import ExecutedPoke, rehearse_and_correct, twin_of
 from jaxpoke.sim.replanner import Replanner, first_poke, planner_options
+from jaxpoke.sim.world import World, as_world, check_belief
 
 INFEASIBLE_ATTEMPTS = 2  # closed loop: extra planning rounds when a poke is infeasible
 
 
 def run_episode(
-  obj,
+  world,
   start,
   goal,
-  config: EpisodeConfig = EpisodeConfig(),
+  config: EpisodeConfig | None = None,
   *,
+  belief=None,
   seed: int = 0,
   object_id: str = "object",
   progress: Callable | None = None,
@@ -65,7 +69,13 @@ def run_episode(
 ) -> EpisodeResult:
   """Runs one poking episode in MuJoCo; see the module docstring.
 
-  obj: PlanarObject; start, goal: (3,) [m, m, rad] world poses of the CoM.
+  world: the World MuJoCo simulates (or a PlanarObject, with panda.xml's
+    tool contact); start, goal: (3,) [m, m, rad] world poses of the CoM.
+  config: EpisodeConfig (None: the defaults).
+  belief: the PlanarObject the controller plans, aims and rehearses with (its
+    prior; updated online with EstimateConfig.identify). None: the world's
+    own object and scene, perfect knowledge. The controller reads nothing
+    else of the world: its camera, tactile sensor and joints.
   progress(stage: str, fraction: float, message: str): optional callback,
     stage in {"setup", "observe", "plan", "motion", "execute", "done"}, fraction of the
     poke budget done in [0, 1].
@@ -73,6 +83,15 @@ def run_episode(
   Raises ValueError for bad input; an infeasible poke is skipped and noted.
   """
   wall0 = time.perf_counter()
+  config = EpisodeConfig() if config is None else config
+  if not isinstance(config, EpisodeConfig):
+    raise ValueError(f"config must be an EpisodeConfig, got {type(config).__name__}")
+  world = as_world(world)
+  perfect = belief is None
+  if not perfect:
+    check_belief(world, belief)
+  prior = world.obj if perfect else belief
+  obj = prior  # the controller's belief, updated online
   start = np.asarray(start, float)
   goal = np.asarray(goal, float)
   if (
@@ -83,10 +102,9 @@ def run_episode(
     raise ValueError(f"start and goal must be finite (3,) poses, got {start}, {goal}")
   report = progress if progress is not None else (lambda *a: None)
   rng = np.random.default_rng(seed)
-  sim = EpisodeSim(obj, start, config, rng)
+  sim = EpisodeSim(world, start, config, rng, known=obj)
   sim.frame_hook = frame_hook
   notes: list[str] = []
-  mass = float(obj.mass)
   height = config.poke_height or default_poke_height(obj)
   diagonal = 2 * sim.geometry.bound + 0.04
   limits = tracking_planning_limits()
@@ -98,8 +116,14 @@ def run_episode(
   max_impulse = replanner.max_impulse
   identifier, id_state, estimate = None, None, None
   if config.estimates.identify:
-    identifier = online_identifier(obj, fit=("mu_d", "support"))
+    # mu_d alone: the scene's support is the shape's own (corners, rim), so
+    # a support spread would fit noise.
+    identifier = online_identifier(obj, fit=("mu_d",))
     id_state = identifier.init()
+    if replanner.options["model"] == "fast":
+      # The prior's table serves every mu_d (read through sigma): no rebuild per update.
+      replanner.options["model"] = slide_table_for(obj)
+  identified = []  # (mu_d, standard error) after each poke, with identification
 
   report("observe", 0.0, "observing the object")
   q_now, _ = sim.robot_state()
@@ -237,7 +261,8 @@ def run_episode(
                               scale * np.asarray(p.impulses[j], float), float(p.u[j]), 1.0, ())
       if config.rehearsal.count > 0:
         if twin is None:
-          twin = twin_of(sim)
+          # The controller's scene: its belief, with panda.xml's tool contact.
+          twin = twin_of(sim, None if perfect else World(obj))
 
         def plan_motion(candidate):
           better, _, more = motion_for(candidate, j, pose_ref, (1.0,), loss, gain)
@@ -290,7 +315,8 @@ def run_episode(
     true_pose = sim.object_pose()
 
     # 6. Measure the impact; update the estimates.
-    impact = measure_impact(sim, motion, execution, tool_direction, mass, n)
+    # The momentum change is MuJoCo's truth, kept for evaluation only.
+    impact = measure_impact(sim, motion, execution, tool_direction, float(world.obj.mass), n)
     notes.extend(impact.notes)
     if impact.contact:
       estimates = with_contact_window(estimates, impact.duration)
@@ -311,9 +337,10 @@ def run_episode(
     contact_delay = impact.t_impact - (execution.t_start + motion.impact_time)
     planned_travel = float(np.linalg.norm(predicted[:2] - np.asarray(pose_ref, float)[:2]))
     tactile = float(np.linalg.norm(impact.impulse))
+    # With identification the travel updates mu_d instead: both would explain it.
     if (
       config.closed_loop and config.estimates.slide_gain_update and estimates.slide_gains
-      and impact.contact and planned_travel > 0 and tactile > 0
+      and identifier is None and impact.contact and planned_travel > 0 and tactile > 0
     ):
       # This poke's gain: observed over planned travel, for the impulse the
       # tool delivered (travel ~ J^2). The camera's noise weighs short pokes less.
@@ -327,6 +354,35 @@ def run_episode(
           float(camera.noise[0]) * math.sqrt(2.0 / camera.rest_frames),
         ),
       )
+    mu_d_estimate = mu_d_se = math.nan
+    if identifier is not None and impact.contact:
+      disp = np.array(
+        [*(rot_before.T @ (observed[:2] - pose_before_obs[:2])), observed[2] - pose_before_obs[2]]
+      )
+      # The table brakes the object while the tool's pulse lasts: the
+      # identifier's model starts the slide half the contact window early.
+      id_state = identifier.update(
+        id_state,
+        Poke(
+          point=command_point,
+          impulse=to_body(impact.impulse),
+          tool_velocity=to_body(impact.tool_speed * tool_direction),
+          directional_mass=np.asarray(lam),
+          displacement=disp,
+          contact_delay=np.asarray(impact.duration / 2),
+        ),
+      )
+      estimate = {
+        k: (v.tolist() if isinstance(v, np.ndarray) else v)
+        for k, v in identifier.estimate(id_state).items()
+      }
+      mu_d_estimate, mu_d_se = float(estimate["mu_d"]), float(estimate["mu_d_se"])
+      identified.append((mu_d_estimate, mu_d_se))
+      # From the next poke on the planner, the impulses and the twin use it.
+      obj = obj.replace(mu_d=jnp.asarray(mu_d_estimate, jnp.asarray(obj.mu_d).dtype))
+      replanner.obj = obj
+      if twin is not None:
+        twin.set_friction(mu_d_estimate)
     records.append(
       PokeRecord(
         index=len(records),
@@ -363,26 +419,10 @@ def run_episode(
         rehearsed_travel=executed.rehearsed_travel,
         rehearsal_miss=executed.rehearsal_miss,
         contact_delay=contact_delay if impact.contact else math.nan,
+        mu_d_estimate=mu_d_estimate,
+        mu_d_se=mu_d_se,
       )
     )
-    if identifier is not None and impact.contact:
-      disp = np.array(
-        [*(rot_before.T @ (observed[:2] - pose_before_obs[:2])), observed[2] - pose_before_obs[2]]
-      )
-      id_state = identifier.update(
-        id_state,
-        Poke(
-          point=command_point,
-          impulse=to_body(impact.impulse),
-          tool_velocity=to_body(impact.tool_speed * tool_direction),
-          directional_mass=np.asarray(lam),
-          displacement=disp,
-        ),
-      )
-      estimate = {
-        k: (v.tolist() if isinstance(v, np.ndarray) else v)
-        for k, v in identifier.estimate(id_state).items()
-      }
 
   final_pose = sim.object_pose()
   final_error = pose_error(final_pose, goal, config.symmetry)
@@ -398,7 +438,8 @@ def run_episode(
   log = None
   if records:
     try:
-      log = poke_log(records, object_id, obj, config, estimates.restitution, estimate)
+      log = poke_log(records, object_id, prior, config, estimates.restitution, estimate,
+                     perfect)
     except LogError as error:
       notes.append(f"poke log rejected: {error}")
   timings = np.array(sim.timings, float) if sim.timings else np.zeros((0, 3))
@@ -420,4 +461,6 @@ def run_episode(
     log=log,
     identification=estimate,
     notes=notes,
+    perfect_knowledge=perfect,
+    belief=obj,
   )

@@ -20,6 +20,7 @@ from jaxpoke.robot.model import DQ_MAX, Q_HOME, TAU_MAX, load_panda
 from jaxpoke.sim.config import EpisodeConfig
 from jaxpoke.sim.scene import DT, episode_mjcf
 from jaxpoke.sim.sensors import PoseCamera, TactileSensor, average_pose, planar_pose
+from jaxpoke.sim.world import World, as_world
 
 POKE_WINDOW_SEGMENTS = ("poke", "strike", "brake")  # tool tip and rod may touch the object here
 TOOL_EXEMPT = frozenset({"tool_tip", "tool_rod"})
@@ -52,12 +53,20 @@ class Violations:
 
 
 class EpisodeSim:
-  """MuJoCo model + data, the tracker, the sensors and the bookkeeping of one episode."""
+  """MuJoCo model + data, the tracker, the sensors and the bookkeeping of one episode.
 
-  def __init__(self, obj, start, config: EpisodeConfig, rng: np.random.Generator, q0=Q_HOME):
+  world: the World (or a PlanarObject) MuJoCo simulates, with the object at
+  `start` (3,); known: the object the tracker avoids (the controller's
+  belief of its shape; None: the world's object).
+  """
+
+  def __init__(self, world: World, start, config: EpisodeConfig, rng: np.random.Generator,
+               q0=Q_HOME, known=None):
+    self.world = as_world(world)
+    obj = self.world.obj
     self.obj, self.config = obj, config
     self.model = mujoco.MjModel.from_xml_string(
-      episode_mjcf(obj, start, tool_solref=config.tool_solref)
+      episode_mjcf(obj, start, tool_solref=self.world.tool_solref)
     )
     self.data = mujoco.MjData(self.model)
     m = self.model
@@ -78,7 +87,7 @@ class EpisodeSim:
     mujoco.mj_forward(m, self.data)
     self.tracker = QPTracker(load_panda())
     self.tracker.reset(q0)
-    self.geometry = object_geometry(obj)
+    self.geometry = object_geometry(obj if known is None else known)
     self.camera = PoseCamera(rng, latency=config.camera.latency, noise=config.camera.noise)
     self.tactile = TactileSensor(m, self.tool_geom, self.object_body)
     self.violations = Violations()
@@ -112,6 +121,11 @@ class EpisodeSim:
     pose = planar_pose(self.data, self.object_qpos, self.theta)
     self.theta = float(pose[2])
     return pose
+
+  def set_friction(self, mu_d: float) -> None:
+    """Sets the object-table friction (both geoms, as episode_mjcf writes them)."""
+    m = self.model
+    m.geom_friction[self.object_geom, 0] = m.geom_friction[self.table_geom, 0] = float(mu_d)
 
   def object_twist(self) -> np.ndarray:
     v = self.data.qvel[self.object_qvel : self.object_qvel + 6]

@@ -42,6 +42,8 @@ class PokeRecord:
   rehearsal_miss: the executed (nearest) rehearsal's rest pose from the
   planner's (translation [m], rotation [rad]; () without rehearsals): what the
   twin left of the miss, against `error`'s share that it could not see.
+  mu_d_estimate, mu_d_se: the belief's mu_d after this poke and its standard
+  error (EstimateConfig.identify; NaN when off or without contact).
   """
 
   index: int
@@ -78,6 +80,8 @@ class PokeRecord:
   rehearsal_gain: float = 1.0
   rehearsed_travel: tuple = ()
   rehearsal_miss: tuple = ()
+  mu_d_estimate: float = math.nan
+  mu_d_se: float = math.nan
 
   def row(self) -> dict:
     """A flat dict for tables (JSON-ready floats)."""
@@ -109,7 +113,9 @@ class EpisodeResult:
   tolerance; violations: Violations; qp_timings: (T, 3) [s] (model, build,
   solve) per tick; sim_time [s]; wall_time [s] (all); loop_wall_time [s]
   (the 1 kHz loop only, no planning or IK); plan_times [s]; log: PokeLog;
-  identification: last online estimate (or None); notes: list[str]."""
+  identification: last online estimate (or None); notes: list[str];
+  perfect_knowledge: the controller planned with the world's own object;
+  belief: the object it believed in at the end (its prior updated online)."""
 
   pokes: list
   plans: list
@@ -128,6 +134,8 @@ class EpisodeResult:
   log: object
   identification: dict | None
   notes: list
+  perfect_knowledge: bool = True
+  belief: object = None
 
   @property
   def real_time_factor(self) -> float:
@@ -135,10 +143,12 @@ class EpisodeResult:
     return self.sim_time / max(self.wall_time, 1e-9)
 
 
-def poke_log(records, object_id: str, obj, config, e_r: float, estimate) -> PokeLog:
+def poke_log(records, object_id: str, obj, config, e_r: float, estimate,
+             perfect_knowledge: bool = True) -> PokeLog:
   """The episode's poke log (jaxpoke.logs.PokeLog): one row per executed poke,
   the tactile impulse where the tool touched, the observed poses; meta holds
-  the object, the settings and the planner's impulses and rest poses.
+  the controller's prior object, the settings, the planner's impulses and rest
+  poses and the online mu_d estimate after each poke.
   Raises jaxpoke.logs.LogError (a ValueError) where a row is implausible."""
   n = len(records)
   tool_velocity = np.array(
@@ -157,6 +167,8 @@ def poke_log(records, object_id: str, obj, config, e_r: float, estimate) -> Poke
     tolerance=list(config.tolerance),
     restitution_estimate=e_r,
     identification=estimate,
+    knowledge="perfect knowledge" if perfect_knowledge else "belief",
+    mu_d_estimate=[[r.mu_d_estimate, r.mu_d_se] for r in records],
     impulse_source="tool-tip contact force, 100 Hz boxcar samples, integrated",
     planned_impulse=[r.planned_impulse.tolist() for r in records],
     predicted_pose=[r.predicted_pose.tolist() for r in records],

@@ -63,13 +63,17 @@ REHEARSAL_TOLERANCE = (0.001, 0.004)
 REHEARSAL_STEP_FRACTIONS = (1.0, 0.5, 0.25)
 
 
-def twin_of(sim):
-  """A fresh EpisodeSim of sim's scene for rehearsals: noiseless camera, no timings."""
+def twin_of(sim, scene=None):
+  """A fresh EpisodeSim for rehearsals: noiseless camera, no timings.
+
+  scene: the World the twin simulates (the controller's model of it; None:
+  sim's own world, perfect knowledge)."""
   config = dataclasses.replace(
     sim.config, camera=dataclasses.replace(sim.config.camera, noise=(0.0, 0.0)),
     record_timings=False,
   )
-  return EpisodeSim(sim.obj, sim.obstacle_pose, config, np.random.default_rng(0))
+  scene = sim.world if scene is None else scene
+  return EpisodeSim(scene, sim.obstacle_pose, config, np.random.default_rng(0))
 
 
 def reset_twin(twin, q, pose) -> None:

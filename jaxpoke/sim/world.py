@@ -1,0 +1,128 @@
+"""The world an episode runs in, apart from what the controller believes of it.
+
+`World` is what MuJoCo simulates: the object as it really is and the scene's
+own contact settings. The controller never reads it: it plans, aims and
+rehearses with its belief (a `PlanarObject`) and its own measurements.
+`Mismatch` is a distribution of worlds around a belief, `draw_world` one
+draw of it, reproducible from a seed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from jaxpoke.objects import PlanarObject
+
+
+@dataclasses.dataclass(frozen=True)
+class World:
+  """obj: the object MuJoCo simulates; tool_solref: (time constant [s],
+  damping ratio) of the tool tip's contacts (None: panda.xml's)."""
+
+  obj: PlanarObject
+  tool_solref: tuple | None = None
+
+  def __post_init__(self):
+    if not isinstance(self.obj, PlanarObject):
+      raise ValueError(f"World.obj must be a PlanarObject, got {type(self.obj).__name__}")
+    if self.tool_solref is not None:
+      solref = np.asarray(self.tool_solref, float)
+      if solref.shape != (2,) or not np.all(np.isfinite(solref)) or np.any(solref <= 0):
+        raise ValueError(
+          "World.tool_solref must be None or (time constant [s] > 0, damping ratio > 0), got "
+          f"{self.tool_solref!r}"
+        )
+
+
+def as_world(world) -> World:
+  """A World from a World or a PlanarObject (panda.xml's tool contact)."""
+  if isinstance(world, World):
+    return world
+  if isinstance(world, PlanarObject):
+    return World(world)
+  raise ValueError(f"world must be a World or a PlanarObject, got {type(world).__name__}")
+
+
+def check_belief(world: World, belief: PlanarObject) -> None:
+  """Raises ValueError unless the belief is an object of the world's shape class."""
+  if not isinstance(belief, PlanarObject):
+    raise ValueError(f"belief must be a PlanarObject, got {type(belief).__name__}")
+  if belief.shape != world.obj.shape:
+    raise ValueError(
+      f"belief is a {belief.shape} but the world's object is a {world.obj.shape}: the "
+      "controller must know the object's shape class"
+    )
+  sizes = (np.shape(belief.support_points), np.shape(belief.contour))
+  if sizes != (np.shape(world.obj.support_points), np.shape(world.obj.contour)):
+    raise ValueError(
+      "belief and world differ in their number of support points or contour vertices "
+      f"({sizes} against {(np.shape(world.obj.support_points), np.shape(world.obj.contour))})"
+    )
+  bad = [
+    name for name in ("mass", "inertia", "mu_d", "mu_s")
+    if not (math.isfinite(float(getattr(belief, name))) and float(getattr(belief, name)) > 0)
+  ]
+  if bad:
+    raise ValueError(f"belief has non-finite or non-positive {bad}: give a physical prior")
+
+
+def _range(value, name: str) -> tuple[float, float]:
+  try:
+    low, high = (float(v) for v in value)
+  except (TypeError, ValueError):
+    raise ValueError(f"Mismatch.{name} must be (low, high), got {value!r}") from None
+  if not (math.isfinite(low) and math.isfinite(high) and 0 < low <= high):
+    raise ValueError(
+      f"Mismatch.{name} must be two finite scales 0 < low <= high, got {value!r}"
+    )
+  return low, high
+
+
+@dataclasses.dataclass(frozen=True)
+class Mismatch:
+  """Worlds around a belief: each parameter of the belief scaled by a factor
+  drawn uniformly from its (low, high) range (1, 1: the belief's own).
+
+  mu_d: table friction; mass: mass, with the inertia scaled alike (the same
+  shape, denser or lighter)."""
+
+  mu_d: tuple = (0.7, 1.3)
+  mass: tuple = (0.85, 1.15)
+
+  def __post_init__(self):
+    for field in dataclasses.fields(self):
+      _range(getattr(self, field.name), field.name)
+
+
+NO_MISMATCH = Mismatch(mu_d=(1.0, 1.0), mass=(1.0, 1.0))
+
+
+def draw_world(belief: PlanarObject, mismatch: Mismatch, rng: np.random.Generator) -> World:
+  """One world of `mismatch` around `belief`; the draw order is fixed (mu_d, mass)."""
+  if not isinstance(mismatch, Mismatch):
+    raise ValueError(f"mismatch must be a Mismatch, got {type(mismatch).__name__}")
+  mu_scale = rng.uniform(*_range(mismatch.mu_d, "mu_d"))
+  mass_scale = rng.uniform(*_range(mismatch.mass, "mass"))
+  return World(scaled_object(belief, mu_d=mu_scale, mass=mass_scale))
+
+
+def scaled_object(obj: PlanarObject, mu_d: float = 1.0, mass: float = 1.0) -> PlanarObject:
+  """obj with mu_d and mass scaled (the inertia with the mass)."""
+  for name, value in (("mu_d", mu_d), ("mass", mass)):
+    if not (math.isfinite(float(value)) and float(value) > 0):
+      raise ValueError(f"the {name} scale must be a finite number > 0, got {value!r}")
+  return obj.replace(
+    mu_d=obj.mu_d * mu_d, mass=obj.mass * mass, inertia=obj.inertia * mass,
+  )
+
+
+def describe(world: World, belief: PlanarObject) -> str:
+  """One line: the world's parameters against the belief's."""
+  parts = []
+  for name, unit in (("mu_d", ""), ("mass", " kg")):
+    w, b = float(getattr(world.obj, name)), float(getattr(belief, name))
+    parts.append(f"{name} {w:.3g}{unit} (belief {b:.3g}, {100 * (w / b - 1):+.0f}%)")
+  return ", ".join(parts)

@@ -1,0 +1,124 @@
+"""World and belief apart: MuJoCo runs the world, the controller sees only its belief."""
+
+import math
+
+import jax
+import numpy as np
+import pytest
+
+from jaxpoke import TABLE_I
+from jaxpoke.sim import EpisodeConfig, run_episode
+from jaxpoke.sim import episode, replanner
+from jaxpoke.sim.world import (NO_MISMATCH, Mismatch, World, check_belief, draw_world,
+                               scaled_object)
+
+_START, _GOAL = (0.5, -0.05, 0.0), (0.62, -0.02, 0.0)
+
+
+class _Stop(Exception):
+  """Raised from the progress callback once the first poke is about to be executed."""
+
+
+def _leaves_equal(a, b) -> bool:
+  return all(np.array_equal(np.asarray(x), np.asarray(y))
+             for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+def test_the_controller_plans_aims_and_rehearses_with_its_belief_alone(monkeypatch):
+  belief = TABLE_I["box1"]
+  # A world nothing like the belief: friction, mass and the tool contact's stiffness.
+  world = World(scaled_object(belief, mu_d=2.5, mass=1.8), tool_solref=(0.01, 0.5))
+  seen = {"plan": [], "motion": [], "rehearse": [], "twin": []}
+
+  def spy(module, name, key, arg):
+    plain = getattr(module, name)
+
+    def wrapped(*args, **kwargs):
+      seen[key].append(args[arg])
+      return plain(*args, **kwargs)
+
+    monkeypatch.setattr(module, name, wrapped)
+
+  spy(replanner, "plan_pokes", "plan", 0)
+  spy(episode, "poke_motion", "motion", 1)
+  spy(episode, "rehearse_and_correct", "rehearse", 1)
+  plain_twin = episode.twin_of
+
+  def twin_of(sim, scene=None):
+    twin = plain_twin(sim, scene)
+    seen["twin"].append((sim, twin))
+    return twin
+
+  monkeypatch.setattr(episode, "twin_of", twin_of)
+
+  def progress(stage, fraction, message):
+    if stage == "execute":
+      raise _Stop
+
+  with pytest.raises(_Stop):
+    run_episode(world, _START, _GOAL, EpisodeConfig(poke_budget=1), belief=belief,
+                progress=progress)
+  for key in ("plan", "motion", "rehearse"):
+    assert seen[key], key
+    assert all(_leaves_equal(obj, belief) for obj in seen[key]), key
+  (sim, twin), = seen["twin"]
+  # MuJoCo runs the world; the twin is the controller's scene: its belief,
+  # with panda.xml's tool contact.
+  assert sim.model.body_mass[sim.object_body] == pytest.approx(float(world.obj.mass), rel=1e-6)
+  assert sim.model.geom_friction[sim.object_geom, 0] == pytest.approx(float(world.obj.mu_d))
+  assert twin.model.body_mass[twin.object_body] == pytest.approx(float(belief.mass), rel=1e-6)
+  assert twin.model.geom_friction[twin.object_geom, 0] == pytest.approx(float(belief.mu_d))
+  assert twin.world.tool_solref is None and sim.world.tool_solref == (0.01, 0.5)
+
+
+def test_a_belief_must_be_an_object_of_the_worlds_shape_class():
+  world = World(TABLE_I["box1"])
+  with pytest.raises(ValueError, match="belief is a cylinder but the world's object is a box"):
+    check_belief(world, TABLE_I["cylinder"])
+  with pytest.raises(ValueError, match="belief must be a PlanarObject"):
+    check_belief(world, "box1")
+  with pytest.raises(ValueError, match="non-finite or non-positive"):
+    check_belief(world, TABLE_I["box2"].replace(mu_d=np.float32(np.nan)))
+  with pytest.raises(ValueError, match="belief is a cylinder"):
+    run_episode(world, _START, _GOAL, belief=TABLE_I["cylinder"])
+  with pytest.raises(ValueError, match="config must be an EpisodeConfig"):
+    run_episode(world, _START, _GOAL, {"poke_budget": 1})
+  with pytest.raises(ValueError, match="world must be a World or a PlanarObject"):
+    run_episode("box1", _START, _GOAL)
+
+
+@pytest.mark.parametrize("fields, match", [
+  (dict(mu_d=(math.nan, 1.3)), "Mismatch.mu_d must be two finite scales"),
+  (dict(mu_d=(-0.5, 1.3)), "Mismatch.mu_d must be two finite scales"),
+  (dict(mass=(1.2, 0.8)), "Mismatch.mass must be two finite scales 0 < low <= high"),
+  (dict(mass=(1.0,)), "Mismatch.mass must be"),
+  (dict(mu_d="wide"), "Mismatch.mu_d must be"),
+])
+def test_a_mismatch_range_that_is_not_a_range_is_refused(fields, match):
+  with pytest.raises(ValueError, match=match):
+    Mismatch(**fields)
+
+
+def test_a_world_the_scene_cannot_build_is_refused():
+  for bad in ((0.0, 1.0), (0.02, -1.0), (math.nan, 1.0), (0.02,)):
+    with pytest.raises(ValueError, match="World.tool_solref must be None or"):
+      World(TABLE_I["box1"], tool_solref=bad)
+  with pytest.raises(ValueError, match="World.obj must be a PlanarObject"):
+    World("box1")
+  with pytest.raises(ValueError, match="the mass scale must be a finite number > 0"):
+    scaled_object(TABLE_I["box1"], mass=0.0)
+
+
+def test_worlds_are_drawn_reproducibly_within_their_ranges():
+  belief = TABLE_I["box3"]
+  mismatch = Mismatch(mu_d=(0.7, 1.3), mass=(0.85, 1.15))
+  draws = [draw_world(belief, mismatch, np.random.default_rng([0, e])) for e in range(50)]
+  again = draw_world(belief, mismatch, np.random.default_rng([0, 7]))
+  assert _leaves_equal(again.obj, draws[7].obj)
+  mu = np.array([float(w.obj.mu_d) for w in draws]) / float(belief.mu_d)
+  mass = np.array([float(w.obj.mass) for w in draws]) / float(belief.mass)
+  inertia = np.array([float(w.obj.inertia) for w in draws]) / float(belief.inertia)
+  assert np.all((0.7 <= mu) & (mu <= 1.3)) and np.all((0.85 <= mass) & (mass <= 1.15))
+  np.testing.assert_allclose(inertia, mass, rtol=1e-6)  # the same shape, denser or lighter
+  assert mu.min() < 0.8 and mu.max() > 1.2  # the range is used, not a point of it
+  assert _leaves_equal(draw_world(belief, NO_MISMATCH, np.random.default_rng(0)).obj, belief)
