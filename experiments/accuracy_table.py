@@ -94,7 +94,20 @@ def summarise(rows):
     qp_tick_p50_us_median=float(np.median([r["qp_tick_us"]["p50"] for r in rows])),
     qp_tick_p99_us_median=float(np.median([r["qp_tick_us"]["p99"] for r in rows])),
     velocity_violation_ticks=int(sum(r["velocity_ticks"] for r in rows)),
+    **_identified_errors(rows),
   )
+
+
+def _identified_errors(rows) -> dict:
+  """Median |mu_d error| (relative) after the first, second and third poke, where identified."""
+  out = {}
+  for name in ("mu_d_error", "mu_d_identifiable_error"):
+    for k in range(3):
+      values = [r[name][k] for r in rows if len(r.get(name, ())) > k and np.isfinite(r[name][k])]
+      if values:
+        out[f"{name}_after_{k + 1}_median"] = float(np.median(values))
+        out[f"{name}_after_{k + 1}_n"] = len(values)
+  return out
 
 
 def main():
@@ -145,6 +158,22 @@ def main():
     "'{}' keeps the default problems when --config changes the planner",
   )
   parser.add_argument(
+    "--mismatch",
+    default=None,
+    help="JSON of jaxpoke.sim.world.Mismatch fields ('{}': mu_d x U(0.7, 1.3), mass x "
+    "U(0.85, 1.15)): episode e's world is drawn around the Table I object from seed "
+    "(seed, e, 1), the same world for every --knowledge row; default: the Table I object itself",
+  )
+  parser.add_argument(
+    "--knowledge",
+    nargs="+",
+    default=["perfect"],
+    choices=["perfect", "prior", "online"],
+    help="what the controller knows of the world: perfect (its belief is the world's object), "
+    "prior (the Table I object, fixed), online (the Table I object, mu_d identified after "
+    "each poke); prior and online need --mismatch",
+  )
+  parser.add_argument(
     "--only",
     default=None,
     help="run only these episodes, 'OBJECT:EPISODE,...' (e.g. 'box3:12,box4:19'): "
@@ -166,14 +195,27 @@ def main():
       parser.error(f"{flag}: {error}")
     return fields
 
+  mismatch = None
+  if args.mismatch is not None:
+    from jaxpoke.sim.world import Mismatch
+
+    try:
+      mismatch = json.loads(args.mismatch)
+      Mismatch(**mismatch)
+    except (json.JSONDecodeError, TypeError, ValueError) as error:
+      parser.error(f"--mismatch must be a JSON object of Mismatch fields: {error}")
+    if not args.tag:
+      args.tag = "_mismatch"
+  elif set(args.knowledge) - {"perfect"}:
+    parser.error("--knowledge prior/online needs --mismatch (a world that differs from the belief)")
   extra = config_fields(args.config, "--config")
   draw_extra = (
     extra if args.draw_config is None else config_fields(args.draw_config, "--draw-config")
   )
 
   t0 = time.perf_counter()
-  jobs = [(name, mode, e) for name in args.objects for mode in args.modes
-          for e in range(args.episodes)]
+  jobs = [(name, mode, e, knowledge) for name in args.objects for mode in args.modes
+          for knowledge in args.knowledge for e in range(args.episodes)]
   if args.only:
     if not args.tag:
       parser.error("--only needs a --tag: a subset must not overwrite the whole table's JSON")
@@ -181,11 +223,12 @@ def main():
       wanted = {(o, int(e)) for o, e in (item.split(":") for item in args.only.split(","))}
     except ValueError:
       parser.error(f"--only must be 'OBJECT:EPISODE,...', got {args.only!r}")
-    unknown = wanted - {(name, e) for name, _, e in jobs}
+    unknown = wanted - {(name, e) for name, _, e, _ in jobs}
     if unknown:
       parser.error(f"--only names episodes outside --objects / --episodes: {sorted(unknown)}")
     jobs = [job for job in jobs if (job[0], job[2]) in wanted]
-  raw = {f"{name}/{mode}": [] for name in args.objects for mode in args.modes}
+  key_of = lambda job: "/".join(job[:2]) + (f"/{job[3]}" if mismatch is not None else "")
+  raw = {key_of(job): [] for job in jobs}
   table = {}
 
   def collect(key, row):
@@ -198,12 +241,12 @@ def main():
       flush=True,
     )
 
-  settings = (args.seed, args.impact_model, args.reachable, extra, draw_extra)
+  settings = (args.seed, args.impact_model, args.reachable, extra, draw_extra, mismatch)
   if args.workers <= 1:
     for job in jobs:
       if args.time_budget and time.perf_counter() - t0 > args.time_budget:
         break
-      collect(f"{job[0]}/{job[1]}", run_one(job, settings))
+      collect(key_of(job), run_one(job, settings))
   else:
     import concurrent.futures as futures
     import multiprocessing
@@ -215,7 +258,7 @@ def main():
       pending = {pool.submit(run_one, job, settings): job for job in jobs}
       for done in futures.as_completed(pending):
         job = pending[done]
-        collect(f"{job[0]}/{job[1]}", done.result())
+        collect(key_of(job), done.result())
   for key, rows in raw.items():
     if not rows:
       continue
@@ -243,18 +286,26 @@ def _single_threaded():
 
 
 def run_one(job, settings) -> dict:
-  """One episode: (object, mode, episode index) -> its row. Problem e of an
-  object is drawn from seed (seed, e), the same in both modes and for any
-  number of workers."""
+  """One episode: (object, mode, episode index, knowledge) -> its row. Problem
+  e of an object is drawn from seed (seed, e), its world (with a mismatch)
+  from (seed, e, 1): the same in every mode and row and for any number of
+  workers."""
   from jaxpoke import TABLE_I
   from jaxpoke.sim import EpisodeConfig, run_episode
+  from jaxpoke.sim.world import Mismatch, World, draw_world
 
-  name, mode, e = job
-  seed, impact_model, reachable, extra, draw_extra = settings
+  name, mode, e, knowledge = job
+  seed, impact_model, reachable, extra, draw_extra, mismatch = settings
   rng = np.random.default_rng([seed, e])
-  config = EpisodeConfig.from_dict(
-    {"closed_loop": mode == "closed", "impact_model": impact_model, **extra}
-  )
+  fields = {"closed_loop": mode == "closed", "impact_model": impact_model, **extra}
+  if knowledge == "online":
+    fields["estimates"] = {**fields.get("estimates", {}), "identify": True}
+  config = EpisodeConfig.from_dict(fields)
+  prior = TABLE_I[name]
+  world = World(prior)
+  if mismatch is not None:
+    world = draw_world(prior, Mismatch(**mismatch), np.random.default_rng([seed, e, 1]))
+  belief = None if knowledge == "perfect" else prior
   draws = 1
   if reachable:
     drawn_with = EpisodeConfig.from_dict(
@@ -263,10 +314,22 @@ def run_one(job, settings) -> dict:
     start, goal, draws = draw_reachable_problem(rng, TABLE_I[name], drawn_with)
   else:
     start, goal = draw_problem(rng)
-  res = run_episode(TABLE_I[name], start, goal, config, seed=seed + e)
+  res = run_episode(world, start, goal, config, belief=belief, seed=seed + e)
   v = res.violations
+  true_mu = float(world.obj.mu_d)
+  # Travel goes as (J / m)^2 / mu_d: with the belief's mass, the mu_d that
+  # predicts the world's slides is mu_d (m_world / m_belief)^2.
+  identifiable_mu = true_mu * (float(world.obj.mass) / float(prior.mass)) ** 2
+  identified = [float(r.mu_d_estimate) for r in res.pokes]
   return dict(
     episode=e,
+    knowledge="perfect knowledge" if res.perfect_knowledge else knowledge,
+    world_mu_d_scale=true_mu / float(prior.mu_d),
+    world_mass_scale=float(world.obj.mass) / float(prior.mass),
+    mu_d_identified=identified,
+    mu_d_se=[float(r.mu_d_se) for r in res.pokes],
+    mu_d_error=[abs(m / true_mu - 1) for m in identified],
+    mu_d_identifiable_error=[abs(m / identifiable_mu - 1) for m in identified],
     start=start.tolist(),
     goal=goal.tolist(),
     draws=draws,
