@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from jaxpoke import TABLE_I
-from jaxpoke.sim import EpisodeConfig, run_episode
+from jaxpoke.sim import EpisodeConfig, EstimateConfig, run_episode
 from jaxpoke.sim import episode, replanner
 from jaxpoke.sim.world import (NO_MISMATCH, Mismatch, World, check_belief, draw_world,
                                scaled_object)
@@ -122,3 +122,46 @@ def test_worlds_are_drawn_reproducibly_within_their_ranges():
   np.testing.assert_allclose(inertia, mass, rtol=1e-6)  # the same shape, denser or lighter
   assert mu.min() < 0.8 and mu.max() > 1.2  # the range is used, not a point of it
   assert _leaves_equal(draw_world(belief, NO_MISMATCH, np.random.default_rng(0)).obj, belief)
+
+
+def test_online_identification_moves_the_belief_toward_the_world(monkeypatch):
+  belief = TABLE_I["box1"]
+  world = World(scaled_object(belief, mu_d=1.3))
+  planned_with = []
+  plain = replanner.plan_pokes
+
+  def plan_spy(obj, *args, **kwargs):
+    planned_with.append(float(obj.mu_d))
+    return plain(obj, *args, **kwargs)
+
+  monkeypatch.setattr(replanner, "plan_pokes", plan_spy)
+  executions = []
+
+  def progress(stage, fraction, message):
+    if stage == "execute":
+      executions.append(len(planned_with))
+      if len(executions) == 2:
+        raise _Stop
+
+  config = EpisodeConfig(poke_budget=2, estimates=EstimateConfig(identify=True))
+  result = {}
+  plain_record = episode.PokeRecord
+
+  def record(*args, **kwargs):
+    result.setdefault("records", []).append(kwargs)
+    return plain_record(*args, **kwargs)
+
+  monkeypatch.setattr(episode, "PokeRecord", record)
+  with pytest.raises(_Stop):
+    run_episode(world, (0.45, -0.1, 0.0), (0.65, 0.05, 0.6), config, belief=belief,
+                progress=progress)
+  (first,) = result["records"]
+  true, prior = float(world.obj.mu_d), float(belief.mu_d)
+  # One poke halves the prior's error at least (30%: a MuJoCo slide, its
+  # tactile impulse and the camera's noise), with a standard error.
+  assert abs(first["mu_d_estimate"] - true) < 0.5 * abs(prior - true), first["mu_d_estimate"]
+  assert 0 < first["mu_d_se"] < 0.1 * true
+  # The first poke was planned with the prior, the second with the estimate.
+  assert executions[0] >= 1 and len(planned_with) > executions[0]
+  assert all(mu == pytest.approx(prior) for mu in planned_with[:executions[0]])
+  assert all(mu == pytest.approx(first["mu_d_estimate"]) for mu in planned_with[executions[0]:])
