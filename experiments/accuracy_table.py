@@ -214,8 +214,9 @@ def main():
   )
 
   t0 = time.perf_counter()
-  jobs = [(name, mode, e, knowledge) for name in args.objects for mode in args.modes
-          for knowledge in args.knowledge for e in range(args.episodes)]
+  # Episode by episode, so that a partial table covers every object and row alike.
+  jobs = [(name, mode, e, knowledge) for e in range(args.episodes) for name in args.objects
+          for mode in args.modes for knowledge in args.knowledge]
   if args.only:
     if not args.tag:
       parser.error("--only needs a --tag: a subset must not overwrite the whole table's JSON")
