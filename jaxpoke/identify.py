@@ -13,8 +13,13 @@ Three layers, cheapest first:
   nominal layout), which sets C_f = mu_d m g s friction_arm. Huber or Cauchy
   loss on residuals scaled by the pose noise, outliers flagged
   (|r| > k robust scales) and dropped for a refit, standard errors from the
-  Gauss-Newton (Fisher) information scaled by the residual variance.
-  `identify_batch` fits many objects in one jit-compiled vmapped call.
+  Gauss-Newton (Fisher) information scaled by the residual variance, or
+  from the per-row (sandwich) estimate where that is larger; intervals with
+  Student-t quantiles (`Identification.interval`). Every parameter stays
+  inside physical `Bounds`; a fit that ends on one, rejects most of the
+  rows that moved, or does not converge comes back `valid=False` with the
+  reason. `identify_batch` fits many objects in one jit-compiled vmapped
+  call, from a list of logs or from one log and an object table.
 - `online_identifier(...)`: optax-style init/update over an `OnlineState`.
 
 Why Levenberg-Marquardt and not a first-order optax optimiser: this is a
@@ -28,29 +33,35 @@ slide(mu_d / a^2, twist) exactly. Two consequences: (1) the Jacobian columns
 of mu_d and e_r come from one tangent (the twist scale), so fitting
 (mu_d, s, e_r) costs two tangents; (2) rest poses of pokes logged with tool
 velocities alone identify (1 + e_r)^2 / mu_d, never mu_d and e_r apart:
-`identify` refuses that fit and asks for rows with a measured impulse or a
-known mu_d.
+`identify` then fits and reports that combination
+(`Identification.combination`, with what would separate them).
 
 Rows: a row with a measured impulse uses it (e_r does not enter); a row with
 only a tool velocity uses impulse = delivered_impulse(|V|, m, lambda, e_r)
-along V (eq. 15). Missed and non-finite rows (`logs.flag_rows`) are excluded
-and reported (`Identification.missed`, `.unusable`).
+along V (eq. 15). Rows are left out for a reason (`flags`: non_finite,
+no_contact, missed, outlier; `Identification.row_flags`): a row is missed
+when it moved far less than its logged hit moves the object at any friction
+inside the bounds, so the threshold scales with the poke.
 """
 
-from jaxpoke.identification.api import Identification, identify, identify_batch
+from jaxpoke.identification.api import Combination, Identification, identify, identify_batch
+from jaxpoke.identification.bounds import DEFAULT_BOUNDS, Bounds
 from jaxpoke.identification.closed_form import (IdentificationError, closed_form_estimates,
                                                 mu_d_closed_form, restitution_closed_form,
                                                 slip_onset_time, static_friction_from_force)
 from jaxpoke.identification.data import DEFAULT_POSE_NOISE, PARAMETERS, FitData
+from jaxpoke.identification.flags import REASONS, MissedRule
 from jaxpoke.identification.model import LOSSES, FitConfig, fitted_object
 from jaxpoke.identification.online import (OnlineIdentifier, OnlineState, Poke,
                                            online_identifier, poke_from_log)
 from jaxpoke.identification.solver import FitResult, fit_theta
+from jaxpoke.identification.straight_hits import straight_hit_log
 
 __all__ = [
+    "Bounds", "Combination", "DEFAULT_BOUNDS", "MissedRule", "REASONS",
     "DEFAULT_POSE_NOISE", "FitConfig", "FitData", "FitResult", "Identification",
     "IdentificationError", "LOSSES", "OnlineIdentifier", "OnlineState", "PARAMETERS", "Poke",
     "closed_form_estimates", "fit_theta", "fitted_object", "identify", "identify_batch",
     "mu_d_closed_form", "online_identifier", "poke_from_log", "restitution_closed_form",
-    "slip_onset_time", "static_friction_from_force",
+    "slip_onset_time", "static_friction_from_force", "straight_hit_log",
 ]

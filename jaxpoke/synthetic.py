@@ -326,3 +326,99 @@ def synthetic_logs(
 def synthetic_log(obj: PlanarObject, n_pokes: int, key, **kwargs) -> PokeLog:
   """One object's synthetic log; keyword arguments as `synthetic_logs`."""
   return synthetic_logs([obj], n_pokes, key, **kwargs)[0]
+
+
+def straight_hit_logs(
+  objs: Sequence[PlanarObject],
+  n_hits: int,
+  key,
+  *,
+  missed_frac: float = 0.7,
+  missed_travel: tuple[float, float] = (0.0, 0.006),
+  speed_range: tuple[float, float] = (1.1, 1.7),
+  directional_mass: tuple[float, float] = (3.0, 8.0),
+  e_r: float | Sequence[float] = 0.3,
+  noise_xy: float = 0.002,
+  mujoco_timestep: float = 1e-4,
+  object_ids: Sequence[str] | None = None,
+) -> list[PokeLog]:
+  """Straight robot hits made in C MuJoCo, logged as a robot without a force sensor logs them.
+
+  Each object is hit n_hits times in sequence along its x axis through its
+  CoM (the tool at the centre of its -x face): the tool's speed V^- is
+  uniform in speed_range and the robot's directional mass in
+  directional_mass, the impulse is eq. (15)'s with the object's e_r, held
+  `free_object.IMPULSE_DURATION` in MuJoCo. A share `missed_frac` of the
+  hits grazed or missed: the object moved by a distance uniform in
+  missed_travel [m] along the hit (turning by up to 0.02 rad), though the
+  tool's speed is logged as for any hit. The log holds what a camera and
+  the robot give (`identification.straight_hits.straight_hit_log`): start
+  and end positions with noise_xy [m] noise, the start heading, no end
+  heading, the tool speed, the directional mass and the direction.
+
+  Returns:
+    list of PokeLog, truth (mu_d, e_r, missed rows, true rest distances) in meta.
+  """
+  from jaxpoke.identification.straight_hits import straight_hit_log
+  from jaxpoke.impact import delivered_impulse
+  from jaxpoke.sim import free_object
+
+  if not 0 <= missed_frac <= 1:
+    raise ValueError(f"missed_frac must be in [0, 1], got {missed_frac}")
+  if n_hits < 1:
+    raise ValueError(f"n_hits must be >= 1, got {n_hits}")
+  rng = _seed(key)
+  e_r = np.broadcast_to(np.asarray(e_r, float), (len(objs),))
+  logs = []
+  for i, obj in enumerate(objs):
+    m, half = float(obj.mass), float(np.asarray(obj.size)[0]) / 2
+    sim = free_object._Sim(_mujoco_scene(obj, mujoco_timestep, "shape"))
+    pose = sim.place(np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)]))
+    speed = rng.uniform(*speed_range, n_hits)
+    lam = rng.uniform(*directional_mass, n_hits)
+    missed = np.zeros(n_hits, bool)
+    missed[rng.permutation(n_hits)[: int(round(missed_frac * n_hits))]] = True
+    starts, ends, headings, travel = [], [], [], []
+    for k in range(n_hits):
+      starts.append(pose[:2].copy())
+      headings.append(pose[2])
+      if missed[k]:
+        step = rng.uniform(*missed_travel)
+        turn = rng.uniform(-0.02, 0.02)
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        after = np.array([pose[0] + step * c, pose[1] + step * s, pose[2] + turn])
+        sim.place(after)
+        pose = sim.pose()
+      else:
+        impulse = delivered_impulse(speed[k], m, lam[k], e_r[i])
+        free_object._apply_poke(
+          sim, np.array([-half, 0.0]), np.array([impulse, 0.0]), free_object.IMPULSE_DURATION
+        )
+        sim.run_to_rest(free_object.MAX_TIME)
+        pose = sim.pose()
+      ends.append(pose[:2].copy())
+      travel.append(float(np.hypot(*(pose[:2] - starts[-1]))))
+    start = np.array(starts) + rng.normal(size=(n_hits, 2)) * noise_xy
+    end = np.array(ends) + rng.normal(size=(n_hits, 2)) * noise_xy
+    heading = np.array(headings)
+    direction = np.column_stack([np.cos(heading), np.sin(heading)])
+    name = f"obj{i}" if object_ids is None else object_ids[i]
+    meta = {
+      "synthetic": {
+        "engine": "mujoco",
+        "mode": "straight_hits",
+        "mu_d": float(obj.mu_d),
+        "e_r": float(e_r[i]),
+        "mujoco_timestep": mujoco_timestep,
+        "noise_xy_m": noise_xy,
+        "missed_rows": np.flatnonzero(missed).tolist(),
+        "true_travel_m": travel,
+      }
+    }
+    logs.append(
+      straight_hit_log(
+        obj, name, start, end, speed, lam, direction, start_angle=heading,
+        timestamp=np.arange(n_hits, dtype=float), meta=meta,
+      )
+    )
+  return logs

@@ -219,9 +219,13 @@ def test_nan_guess(small_log):
 
 
 def test_velocity_only_confounds_mu_and_restitution():
+  # Tool velocities alone identify (1 + e_r)^2 / mu_d (scaling law): reported, not refused.
   log = synthetic_log(TABLE_I["box1"], 6, 11, mode="velocity", corrupt_frac=0.0)
-  with pytest.raises(IdentificationError, match=r"\(1 \+ e_r\)\^2 / mu_d"):
-    identify(TABLE_I["box1"], log, fit=("mu_d", "e_r"))
+  result = identify(TABLE_I["box1"], log, fit=("mu_d", "e_r"))
+  truth = (1 + 0.5) ** 2 / float(TABLE_I["box1"].mu_d)
+  assert result.combination.name == "(1 + e_r)^2 / mu_d"
+  assert abs(result.combination.value / truth - 1) < 3 * MU_D_TOLERANCE
+  assert math.isnan(result.mu_d) and math.isnan(result.e_r)
   with pytest.raises(IdentificationError, match="pass e_r="):
     identify(TABLE_I["box1"], log, fit=("mu_d",))
 

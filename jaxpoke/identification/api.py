@@ -6,16 +6,19 @@ import dataclasses
 import functools
 import math
 import time
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxpoke import friction
+from jaxpoke.identification.bounds import DEFAULT_BOUNDS, Bounds, at_bound
 from jaxpoke.identification.closed_form import IdentificationError, mu_d_closed_form
 from jaxpoke.identification.data import (
+  DEFAULT_MODEL_ERROR,
   DEFAULT_POSE_NOISE,
+  _check_noise,
   NUM_THETA,
   FitData,
   _check_guess,
@@ -25,37 +28,74 @@ from jaxpoke.identification.data import (
   _prepare,
   _Rows,
 )
+from jaxpoke.identification.flags import MissedRule, RowReasons
 from jaxpoke.identification.model import LOSSES, FitConfig, fitted_object
 from jaxpoke.identification.solver import FitResult, _robust_rho, fit_theta
 from jaxpoke.identification.model import _residuals_and_jacobian
 from jaxpoke.logs import PokeLog
 from jaxpoke.objects import PlanarObject
 
-# A fit has converged when its last accepted LM step moved theta less than
-# this (log units: 0.1% in mu_d and s).
-CONVERGED_STEP = 1e-3
+# A fit has converged when the Gauss-Newton step left at its end is below
+# this many standard errors in every fitted parameter: more iterations would
+# move it by much less than its uncertainty.
+CONVERGED_STEP = 0.25
+# A fit that rejects more than this share of the rows that moved as
+# outliers explains too little of its log to be a result.
+MAX_OUTLIER_SHARE = 0.5
+# LM iterations (robust phase, refit on the inliers), for both entry points.
+DEFAULT_ITERATIONS = (4, 2)
+
+
+@dataclasses.dataclass(frozen=True)
+class Combination:
+  """A combination of parameters that the log identifies where its parts are not.
+
+  name: e.g. "(1 + e_r)^2 / mu_d"; value, se: its estimate and standard error;
+  ties: the parameters it ties; separate_with: the data that would separate them.
+  """
+
+  name: str
+  value: float
+  se: float
+  ties: tuple[str, ...]
+  separate_with: str
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Identification:
   """What `identify` found (numpy; `identify_batch` adds a leading (B,) axis).
 
+  valid: () bool; False when the fit is not a result (it ended on a bound,
+    rejected most of the rows that moved, did not converge, or its log could
+    not be fitted); reason: str saying why ('' when valid). The estimates of
+    an invalid fit are kept for diagnosis (NaN where nothing was fitted).
+  object_id: str, the log's object.
   mu_d, support_spread, e_r: () estimates; support_spread is 1 when not
-    fitted; e_r is NaN when not fitted or not identifiable.
+    fitted; e_r is NaN when not fitted or not identifiable; mu_d and e_r are
+    NaN where only their `combination` is identified.
   com_offset: (2,) [m] CoM shift found in the body axes, NaN if not fitted.
   mu_d_se, support_spread_se, e_r_se: () standard errors (NaN if not fitted);
-    com_offset_se: (2,) [m].
+    com_offset_se: (2,) [m]. `interval` turns them into confidence intervals.
+  dof: () degrees of freedom of the errors (rows fitted minus parameters).
+  combination: a `Combination` where only a combination is identified, else None.
   residuals: (N, 3) [m, m, rad] predicted minus observed displacement, for
     every row with an observed outcome (missed rows too), NaN otherwise.
+  row_flags: (N,) str, why each row was left out ('' if fitted): one of
+    `flags.REASONS` ("non_finite", "no_contact", "missed", "outlier").
   outlier: (N,) rows flagged as outliers and left out of the final fit.
-  missed: (N,) rows flagged missed by `logs.flag_rows`: never fitted.
+  missed: (N,) rows flagged missed or no_contact: never fitted.
   unusable: (N,) rows with a non-finite value the fit needs: never fitted.
-  obj: the fitted PlanarObject (leaves (B, ...) in a batch).
+  obj: the fitted PlanarObject (leaves (B, ...) in a batch); where only a
+    combination is identified it carries mu_d / (1 + e_r)^2 and predicts the
+    logged tool-velocity pokes with e_r = 0.
   n_used: () rows in the final fit (usable minus outliers).
   converged: () bool.
-  message: str (a tuple of B strings in a batch).
+  message: str, a one-line summary (a tuple of B strings in a batch).
   """
 
+  valid: Any
+  reason: Any
+  object_id: Any
   mu_d: Any
   support_spread: Any
   e_r: Any
@@ -64,7 +104,10 @@ class Identification:
   support_spread_se: Any
   e_r_se: Any
   com_offset_se: Any
+  dof: Any
+  combination: Any
   residuals: Any
+  row_flags: Any
   outlier: Any
   missed: Any
   unusable: Any
@@ -84,8 +127,32 @@ class Identification:
   def __len__(self) -> int:
     return len(self.message) if isinstance(self.message, tuple) else 1
 
+  def interval(self, name: str, level: float = 0.95):
+    """(low, high) confidence interval of "mu_d", "support_spread", "e_r" or "com_offset".
 
-def _make_config(free, model, loss, jacobian, iterations, outlier_k, step, span) -> FitConfig:
+    Student-t quantiles with `dof` degrees of freedom; mu_d and the support
+    spread are fitted in log space, so their intervals are log-symmetric.
+    """
+    from scipy.stats import t as student_t
+
+    if name not in ("mu_d", "support_spread", "e_r", "com_offset"):
+      raise IdentificationError(
+        f"interval takes 'mu_d', 'support_spread', 'e_r' or 'com_offset', got {name!r}"
+      )
+    if not 0 < level < 1:
+      raise IdentificationError(f"level must be in (0, 1), got {level!r}")
+    value = np.asarray(getattr(self, name), float)
+    se = np.asarray(getattr(self, name + "_se"), float)
+    q = student_t.ppf(0.5 + level / 2, np.maximum(np.asarray(self.dof, float), 1.0))
+    q = np.reshape(q, np.shape(q) + (1,) * (value.ndim - np.ndim(q)))
+    if name in ("mu_d", "support_spread"):
+      spread = np.exp(q * se / value)
+      return value / spread, value * spread
+    return value - q * se, value + q * se
+
+
+def _make_config(free, model, loss, jacobian, iterations, outlier_k, step, span,
+                 bounds: Bounds) -> FitConfig:
   if model not in ("coupled", "energy"):
     raise IdentificationError(
       f"model must be 'coupled' or 'energy', got {model!r} (the fast table is built for one "
@@ -95,25 +162,41 @@ def _make_config(free, model, loss, jacobian, iterations, outlier_k, step, span)
     raise IdentificationError(f"loss must be one of {LOSSES}, got {loss!r}")
   if jacobian not in ("autodiff", "fd"):
     raise IdentificationError(f"jacobian must be 'autodiff' or 'fd', got {jacobian!r}")
-  robust, refit = iterations
+  if not isinstance(bounds, Bounds):
+    raise IdentificationError(
+      f"bounds must be a jaxpoke.identify.Bounds, got {type(bounds).__name__}"
+    )
+  try:
+    robust, refit = (int(i) for i in iterations)
+  except (TypeError, ValueError):
+    raise IdentificationError(
+      f"iterations must be (robust, refit) integers, got {iterations!r}"
+    ) from None
+  if robust < 0 or refit < 1:
+    raise IdentificationError(
+      f"iterations must be (robust >= 0, refit >= 1), got {iterations!r}"
+    )
+  lower, upper = bounds.theta()
   return FitConfig(
     model=model,
     free=tuple(bool(f) for f in free),
     loss=loss,
-    robust_iterations=int(robust),
-    refit_iterations=int(refit),
+    robust_iterations=robust,
+    refit_iterations=refit,
     outlier_k=float(outlier_k),
     jacobian=jacobian,
     step=float(step),
     span=float(span),
+    lower=lower,
+    upper=upper,
   )
 
 
-def _theta0(obj: PlanarObject, rows: _Rows, free, e_r) -> np.ndarray:
+def _theta0(obj: PlanarObject, rows: _Rows, free, e_r, combined, bounds: Bounds) -> np.ndarray:
   """Start: the guess, with mu_d from the median of eq. (32) over the usable rows."""
   theta = np.zeros(NUM_THETA)
   theta[0] = math.log(float(obj.mu_d))
-  theta[2] = math.log1p(0.5 if e_r is None else float(e_r))
+  theta[2] = 0.0 if combined else math.log1p(0.5 if e_r is None else float(e_r))
   if free[0]:
     d = rows.data
     speed = np.exp(theta[2] * d.velocity_row) * np.linalg.norm(d.impulse, axis=1) / float(obj.mass)
@@ -122,7 +205,56 @@ def _theta0(obj: PlanarObject, rows: _Rows, free, e_r) -> np.ndarray:
     mu = mu[np.isfinite(mu) & (mu > 0)]
     if mu.size:
       theta[0] = float(np.log(np.median(mu)))
-  return theta
+  lower, upper = bounds.theta()
+  # Start inside the bounds, off them: a start on a bound reads as a fit ending there.
+  margin = 10 * 1e-3
+  return np.where(free, np.clip(theta, np.add(lower, margin), np.subtract(upper, margin)), theta)
+
+
+def _placeholder_rows(log) -> _Rows:
+  """Rows of a log that cannot be fitted: all unused, so the batch runs around them."""
+  n = len(log) if isinstance(log, PokeLog) and len(log) else 1
+  data = FitData(
+    points=np.zeros((n, 2)),
+    impulse=np.tile([1.0, 0.0], (n, 1)),
+    velocity_row=np.zeros(n),
+    observed=np.zeros((n, 3)),
+    sigma=np.ones((n, 3)),
+    used=np.zeros(n, bool),
+    contact_delay=np.zeros(n),
+    seen=np.zeros((n, 3), bool),
+  )
+  reasons = RowReasons(
+    reason=np.full(n, "", dtype="<U10"), shortest_slide=np.full(n, np.nan),
+    angle_observed=np.zeros(n, bool),
+  )
+  return _Rows(data=data, observed=np.full((n, 3), np.nan), reasons=reasons, n_used=0,
+               has_velocity=False, has_impulse=False)
+
+
+def _validity(theta, free, bounds, converged, remaining, n_outliers, n_moved, problem) -> str:
+  """'' for a result, else why it is not one."""
+  if problem:
+    return problem
+  reasons = []
+  if not np.all(np.isfinite(theta)):
+    reasons.append("the fit diverged (non-finite estimate)")
+  hit = at_bound(theta, free, bounds)
+  if hit:
+    reasons.append(
+      f"{', '.join(hit)}: the log puts it at or beyond its plausible range, or the model "
+      "does not explain the log (check the missed rows, the guess and the units)"
+    )
+  if n_moved and n_outliers > MAX_OUTLIER_SHARE * n_moved:
+    reasons.append(
+      f"{n_outliers} of the {n_moved} rows that moved were rejected as outliers: the model "
+      "explains too little of the log"
+    )
+  if not converged:
+    reasons.append(
+      f"not converged: a step of {remaining:.2g} standard errors remains (raise iterations)"
+    )
+  return "; ".join(reasons)
 
 
 def _summarise(
@@ -131,6 +263,10 @@ def _summarise(
   result: FitResult,
   free: np.ndarray,
   wants_e_r: bool,
+  combined: Sequence[bool],
+  problems: Sequence[str],
+  object_ids: Sequence[str],
+  bounds: Bounds,
 ) -> Identification:
   """Batched host-side Identification; objs and result have a leading (B,) axis."""
   theta = np.asarray(result.theta, float)
@@ -142,48 +278,91 @@ def _summarise(
   pad_rows = lambda x, v: np.concatenate([x, np.full((n - len(x),) + x.shape[1:], v, x.dtype)])
   predicted = np.asarray(result.predicted, float)
   outlier_all = np.asarray(result.outlier)
-  step = np.asarray(result.step_norm, float)
+  remaining = np.asarray(result.remaining, float)
   damping = np.asarray(result.damping, float)
   n_in = np.asarray(result.n_inliers).astype(int)
-  residuals, outlier, missed, unusable, messages, converged = [], [], [], [], [], []
+  free_count = free.sum(1)
+  out = dict(residuals=[], outlier=[], missed=[], unusable=[], row_flags=[], message=[],
+             converged=[], valid=[], reason=[], combination=[])
   for b, rows in enumerate(rows_list):
     k = len(rows.observed)
     res = predicted[b, :k] - rows.observed
     res[:, 2] = np.mod(res[:, 2] + np.pi, 2 * np.pi) - np.pi
-    residuals.append(pad_rows(res, np.nan))
-    outlier.append(pad_rows(outlier_all[b, :k], False))
-    missed.append(pad_rows(rows.missed, False))
-    unusable.append(pad_rows(rows.unusable, False))
-    ok = bool(step[b] < CONVERGED_STEP and damping[b] < 1e4 and np.all(np.isfinite(theta[b])))
-    converged.append(ok)
-    flagged = np.flatnonzero(outlier_all[b, :k])
-    text = (
-      f"{'converged' if ok else 'not converged'} (last step {step[b]:.2g}); "
-      f"{n_in[b]} rows fitted; outliers {flagged.tolist()}; "
-      f"missed {np.flatnonzero(rows.missed).tolist()}; "
-      f"unusable {np.flatnonzero(rows.unusable).tolist()}"
+    outlier = outlier_all[b, :k]
+    flags = np.where(outlier, "outlier", rows.reasons.reason).astype("<U10")
+    out["residuals"].append(pad_rows(res, np.nan))
+    out["outlier"].append(pad_rows(outlier, False))
+    out["missed"].append(pad_rows(rows.missed, False))
+    out["unusable"].append(pad_rows(rows.unusable, False))
+    out["row_flags"].append(tuple(flags.tolist()))
+    ok = bool(
+      not problems[b] and remaining[b] < CONVERGED_STEP and damping[b] < 1e4
+      and np.all(np.isfinite(theta[b]))
     )
-    if wants_e_r and not free[b, 2]:
-      text += "; e_r not identifiable (no tool-velocity rows)"
-    messages.append(text)
+    out["converged"].append(ok)
+    reason = _validity(theta[b], free[b], bounds, ok, remaining[b], int(outlier.sum()),
+                       rows.n_used, problems[b])
+    out["valid"].append(not reason)
+    out["reason"].append(reason)
+    combo = None
+    if combined[b] and not problems[b]:
+      combo = Combination(
+        name="(1 + e_r)^2 / mu_d",
+        value=float(1 / mu[b]),
+        se=float(se[b, 0] / mu[b]),
+        ties=("mu_d", "e_r"),
+        separate_with=(
+          "rows with a measured impulse (a force or tactile sensor), or a known mu_d "
+          "(fit e_r) or a known e_r (pass e_r=, fit mu_d)"
+        ),
+      )
+    out["combination"].append(combo)
+    if problems[b]:
+      text = f"not fitted: {problems[b]}"
+    else:
+      text = (
+        f"{'valid' if not reason else 'INVALID'}; {n_in[b]} rows fitted; "
+        f"outliers {np.flatnonzero(outlier).tolist()}; "
+        f"missed {np.flatnonzero(rows.missed).tolist()}; "
+        f"unusable {np.flatnonzero(rows.unusable).tolist()}"
+      )
+      if combo is not None:
+        text += (
+          f"; only {combo.name} = {combo.value:.4g} +- {combo.se:.2g} is identified (tool "
+          f"velocities alone); to separate mu_d and e_r add {combo.separate_with}"
+        )
+      elif wants_e_r and not free[b, 2]:
+        text += "; e_r not identifiable (no tool-velocity rows)"
+      if reason:
+        text += f"; {reason}"
+    out["message"].append(text)
   fitted = jax.vmap(fitted_object)(objs, jnp.asarray(theta, objs.mass.dtype))
+  failed = np.array([bool(p) for p in problems])
+  combined = np.asarray(combined, bool)
+  nan_if = lambda x, mask: np.where(mask.reshape(mask.shape + (1,) * (np.ndim(x) - 1)), np.nan, x)
   return Identification(
-    mu_d=mu,
-    support_spread=s,
-    e_r=np.where(free[:, 2], a - 1, np.nan),
-    com_offset=np.where(free[:, 3:5], theta[:, 3:5], np.nan),
-    mu_d_se=mu * se[:, 0],
-    support_spread_se=s * se[:, 1],
-    e_r_se=a * se[:, 2],
-    com_offset_se=se[:, 3:5],
-    residuals=np.stack(residuals),
-    outlier=np.stack(outlier),
-    missed=np.stack(missed),
-    unusable=np.stack(unusable),
+    valid=np.array(out["valid"]),
+    reason=tuple(out["reason"]),
+    object_id=tuple(object_ids),
+    mu_d=nan_if(mu, failed | combined),
+    support_spread=nan_if(s, failed),
+    e_r=nan_if(np.where(free[:, 2], a - 1, np.nan), failed),
+    com_offset=nan_if(np.where(free[:, 3:5], theta[:, 3:5], np.nan), failed),
+    mu_d_se=nan_if(mu * se[:, 0], failed | combined),
+    support_spread_se=nan_if(s * se[:, 1], failed),
+    e_r_se=nan_if(a * se[:, 2], failed),
+    com_offset_se=nan_if(se[:, 3:5], failed),
+    dof=np.maximum(n_in - free_count, 0),
+    combination=tuple(out["combination"]),
+    residuals=np.stack(out["residuals"]),
+    row_flags=tuple(out["row_flags"]),
+    outlier=np.stack(out["outlier"]),
+    missed=np.stack(out["missed"]),
+    unusable=np.stack(out["unusable"]),
     obj=fitted,
     n_used=n_in,
-    converged=np.array(converged),
-    message=tuple(messages),
+    converged=np.array(out["converged"]),
+    message=tuple(out["message"]),
   )
 
 
@@ -221,54 +400,135 @@ def _batch_fn(config: FitConfig, chunk: int):
   return run
 
 
+def _e_r_low(fit, e_r, bounds: Bounds) -> float:
+  """The least restitution a tool-velocity row can have, for the missed-row test."""
+  return bounds.e_r[0] if ("e_r" in fit or e_r is None) else float(e_r)
+
+
+def _prepare_logs(singles, logs, fit, e_r, pose_noise, model_error, rule, bounds, delays, strict):
+  """Per log: rows, free mask, combined flag and the problem ('' if none).
+
+  strict: raise the first problem (identify); else record it and go on (a
+  batch fits the other objects).
+  """
+  rows_list, free_list, combined, problems = [], [], [], []
+  for i, (o, lg) in enumerate(zip(singles, logs)):
+    name = "log" if strict else f"logs[{i}]"
+    try:
+      rows = _prepare(o, lg, pose_noise, model_error, rule, bounds, _e_r_low(fit, e_r, bounds),
+                      name, delays[i])
+      free, comb = _free_mask(fit, rows, e_r is not None, name)
+      problem = ""
+    except IdentificationError as error:
+      if strict:
+        raise
+      rows, free, comb, problem = _placeholder_rows(lg), np.zeros(NUM_THETA, bool), False, str(error)
+    rows_list.append(rows)
+    free_list.append(free)
+    combined.append(comb)
+    problems.append(problem)
+  return rows_list, np.stack(free_list), combined, problems
+
+
+def _run(stacked, singles, rows_list, free, combined, problems, object_ids, fit, e_r, config,
+         bounds, chunk, theta0=None):
+  """One jit-compiled fit of B prepared objects; (Identification, timing)."""
+  t1 = time.perf_counter()
+  if theta0 is None:
+    theta0 = np.stack([
+      _theta0(o, r, f, e_r, c, bounds) for o, r, f, c in zip(singles, rows_list, free, combined)
+    ])
+  n = max(len(r.observed) for r in rows_list)
+  dtype = stacked.mass.dtype
+  data = FitData(*[np.stack(x) for x in zip(*[_pad(r.data, n) for r in rows_list])])
+  data = jax.tree.map(lambda x: jnp.asarray(x, dtype if x.dtype.kind == "f" else x.dtype), data)
+  args = (stacked, data, jnp.asarray(theta0, dtype), jnp.asarray(free))
+  compiled = _batch_fn(config, int(chunk)).lower(*args).compile()
+  t2 = time.perf_counter()
+  result = jax.block_until_ready(compiled(*args))
+  t3 = time.perf_counter()
+  out = _summarise(stacked, rows_list, result, free, "e_r" in fit, combined, problems,
+                   object_ids, bounds)
+  timing = {"compile_s": t2 - t1, "run_s": t3 - t2, "summarise_s": time.perf_counter() - t3}
+  return out, timing
+
+
+def _log_object_id(log) -> str:
+  if isinstance(log, PokeLog) and len(log):
+    return str(log.object_id[0])
+  return ""
+
+
 def identify_batch(
-  obj_guesses: Sequence[PlanarObject] | PlanarObject,
-  logs: Sequence[PokeLog],
+  obj_guesses: Sequence[PlanarObject] | PlanarObject | Mapping[str, PlanarObject],
+  logs: Sequence[PokeLog] | PokeLog,
   model: str = "coupled",
   fit: Sequence[str] = ("mu_d", "support", "e_r"),
   *,
   e_r: float | None = None,
   pose_noise: tuple[float, float] = DEFAULT_POSE_NOISE,
+  model_error: tuple[float, float] = DEFAULT_MODEL_ERROR,
   loss: str = "huber",
-  iterations: tuple[int, int] = (4, 2),
+  iterations: tuple[int, int] = DEFAULT_ITERATIONS,
   outlier_k: float = 4.0,
   jacobian: str = "fd",
   step: float = friction.LOG_TIME_STEP,
   span: float = friction.LOG_TIME_SPAN,
   flag_options: dict | None = None,
+  bounds: Bounds = DEFAULT_BOUNDS,
   contact_delay=None,
   chunk: int = 64,
   return_timing: bool = False,
 ):
   """`identify` for B objects in one jit-compiled, vmapped fit.
 
-  Args:
-    obj_guesses: B objects of one structure (same shape and support kind,
-      same number of support points and contour vertices), or one stacked
-      PlanarObject with (B, ...) leaves.
-    logs: B PokeLogs, one per object; padded to the longest with masks.
-    chunk: objects per vmapped block (blocks run one after another).
-    jacobian: "fd" by default here: three slides per iteration instead of
-      forward mode's ~8-slide cost, same optimum (see FitConfig).
-    return_timing: also return {"prepare_s", "compile_s", "run_s",
-      "summarise_s"} (compile is lowering + XLA compile of the whole fit).
-    contact_delay: as in `identify`: one number for all rows, or one entry
-      (a number or an (N_i,) array) per log.
-    Others as in `identify`; one configuration for all objects, with e_r left
-    out per object where its log has no tool-velocity row.
+  Two forms:
 
-  Returns:
-    An `Identification` with a leading (B,) axis (`result[i]` is object
-    i's), and the timing dict if asked.
+  - obj_guesses a sequence of B objects of one structure (same shape and
+    support kind, same number of support points and contour vertices), or
+    one stacked PlanarObject with (B, ...) leaves, and logs B PokeLogs, one
+    per object: returns one batched `Identification` (`result[i]` is
+    object i's).
+  - obj_guesses a mapping object_id -> guess (an object table) and logs one
+    PokeLog (or several) holding many objects: the rows are split by
+    object_id, objects of one structure are fitted together, and a dict
+    object_id -> `Identification` comes back, in the order the objects first
+    appear in the logs. An object of the log without a guess, or a guess
+    without rows, is reported invalid with the reason (obj None).
+
+  A log that cannot be fitted (no usable row, too few pokes, ...) does not
+  stop the others: its object is returned invalid with the reason, NaN
+  estimates.
+
+  Args:
+    chunk: objects per vmapped block (blocks run one after another).
+    return_timing: also return {"prepare_s", "compile_s", "run_s",
+      "summarise_s"} (compile is lowering + XLA compile of the whole fit);
+      with a mapping, summed over the structure groups.
+    contact_delay: as in `identify`: one number for all rows, or one entry
+      (a number or an (N_i,) array) per log (a mapping: per object_id).
+    Others as in `identify` (the same defaults, so that one log gives the
+    same estimate through either); one configuration for all objects, with
+    e_r left out per object where its log has no tool-velocity row.
   """
+  options = dict(model=model, fit=fit, e_r=e_r, pose_noise=pose_noise, model_error=model_error,
+                 loss=loss,
+                 iterations=iterations, outlier_k=outlier_k, jacobian=jacobian, step=step,
+                 span=span, flag_options=flag_options, bounds=bounds, chunk=chunk)
+  if isinstance(obj_guesses, Mapping):
+    out, timing = _identify_table(obj_guesses, logs, contact_delay, options)
+    return (out, timing) if return_timing else out
   t0 = time.perf_counter()
   singles = _as_list(obj_guesses)
-  logs = list(logs)
+  logs = [logs] if isinstance(logs, PokeLog) else list(logs)
   if not logs or len(singles) != len(logs):
     raise IdentificationError(
       f"identify_batch needs one log per object, got {len(singles)} objects and {len(logs)} logs"
+      " (or pass a mapping object_id -> guess and the whole log)"
     )
   fit = _parse_fit(fit)
+  rule = MissedRule.from_options(flag_options)
+  _check_noise(pose_noise, model_error)
   stacked = (
     obj_guesses
     if (isinstance(obj_guesses, PlanarObject) and np.ndim(obj_guesses.mass))
@@ -281,7 +541,6 @@ def identify_batch(
   ]
   if bad:
     raise IdentificationError(f"obj_guesses have non-finite fields {bad}: give finite guesses")
-  rows_list, free_list, theta0 = [], [], []
   delays = (
     [contact_delay] * len(logs)
     if contact_delay is None or np.ndim(contact_delay) == 0
@@ -291,32 +550,94 @@ def identify_batch(
     raise IdentificationError(
       f"contact_delay needs one entry per log ({len(logs)}), got {len(delays)}"
     )
-  for i, (o, lg) in enumerate(zip(singles, logs)):
-    rows = _prepare(o, lg, pose_noise, flag_options, f"logs[{i}]", delays[i])
-    free = _free_mask(fit, rows, e_r is not None, f"logs[{i}]")
-    rows_list.append(rows)
-    free_list.append(free)
-    theta0.append(_theta0(o, rows, free, e_r))
-  free = np.stack(free_list)
-  config = _make_config(free.any(0), model, loss, jacobian, iterations, outlier_k, step, span)
-  n = max(len(r.observed) for r in rows_list)
-  dtype = stacked.mass.dtype
-  data = FitData(*[np.stack(x) for x in zip(*[_pad(r.data, n) for r in rows_list])])
-  data = jax.tree.map(lambda x: jnp.asarray(x, dtype if x.dtype.kind == "f" else x.dtype), data)
-  args = (stacked, data, jnp.asarray(np.stack(theta0), dtype), jnp.asarray(free))
-  t1 = time.perf_counter()
-  compiled = _batch_fn(config, int(chunk)).lower(*args).compile()
-  t2 = time.perf_counter()
-  result = jax.block_until_ready(compiled(*args))
-  t3 = time.perf_counter()
-  out = _summarise(stacked, rows_list, result, free, "e_r" in fit)
-  timing = {
-    "prepare_s": t1 - t0,
-    "compile_s": t2 - t1,
-    "run_s": t3 - t2,
-    "summarise_s": time.perf_counter() - t3,
-  }
+  rows_list, free, combined, problems = _prepare_logs(
+    singles, logs, fit, e_r, pose_noise, model_error, rule, bounds, delays, strict=False
+  )
+  config = _make_config(free.any(0), model, loss, jacobian, iterations, outlier_k, step, span,
+                        bounds)
+  ids = [_log_object_id(lg) for lg in logs]
+  prepare_s = time.perf_counter() - t0
+  out, timing = _run(stacked, singles, rows_list, free, combined, problems, ids, fit, e_r, config,
+                     bounds, chunk)
+  timing = {"prepare_s": prepare_s, **timing}
   return (out, timing) if return_timing else out
+
+
+def _structure(obj: PlanarObject):
+  """What must agree for objects to be stacked in one batch."""
+  leaves, treedef = jax.tree.flatten(obj)
+  return treedef, tuple((np.shape(x), np.asarray(x).dtype.str) for x in leaves)
+
+
+def _failed(object_id: str, reason: str, n: int) -> Identification:
+  nan, nan2 = np.float64(np.nan), np.full(2, np.nan)
+  return Identification(
+    valid=False, reason=reason, object_id=object_id, mu_d=nan, support_spread=nan, e_r=nan,
+    com_offset=nan2, mu_d_se=nan, support_spread_se=nan, e_r_se=nan, com_offset_se=nan2, dof=0,
+    combination=None, residuals=np.full((n, 3), np.nan), row_flags=("",) * n,
+    outlier=np.zeros(n, bool), missed=np.zeros(n, bool), unusable=np.zeros(n, bool), obj=None,
+    n_used=0, converged=False, message=f"not fitted: {reason}",
+  )
+
+
+def _identify_table(table: Mapping[str, PlanarObject], logs, contact_delay, options):
+  """identify_batch's mapping form: dict object_id -> Identification."""
+  from jaxpoke.logs import concatenate
+
+  logs = [logs] if isinstance(logs, PokeLog) else list(logs)
+  for i, lg in enumerate(logs):
+    if not isinstance(lg, PokeLog):
+      raise IdentificationError(f"logs[{i}] must be a jaxpoke.logs.PokeLog, got {type(lg).__name__}")
+  parts: dict[str, list[PokeLog]] = {}
+  for lg in logs:
+    for object_id, rows in lg.by_object().items():
+      parts.setdefault(object_id, []).append(rows)
+  per_object = {
+    k: v[0] if len(v) == 1 else concatenate(v, meta={}) for k, v in parts.items()
+  }
+  if contact_delay is not None and np.ndim(contact_delay) == 0:
+    delay_of = lambda k: contact_delay
+  elif contact_delay is None:
+    delay_of = lambda k: None
+  elif isinstance(contact_delay, Mapping):
+    delay_of = lambda k: contact_delay.get(k)
+  else:
+    raise IdentificationError(
+      "with an object table, contact_delay must be one number or a mapping object_id -> delay"
+    )
+  results: dict[str, Identification] = {}
+  for object_id, lg in per_object.items():
+    if object_id not in table:
+      results[object_id] = _failed(
+        object_id, f"no guess for object {object_id!r} in the object table "
+        f"(it has {sorted(table)[:6]})", len(lg)
+      )
+  groups: dict = {}
+  for object_id in per_object:
+    if object_id in table:
+      _check_guess(table[object_id], f"obj_guesses[{object_id!r}]")
+      groups.setdefault(_structure(table[object_id]), []).append(object_id)
+  timing = {"prepare_s": 0.0, "compile_s": 0.0, "run_s": 0.0, "summarise_s": 0.0}
+  for members in groups.values():
+    batch, t = identify_batch(
+      [table[k] for k in members], [per_object[k] for k in members],
+      contact_delay=[delay_of(k) for k in members], return_timing=True, **options,
+    )
+    for key in timing:
+      timing[key] += t[key]
+    for i, k in enumerate(members):
+      one = batch[i]
+      n = len(per_object[k])
+      trim = lambda x: x[:n]
+      results[k] = dataclasses.replace(
+        one, residuals=trim(one.residuals), row_flags=one.row_flags[:n], outlier=trim(one.outlier),
+        missed=trim(one.missed), unusable=trim(one.unusable),
+      )
+  for object_id in table:
+    if object_id not in per_object:
+      results[object_id] = _failed(object_id, f"the logs have no rows of {object_id!r}", 0)
+  order = list(per_object) + [k for k in table if k not in per_object]
+  return {k: results[k] for k in order}, timing
 
 
 def identify(
@@ -327,13 +648,15 @@ def identify(
   *,
   e_r: float | None = None,
   pose_noise: tuple[float, float] = DEFAULT_POSE_NOISE,
+  model_error: tuple[float, float] = DEFAULT_MODEL_ERROR,
   loss: str = "huber",
-  iterations: tuple[int, int] = (5, 3),
+  iterations: tuple[int, int] = DEFAULT_ITERATIONS,
   outlier_k: float = 4.0,
   jacobian: str = "fd",
   step: float = friction.LOG_TIME_STEP,
   span: float = friction.LOG_TIME_SPAN,
   flag_options: dict | None = None,
+  bounds: Bounds = DEFAULT_BOUNDS,
   contact_delay=None,
   solver: str = "lm",
 ) -> Identification:
@@ -343,14 +666,21 @@ def identify(
     obj_guess: the object with nominal values; mass, inertia, shape and the
       support layout are taken as known, mu_d is the start where eq. (32)
       cannot give one.
-    log: one object's `PokeLog`.
+    log: one object's `PokeLog`. An end orientation may be missing (NaN) on
+      any row: that row is fitted on its end position.
     model: "coupled" (default) or "energy" (the paper's decoupled model).
     fit: names from PARAMETERS ("mu_d", "support", "e_r", "com_offset").
       "e_r" is dropped (reported NaN) where no row gives a tool velocity.
+      With tool velocities only, mu_d and e_r are not identifiable apart:
+      the fit reports their combination (1 + e_r)^2 / mu_d
+      (`Identification.combination`) and NaN for each.
     e_r: restitution for tool-velocity rows when "e_r" is not fitted; the
       start when it is (default 0.5).
     pose_noise: ([m], [rad]) std of one logged pose; sets the residual
       scale, hence the robust loss threshold and the outlier flags.
+    model_error: (share of the displacement, share of the turn): the
+      friction model's own error, one standard deviation, added to the
+      residual scale (`data.residual_scale`); (0, 0) trusts the model fully.
     loss: "huber", "cauchy" or "l2".
     iterations: (robust, refit) LM iterations before and after the outliers
       are flagged and dropped.
@@ -363,7 +693,13 @@ def identify(
       d log s = 12.1 against -4.2 by central differences, and the fit
       stalled at a support spread 29% off (experiments/identify_mujoco.py).
     step, span: coupled integrator settings (coarser is faster, less exact).
-    flag_options: keyword arguments of `logs.flag_rows` (missed tolerances).
+    flag_options: `flags.MissedRule` fields: ratio (a row is missed below
+      this share of its shortest plausible slide, default 0.2),
+      position_tolerance [m] and angle_tolerance [rad] (missed when it moved
+      no more), min_speed [m/s] (a measured impulse below min_speed * m is
+      no contact).
+    bounds: `Bounds` of the fitted parameters (default mu_d in (0.01, 1.5]);
+      the fit stays inside them and a fit that ends on one is invalid.
     contact_delay: [s] per row ((N,)) or for all rows: time from contact
       onset to the centroid of the contact force (half the duration of a
       constant push; a robot strike's from its force trace). None (0): an
@@ -378,37 +714,37 @@ def identify(
       the robust loss, then one LM refit pass for outliers and errors).
 
   Returns:
-    An `Identification`.
+    An `Identification`; check `valid` (and `reason`) before using it. The
+    same log through `identify_batch` gives the same estimate.
 
   Raises:
     IdentificationError (a ValueError): empty log, no usable rows, fewer
-      usable pokes than parameters, a non-finite guess, mu_d with e_r from
-      tool velocities alone, an unknown option.
+      usable pokes than parameters, a non-finite guess, tool-velocity rows
+      without e_r, an unknown option.
   """
   _check_guess(obj_guess)
   fit = _parse_fit(fit)
-  rows = _prepare(obj_guess, log, pose_noise, flag_options, contact_delay=contact_delay)
-  free = _free_mask(fit, rows, e_r is not None)
-  config = _make_config(free, model, loss, jacobian, iterations, outlier_k, step, span)
-  dtype = obj_guess.mass.dtype
-  theta0 = jnp.asarray(_theta0(obj_guess, rows, free, e_r), dtype)
-  data = jax.tree.map(
-    lambda x: jnp.asarray(x, dtype if x.dtype.kind == "f" else x.dtype), rows.data
-  )
-  if solver == "lbfgs":
-    theta0 = _lbfgs(obj_guess, data, theta0, config)
-    config = dataclasses.replace(config, robust_iterations=0, refit_iterations=1)
-  elif solver != "lm":
+  rule = MissedRule.from_options(flag_options)
+  _check_noise(pose_noise, model_error)
+  if solver not in ("lm", "lbfgs"):
     raise IdentificationError(f"solver must be 'lm' or 'lbfgs', got {solver!r}")
-  result = _fit_jit(obj_guess, data, theta0, config)
-  batched = lambda x: jax.tree.map(lambda y: jnp.asarray(y)[None], x)
-  out = _summarise(batched(obj_guess), [rows], batched(result), free[None], "e_r" in fit)
+  rows_list, free, combined, problems = _prepare_logs(
+    [obj_guess], [log], fit, e_r, pose_noise, model_error, rule, bounds, [contact_delay],
+    strict=True
+  )
+  config = _make_config(free[0], model, loss, jacobian, iterations, outlier_k, step, span, bounds)
+  stacked = jax.tree.map(lambda x: jnp.asarray(x)[None], obj_guess)
+  theta0 = np.stack([_theta0(obj_guess, rows_list[0], free[0], e_r, combined[0], bounds)])
+  if solver == "lbfgs":
+    dtype = obj_guess.mass.dtype
+    data = jax.tree.map(
+      lambda x: jnp.asarray(x, dtype if x.dtype.kind == "f" else x.dtype), rows_list[0].data
+    )
+    theta0 = np.asarray(_lbfgs(obj_guess, data, jnp.asarray(theta0[0], dtype), config))[None]
+    config = dataclasses.replace(config, robust_iterations=0, refit_iterations=1)
+  out, _ = _run(stacked, [obj_guess], rows_list, free, combined, problems,
+                [_log_object_id(log)], fit, e_r, config, bounds, 1, theta0)
   return out[0]
-
-
-@functools.partial(jax.jit, static_argnums=(3,))
-def _fit_jit(obj, data, theta0, config):
-  return fit_theta(obj, data, theta0, config)
 
 
 @functools.partial(jax.jit, static_argnums=(3, 4))

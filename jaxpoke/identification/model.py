@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxpoke import friction
+from jaxpoke.identification.bounds import DEFAULT_BOUNDS
 from jaxpoke.identification.data import INDEX, NUM_THETA, PARAMETERS, FitData  # noqa: F401
 from jaxpoke.impact import impulse_to_twist
 from jaxpoke.objects import GRAVITY, PlanarObject
@@ -130,7 +131,8 @@ def _residuals_and_jacobian(obj, data, theta, config):
     diff = predicted - data.observed
     # Logged angles are wrapped: compare turns modulo 2 pi.
     diff = diff.at[:, 2].set(jnp.mod(diff[:, 2] + jnp.pi, 2 * jnp.pi) - jnp.pi)
-    return diff / data.sigma, aux
+    # Unobserved components (an end orientation not logged) add nothing.
+    return jnp.where(data.seen, diff / data.sigma, 0.0), aux
 
   psi0 = jnp.zeros(len(tangents), theta.dtype)
   if config.jacobian == "fd":
@@ -146,7 +148,9 @@ def _residuals_and_jacobian(obj, data, theta, config):
   rest, twist = aux
   shift = theta[3:5]
   _, delay_col = jax.jvp(
-    lambda a: _to_logged(rest, twist * jnp.exp(a), data.contact_delay, shift) / data.sigma,
+    lambda a: jnp.where(
+      data.seen, _to_logged(rest, twist * jnp.exp(a), data.contact_delay, shift) / data.sigma, 0.0
+    ),
     (jnp.zeros((), theta.dtype),),
     (jnp.ones((), theta.dtype),),
   )
@@ -174,6 +178,8 @@ class FitConfig:
   jacobian: "autodiff" (forward mode) or "fd" (forward differences, ~3x
     cheaper for the coupled model, for large batches).
   step, span: integrator settings of the coupled model.
+  lower, upper: (5,) bounds of theta (`Bounds.theta`); LM steps are
+    projected onto them.
   """
 
   model: str = "coupled"
@@ -185,6 +191,8 @@ class FitConfig:
   jacobian: str = "autodiff"
   step: float = friction.LOG_TIME_STEP
   span: float = friction.LOG_TIME_SPAN
+  lower: tuple = DEFAULT_BOUNDS.theta()[0]
+  upper: tuple = DEFAULT_BOUNDS.theta()[1]
 
   @property
   def delta(self) -> float:

@@ -154,6 +154,7 @@ def online_identifier(
       sigma=jnp.ones((capacity, 3), dtype),
       used=jnp.zeros(capacity, bool),
       contact_delay=z(),
+      seen=jnp.zeros((capacity, 3), bool),
     )
     cov = jnp.diag(jnp.where(jnp.asarray(free), prior_sd**2, 0.0))
     return OnlineState(theta=theta_prior, covariance=cov, data=data, count=jnp.zeros((), jnp.int32))
@@ -173,12 +174,14 @@ def online_identifier(
     velocity_row = ~has_impulse & has_velocity
     impulse = jnp.where(has_impulse, jnp.nan_to_num(poke.impulse), base)
     disp = poke.displacement
-    finite = jnp.all(jnp.isfinite(disp)) & jnp.all(jnp.isfinite(poke.point))
+    # An end orientation alone may be missing: the poke is fitted on its position.
+    finite = jnp.all(jnp.isfinite(disp[:2])) & jnp.all(jnp.isfinite(poke.point))
     moved = (jnp.linalg.norm(jnp.nan_to_num(disp[:2])) > missed_tolerance[0]) | (
       jnp.abs(jnp.nan_to_num(disp[2])) > missed_tolerance[1]
     )
     usable_e_r = has_impulse | jnp.asarray("e_r" in fit or math.isfinite(e_r_value))
     used = finite & moved & (has_impulse | has_velocity) & usable_e_r
+    seen = jnp.isfinite(disp) & used
     disp = jnp.nan_to_num(disp)
     sig_xy = jnp.sqrt(2 * sxy**2 + jnp.sum(disp[:2] ** 2) * sth**2)
     k = state.count % capacity
@@ -193,6 +196,7 @@ def online_identifier(
       contact_delay=d.contact_delay.at[k].set(
         jnp.where(used & jnp.isfinite(poke.contact_delay), poke.contact_delay, 0.0)
       ),
+      seen=d.seen.at[k].set(seen),
     )
     # e_r enters only through tool-velocity pokes; before one, it stays put.
     free_now = jnp.asarray(free).at[2].set(free[2] & jnp.any(data.used & (data.velocity_row > 0)))
