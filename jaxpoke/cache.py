@@ -1,0 +1,59 @@
+"""jaxpoke's cache directory, and JAX's persistent compilation cache inside it.
+
+A fit's XLA compilation costs seconds, and a command-line call compiles
+the same programs every time. `enable_compilation_cache()` points JAX's
+persistent cache at `cache_dir() / "jax"` so that a second call loads them:
+
+- the cache root is $JAXPOKE_CACHE_DIR if set, else the platform's user
+  cache directory ($XDG_CACHE_HOME or ~/.cache on Linux, ~/Library/Caches on
+  macOS, %LOCALAPPDATA% on Windows) / "jaxpoke";
+- a JAX cache the user configured already (the `jax_compilation_cache_dir`
+  option or $JAX_COMPILATION_CACHE_DIR) is left as it is.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+# Compilations shorter than this are not worth a file (JAX's own default is 1 s).
+MIN_COMPILE_TIME_S = 0.5
+
+
+def cache_dir() -> Path:
+  """jaxpoke's cache root (not created here)."""
+  own = os.environ.get("JAXPOKE_CACHE_DIR")
+  if own:
+    return Path(own).expanduser()
+  if sys.platform == "darwin":
+    base = Path.home() / "Library" / "Caches"
+  elif os.name == "nt":
+    base = Path(os.environ.get("LOCALAPPDATA") or Path.home() / "AppData" / "Local")
+  else:
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+  return base / "jaxpoke"
+
+
+def enable_compilation_cache() -> Path | None:
+  """Turns on JAX's persistent compilation cache under `cache_dir()`.
+
+  Returns the directory JAX caches in: the user's own where one is
+  configured (untouched), else cache_dir() / "jax"; None where the directory
+  cannot be created (the cache stays off and nothing else changes).
+  """
+  import jax
+
+  configured = jax.config.jax_compilation_cache_dir or os.environ.get(
+    "JAX_COMPILATION_CACHE_DIR"
+  )
+  if configured:
+    return Path(configured)
+  path = cache_dir() / "jax"
+  try:
+    path.mkdir(parents=True, exist_ok=True)
+  except OSError:
+    return None
+  jax.config.update("jax_compilation_cache_dir", str(path))
+  jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_TIME_S)
+  return path
