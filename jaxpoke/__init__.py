@@ -5,6 +5,8 @@ function runs under jit, vmap and grad, float32 by default and float64 under
 `jax.config.update("jax_enable_x64", True)`.
 """
 
+__version__ = "0.2.0"
+
 from jaxpoke.contour import (contour_point, distance_to_contour, friction_cone_angle,
                              impulse_from_angle, on_contour)
 from jaxpoke.friction import (MODELS, SlideTable, build_slide_table, friction_arm,
@@ -19,6 +21,7 @@ from jaxpoke.identify import Identification, identify, identify_batch, online_id
 from jaxpoke.planning import Plan, Weights, plan, plan_batch
 
 __all__ = [
+    "__version__",
     "Identification", "PokeLog", "identify", "identify_batch", "load_log", "online_identifier",
     "save_log", "Plan", "Weights", "plan", "plan_batch",
     "GRAVITY", "MODELS", "TABLE_I", "PlanarObject", "SlideTable", "body_to_world", "box",

@@ -3,90 +3,186 @@
 from __future__ import annotations
 
 import json
-import sys
-import time
+import math
 
-from jaxpoke.cli_args import parse_floats
-from jaxpoke.demo import DEFAULT_GOAL, DEFAULT_START, run_demo
+from jaxpoke import cli_args
+from jaxpoke.cli_args import output_folder, parse_floats, parse_object
+from jaxpoke.cli_progress import Status, log
+from jaxpoke.cli_status import STATUSES, InputError
+from jaxpoke.demo import (DEFAULT_GOAL, DEFAULT_START, DEFAULT_WORLD_MASS_SCALE,
+                          DEFAULT_WORLD_MU_SCALE, run_demo, video_backend_error)
+
+# What a stage's first message adds: the wait it starts is compilation, once a process.
+_FIRST_TIME = {
+  "plan": " (the first plan compiles the planner: a minute or more on a CPU)",
+  "motion": " (the first motion compiles the IK)",
+}
+
+LEGEND = """\
+  planned J, measured J: the plan's impulse and the tactile sensor's (x, y) [N s], in the
+    object's frame at the pose before (origin at the CoM, x along its length)
+  predicted, observed: the plan's rest pose and the camera's (x [m], y [m], theta [rad]), world
+  to goal: the real (MuJoCo) rest pose's distance from the goal [mm / rad]
+  miss: the real rest pose's distance from the plan's predicted one [mm / rad]
+  rehearsed: rehearsals in the controller's copy of the scene x the impulse scale they chose"""
+LEGEND_MU = ("\n  mu_d: the controller's estimate of the table's friction after the poke, "
+             "+- its standard error")
 
 
 def add_parser(sub) -> None:
-  p = sub.add_parser("demo", help="plan pokes and execute them with a simulated Panda in MuJoCo")
-  p.add_argument("--object", default="box1", help="preset (box1..box4, cylinder, prism) or JSON")
+  p = sub.add_parser(
+    "demo", help="plan pokes and execute them with a simulated Panda in MuJoCo",
+    description="One closed-loop episode: by default MuJoCo's world differs from what the "
+    "controller believes (mu_d and mass scaled) and the controller identifies mu_d online.")
+  p.add_argument("--object", default="box1",
+                 help="the controller's belief: preset (box1..box4, cylinder, prism) or JSON file")
   p.add_argument("--start", default=None, help="x,y,theta [m, m, rad]; default 0.45,-0.1,0")
   p.add_argument("--goal", default=None, help="x,y,theta [m, m, rad]; default 0.6,0.1,0.8")
-  p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+  p.add_argument("--seed", type=cli_args.seed, default=0, help="sensor-noise seed (>= 0)")
   p.add_argument(
     "--open-loop",
     action="store_true",
     help="execute the first plan without replanning from the camera",
   )
-  p.add_argument("--pokes", type=int, default=4, help="poke budget")
-  p.add_argument("--out", default="out/demo", help="output folder (PNG, poke log, frames)")
-  p.add_argument("--video", action="store_true", help="render frames (needs a GL backend)")
+  p.add_argument("--pokes", type=cli_args.pokes, default=4, help="poke budget (>= 1)")
+  p.add_argument("--perfect-knowledge", action="store_true",
+                 help="MuJoCo simulates the belief's own object (no identification)")
+  p.add_argument("--world-mu-scale", type=cli_args.scale, default=None,
+                 help=f"the world's mu_d over the belief's (> 0; default {DEFAULT_WORLD_MU_SCALE})")
+  p.add_argument("--world-mass-scale", type=cli_args.scale, default=None,
+                 help="the world's mass (and inertia) over the belief's (> 0; default "
+                 f"{DEFAULT_WORLD_MASS_SCALE})")
+  p.add_argument("--out", default="out/demo",
+                 help="output folder (footprints.png, poke_log.csv + sidecars, frames.npz); "
+                 "those files are replaced")
+  p.add_argument("--video", action="store_true",
+                 help="save 30 Hz frames to frames.npz (needs an OpenGL backend, e.g. "
+                 "MUJOCO_GL=egl)")
   p.add_argument("--json", action="store_true", help="print the result as JSON")
   p.set_defaults(run=run)
 
 
-class _Progress:
-  """One status line on a terminal, plain lines elsewhere (logs, CI)."""
+def _status_reporter(status: Status):
+  seen = set()
 
-  def __init__(self, stream=sys.stderr):
-    self.stream = stream
-    self.tty = stream.isatty()
-    self.start = time.perf_counter()
-    self.last_stage = None
+  def progress(stage: str, fraction: float, message: str) -> None:
+    extra = "" if stage in seen else _FIRST_TIME.get(stage, "")
+    seen.add(stage)
+    status.update(f"{message}{extra}", fraction, key=stage)
 
-  def __call__(self, stage: str, fraction: float, message: str) -> None:
-    elapsed = time.perf_counter() - self.start
-    bar = "#" * int(20 * fraction) + "." * (20 - int(20 * fraction))
-    line = f"[{bar}] {100 * fraction:3.0f}% {elapsed:6.1f} s  {stage:8s} {message}"
-    if self.tty:
-      self.stream.write("\r" + line[:110].ljust(110))
-      if stage == "done":
-        self.stream.write("\n")
-    elif stage != self.last_stage or stage == "done":
-      self.stream.write(line + "\n")
-    self.stream.flush()
-    self.last_stage = stage
+  return progress
+
+
+def _vec(values, width: int, digits: int) -> str:
+  return ",".join(f"{v:{width}.{digits}f}" for v in values)
+
+
+def _print_table(args, result) -> None:
+  identified = not result.perfect_knowledge
+  head = (f"{'poke':>4}  {'planned J':>15}  {'measured J':>15}  {'predicted x,y,th':>20}  "
+          f"{'observed x,y,th':>20}  {'to goal':>14}  {'miss':>14}  {'rehearsed':>10}")
+  if identified:
+    head += f"  {'mu_d':>14}"
+  print(head)
+  for row in result.rows:
+    line = (f"{row['poke']:>4}  {_vec(row['impulse'], 7, 4)}  "
+            f"{_vec(row['impulse_measured'], 7, 4)}  {_vec(row['predicted'], 6, 3)}  "
+            f"{_vec(row['observed'], 6, 3)}  "
+            f"{row['to_goal_m'] * 1e3:6.1f} /{row['to_goal_rad']:6.3f}  "
+            f"{row['miss_m'] * 1e3:6.1f} /{row['miss_rad']:6.3f}  "
+            f"{row['rehearsals']:>4}x {row['rehearsal_gain']:5.3f}")
+    if identified:
+      mu, se = row["mu_d"], row["mu_d_se"]
+      text = "(no contact)" if mu is None else f"{mu:.3f}" + ("" if se is None else f" +- {se:.3f}")
+      line += f"  {text:>14}"
+    print(line)
+  print(LEGEND + (LEGEND_MU if identified else ""))
+
+
+def _limits_line(result) -> str:
+  v = dict(result.violations)
+  relaxed = v.pop("relaxed", 0)
+  exceeded = {k: n for k, n in v.items() if n}
+  ticks = int(round(result.sim_time * 1000))
+  text = ("limits: none exceeded (joint position, velocity, torque; robot-table and arm-object "
+          "contacts)" if not exceeded else
+          "limits EXCEEDED (ticks or steps): " + ", ".join(f"{k} {n}" for k, n in exceeded.items()))
+  if relaxed:
+    # Not a limit exceeded: the QP kept the torques feasible by softening rows.
+    text += (f"; the QP tracker relaxed its torque-rate or collision rows on {relaxed} of "
+             f"{ticks} ticks to stay feasible")
+  return text
 
 
 def run(args) -> int:
   start = parse_floats(args.start, 3, "start") if args.start else list(DEFAULT_START)
   goal = parse_floats(args.goal, 3, "goal") if args.goal else list(DEFAULT_GOAL)
-  try:
-    result = run_demo(
-      object=args.object,
-      start=start,
-      goal=goal,
-      seed=args.seed,
-      closed_loop=not args.open_loop,
-      out_dir=args.out,
-      progress=_Progress(),
-      video=args.video,
-      poke_budget=args.pokes,
-    )
-  except ValueError as e:
-    raise SystemExit(f"error: {e}")
+  parse_object(args.object)
+  scales_given = args.world_mu_scale is not None or args.world_mass_scale is not None
+  if args.perfect_knowledge and scales_given:
+    raise InputError("--perfect-knowledge runs in the belief's own world: drop "
+                     "--world-mu-scale / --world-mass-scale, or drop --perfect-knowledge")
+  mu_scale = DEFAULT_WORLD_MU_SCALE if args.world_mu_scale is None else args.world_mu_scale
+  mass_scale = (DEFAULT_WORLD_MASS_SCALE if args.world_mass_scale is None
+                else args.world_mass_scale)
+  output_folder(args.out, "--out")
+  if args.video:
+    # Checked before the episode, not after minutes of it.
+    why = video_backend_error()
+    if why:
+      raise InputError(f"--video needs an OpenGL backend (set MUJOCO_GL=egl or osmesa), and "
+                       f"none works here: {why}")
+  mode = "open loop" if args.open_loop else "closed loop"
+  if not args.json:
+    print(f"{args.object}, {mode}, {args.pokes}-poke budget: start "
+          f"({', '.join(f'{v:g}' for v in start)}) -> goal ({', '.join(f'{v:g}' for v in goal)})")
+  with Status(enabled=not args.quiet) as status:
+    try:
+      result = run_demo(
+        object=args.object,
+        start=start,
+        goal=goal,
+        seed=args.seed,
+        closed_loop=not args.open_loop,
+        out_dir=args.out,
+        progress=_status_reporter(status),
+        video=args.video,
+        poke_budget=args.pokes,
+        perfect_knowledge=args.perfect_knowledge,
+        world_mu_scale=mu_scale,
+        world_mass_scale=mass_scale,
+      )
+    except ValueError as e:
+      raise InputError(str(e)) from None
   translation, rotation = result.final_error
+  state = "ok" if result.success else "not_within_tolerance"
+  tol_t, tol_r = result.tolerance
   if args.json:
+    finite = lambda v: v if math.isfinite(v) else None
     print(
       json.dumps(
         dict(
+          status=state,
           object=args.object,
           start=start,
           goal=goal,
           closed_loop=not args.open_loop,
+          poke_budget=args.pokes,
+          perfect_knowledge=result.perfect_knowledge,
+          world=result.world or None,
+          mu_d_true=result.mu_d_true,
+          mu_d_prior=result.mu_d_prior,
+          mu_d_final=finite(result.mu_d_final),
           pokes=result.rows,
           final_error_m=float(translation),
           final_error_rad=float(rotation),
+          tolerance=[tol_t, tol_r],
           success=bool(result.success),
           wall_time_s=result.wall_time,
           sim_time_s=result.sim_time,
           plot=result.plot_path,
           log=result.log_path,
           video=result.video,
-          video_note=result.video_note,
           violations=result.violations,
           notes=result.notes,
         ),
@@ -94,50 +190,37 @@ def run(args) -> int:
         default=float,
       )
     )
-    return 0
-  mode = "open loop" if args.open_loop else "closed loop"
-  print(
-    f"\n{args.object}, {mode}: start ({', '.join(f'{v:g}' for v in start)}) -> goal "
-    f"({', '.join(f'{v:g}' for v in goal)})"
-  )
-  # rehearsed: rehearsals in the scene's copy, and the impulse scale they chose.
-  print(
-    f"{'poke':>4} {'planned impulse [N s]':>22} {'measured [N s]':>18} "
-    f"{'predicted x,y,th':>24} {'observed x,y,th':>24} {'error mm / rad':>16} "
-    f"{'rehearsed':>10}"
-  )
-  for row in result.rows:
-    imp, meas = row["impulse"], row["impulse_measured"]
-    pred, obs = row["predicted"], row["observed"]
-    print(
-      f"{row['poke']:>4} {imp[0]:10.4f},{imp[1]:10.4f} {meas[0]:8.4f},{meas[1]:8.4f} "
-      f"{pred[0]:7.3f},{pred[1]:7.3f},{pred[2]:7.3f} {obs[0]:7.3f},{obs[1]:7.3f},{obs[2]:7.3f}"
-      f" {row['error_m'] * 1e3:8.1f} / {row['error_rad']:.3f}"
-      f" {row['rehearsals']:>3}x {row['rehearsal_gain']:5.3f}"
-    )
-  verdict = "within tolerance" if result.success else "NOT within tolerance"
-  print(
-    f"final error {translation * 1e3:.1f} mm, {rotation:.3f} rad ({verdict}); "
-    f"wall {result.wall_time:.1f} s for {result.sim_time:.1f} s simulated"
-  )
+    return STATUSES[state]
+  if result.world:
+    print(f"world: {result.world}; the controller identifies mu_d online")
+  else:
+    print("perfect knowledge: MuJoCo simulates the controller's own object")
+  _print_table(args, result)
+  verdict = "within" if result.success else "NOT within"
+  print(f"final: {translation * 1e3:.1f} mm, {rotation:.3f} rad from the goal ({verdict} the "
+        f"tolerance of {tol_t * 1e3:g} mm / {tol_r:g} rad)")
+  if not result.perfect_knowledge:
+    print(f"mu_d: identified {result.mu_d_final:.3f}, true {result.mu_d_true:.3f} (the belief "
+          f"before the first poke: {result.mu_d_prior:.3f})")
   episode = result.episode
   if episode is not None:
     # Where the wall time went: the 1 kHz loop against the work between pokes
-    # (the first demo in a fresh process also compiles the planner there).
+    # (the first demo in a process also compiles the planner there).
     loop = episode.loop_wall_time
     planning = float(sum(episode.plan_times))
     motion = float(sum(p.motion_time for p in episode.pokes))
     print(
-      f"control loop {loop:.1f} s ({result.sim_time / max(loop, 1e-9):.1f}x real time), "
-      f"planning {planning:.1f} s, IK, trajectories and rehearsals {motion:.1f} s"
+      f"time: wall {result.wall_time:.1f} s for {result.sim_time:.1f} s simulated; control loop "
+      f"{loop:.1f} s ({result.sim_time / max(loop, 1e-9):.1f}x real time), planning "
+      f"{planning:.1f} s, IK, trajectories and rehearsals {motion:.1f} s"
     )
-  limits = {k: v for k, v in result.violations.items() if v}
-  print("limit violations: " + (", ".join(f"{k} {v}" for k, v in limits.items()) or "none"))
+  print(_limits_line(result))
   print(f"figure: {result.plot_path}")
   if result.log_path:
     print(f"poke log: {result.log_path}")
   if args.video:
-    print(f"video: {result.video or result.video_note}")
+    print(f"video: {result.video}")
   for note in result.notes:
     print(f"note: {note}")
-  return 0
+  log.debug(f"demo rows: {result.rows}")
+  return STATUSES[state]

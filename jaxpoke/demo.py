@@ -12,9 +12,10 @@ progress(stage: str, fraction: float, message: str), called with
 from __future__ import annotations
 
 import dataclasses
-import os
+import math
 import pathlib
 import time
+import warnings
 from typing import Callable
 
 import numpy as np
@@ -23,16 +24,25 @@ import numpy as np
 # +y at all (the impulse space), and the planner found no reachable plan.
 DEFAULT_START = (0.45, -0.1, 0.0)  # [m, m, rad]
 DEFAULT_GOAL = (0.6, 0.1, 0.8)  # [m, m, rad]
-DEFAULT_COMPILATION_CACHE = "~/.cache/jaxpoke/jax"
+# The world the demo runs in, against the controller's belief: a table 20%
+# rougher and an object 10% lighter than it believes, so that the demo shows
+# the online identification of mu_d at work.
+DEFAULT_WORLD_MU_SCALE = 1.2
+DEFAULT_WORLD_MASS_SCALE = 0.9
 
 
 @dataclasses.dataclass
 class DemoResult:
-  """rows: per-poke table rows (dicts, see PokeRecord.row); final_error: (translation [m],
-  rotation [rad]); success: within the episode tolerance; wall_time [s];
-  sim_time [s]; plot_path, log_path: files written; video: path, or None
-  with the reason in `video_note`; violations: dict of limit-violation counts;
-  notes: list[str] from the episode; episode: the EpisodeResult."""
+  """rows: per-poke table rows (dicts, see `poke_row`), numbered from 1;
+  final_error: (translation [m], rotation [rad]) of the true final pose from
+  the goal; success: within the episode tolerance; wall_time [s]; sim_time
+  [s]; plot_path, log_path: files written; video: path of the frames or None;
+  violations: dict of limit-violation counts (jaxpoke.sim.episode_sim.Violations);
+  notes: list[str] from the episode; perfect_knowledge: the controller knew
+  the world's object; world: one line, the world against the belief ('' with
+  perfect knowledge); mu_d_true, mu_d_prior, mu_d_final: the world's mu_d,
+  the belief's before the first poke and after the last; tolerance: ([m],
+  [rad]) of success; episode: the EpisodeResult."""
 
   rows: list
   final_error: tuple
@@ -42,10 +52,54 @@ class DemoResult:
   plot_path: str
   log_path: str | None
   video: str | None
-  video_note: str
   violations: dict
   notes: list
+  perfect_knowledge: bool = True
+  world: str = ""
+  mu_d_true: float = math.nan
+  mu_d_prior: float = math.nan
+  mu_d_final: float = math.nan
+  tolerance: tuple = (0.005, 0.02)
   episode: object = dataclasses.field(repr=False, default=None)
+
+
+def poke_row(record) -> dict:
+  """One executed poke as a flat dict of JSON-ready values, `poke` counted from 1.
+
+  to_goal_m, to_goal_rad: the true (MuJoCo) rest pose from the goal;
+  miss_m, miss_rad: the true rest pose from the plan's predicted one;
+  mu_d, mu_d_se: the belief's mu_d after the poke and its standard error
+  (None without online identification)."""
+  row = record.row()
+  true, predicted = np.asarray(record.true_pose, float), np.asarray(record.predicted_pose, float)
+  turn = float(np.mod(true[2] - predicted[2] + np.pi, 2 * np.pi) - np.pi)
+  finite = lambda v: float(v) if math.isfinite(float(v)) else None
+  row.update(
+    poke=int(record.index) + 1,
+    to_goal_m=row.pop("error_m"),
+    to_goal_rad=row.pop("error_rad"),
+    miss_m=float(np.hypot(*(true[:2] - predicted[:2]))),
+    miss_rad=abs(turn),
+    mu_d=finite(record.mu_d_estimate),
+    mu_d_se=finite(record.mu_d_se),
+  )
+  return row
+
+
+def video_backend_error() -> str | None:
+  """Why frames cannot be rendered here (no OpenGL context), or None when they can."""
+  try:
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_string("<mujoco><worldbody/></mujoco>")
+    # GLFW warns on stderr before it fails; the reason returned says it all.
+    with warnings.catch_warnings():
+      warnings.simplefilter("ignore")
+      with mujoco.Renderer(model, 32, 32):
+        pass
+  except Exception as error:  # noqa: BLE001 - each GL backend fails in its own way
+    return f"{type(error).__name__}: {error}"
+  return None
 
 
 def _footprint(obj, pose):
@@ -86,13 +140,14 @@ def plot_footprints(obj, result, path) -> str:
     tail = world - 0.3 * imp
     ax.annotate("", world, tail, arrowprops=dict(arrowstyle="->", color="tab:purple"))
     ax.text(*(tail - 0.02 * imp / max(np.linalg.norm(imp), 1e-9)), str(i + 1), color="tab:purple")
-  ax.plot([0], [0], "ks")
+  if result.pokes:
+    ax.plot([], [], color="tab:purple", lw=1, label="impulse, numbered by poke")
   ax.set_aspect("equal")
   ax.autoscale_view()
   ax.set_xlabel("x [m]")
   ax.set_ylabel("y [m]")
   e = result.final_error
-  ax.set_title(f"{len(result.pokes)} poke(s): final error {e[0] * 1e3:.1f} mm, {e[1]:.3f} rad")
+  ax.set_title(f"{len(result.pokes)} poke(s): {e[0] * 1e3:.1f} mm, {e[1]:.3f} rad from the goal")
   ax.legend(loc="best", fontsize=8)
   fig.tight_layout()
   fig.savefig(path, dpi=120)
@@ -129,62 +184,75 @@ def run_demo(
   video: bool = False,
   poke_budget: int = 4,
   tolerance=(0.005, 0.02),
-  compilation_cache: str | None = DEFAULT_COMPILATION_CACHE,
+  perfect_knowledge: bool = False,
+  world_mu_scale: float = DEFAULT_WORLD_MU_SCALE,
+  world_mass_scale: float = DEFAULT_WORLD_MASS_SCALE,
 ) -> DemoResult:
   """Runs one episode (jaxpoke.sim.episode.run_episode) and writes a PNG and a poke log.
 
-  object: a TABLE_I name or a JSON spec path (jaxpoke.objects.load_object);
-  start, goal: (3,) [m, m, rad]; seed: sensor noise; out_dir: where
-  footprints.png, poke_log.csv (+ sidecars) and optionally frames go;
-  video: render 30 Hz frames with mujoco.Renderer (skipped, with the reason
-  in `video_note`, when no GL backend exists); compilation_cache: JAX's
-  persistent compilation cache folder (None: off) so that a second demo
-  does not compile the planner again.
+  object: a TABLE_I name or a JSON spec path (jaxpoke.objects.load_object),
+  the controller's belief; start, goal: (3,) [m, m, rad]; seed: sensor
+  noise; out_dir: where footprints.png, poke_log.csv (+ sidecars) and
+  optionally frames.npz go (created; those files are replaced).
+  perfect_knowledge: the world is the belief's own object; else MuJoCo
+  simulates the belief with mu_d scaled by world_mu_scale and mass (and
+  inertia) by world_mass_scale, and the controller identifies mu_d online.
+  video: render 30 Hz frames with mujoco.Renderer.
+  Raises ValueError for bad input, a video without an OpenGL backend included.
   """
   t0 = time.perf_counter()
   report = progress if progress is not None else (lambda *a: None)
   report("setup", 0.0, f"loading {object}")
-  if compilation_cache:
-    import jax
-
-    jax.config.update("jax_compilation_cache_dir", os.path.expanduser(compilation_cache))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+  if video:
+    why = video_backend_error()
+    if why:
+      raise ValueError(f"video needs an OpenGL backend (MUJOCO_GL=egl or osmesa): {why}")
   from jaxpoke.logs import save_log
   from jaxpoke.objects import load_object
-  from jaxpoke.sim.config import EpisodeConfig
+  from jaxpoke.sim.config import EpisodeConfig, EstimateConfig
   from jaxpoke.sim.episode import run_episode
-  from jaxpoke.sim.episode_sim import EpisodeSim
+  from jaxpoke.sim.world import World, describe, scaled_object
 
-  obj = load_object(object)
+  belief = load_object(object)
+  if perfect_knowledge:
+    world, world_line = World(belief), ""
+    estimates = EstimateConfig()
+  else:
+    world = World(scaled_object(belief, mu_d=world_mu_scale, mass=world_mass_scale))
+    world_line = describe(world, belief)
+    estimates = EstimateConfig(identify=True)
   out = pathlib.Path(out_dir)
   out.mkdir(parents=True, exist_ok=True)
   config = EpisodeConfig(
-    closed_loop=closed_loop, poke_budget=poke_budget, tolerance=tuple(tolerance)
+    closed_loop=closed_loop, poke_budget=poke_budget, tolerance=tuple(tolerance),
+    estimates=estimates,
   )
 
   def episode_progress(stage, fraction, message):
     report(stage, 0.05 + 0.85 * fraction, message)
 
-  recorder, video_note = None, "video not requested"
+  recorder = None
   if video:
-    try:
-      probe = EpisodeSim(obj, np.asarray(start, float), config, np.random.default_rng(0))
-      recorder = _Recorder(probe.model)
-      video_note = ""
-    except Exception as error:  # no GL context (headless CI): skip silently
-      recorder, video_note = None, f"no GL backend, video skipped: {error!r}"
+    from jaxpoke.sim.episode_sim import EpisodeSim
+
+    probe = EpisodeSim(world, np.asarray(start, float), config, np.random.default_rng(0))
+    recorder = _Recorder(probe.model)
   result = run_episode(
-    obj,
+    world,
     start,
     goal,
     config,
+    belief=None if perfect_knowledge else belief,
     seed=seed,
     object_id=object,
     progress=episode_progress,
     frame_hook=recorder,
   )
   report("save", 0.92, "writing the footprint plot and the poke log")
-  plot_path = plot_footprints(obj, result, out / "footprints.png")
+  # Again: a folder removed during the minutes of the episode would make
+  # save_log fail on its hidden temporary file.
+  out.mkdir(parents=True, exist_ok=True)
+  plot_path = plot_footprints(belief, result, out / "footprints.png")
   log_path = None
   if result.log is not None:
     log_path = str(save_log(result.log, out / "poke_log.csv", overwrite=True))
@@ -193,14 +261,14 @@ def run_demo(
     report("render", 0.95, f"saving {len(recorder.frames)} frames")
     video_path = str(out / "frames.npz")
     np.savez_compressed(video_path, frames=np.array(recorder.frames), fps=30)
-  v = result.violations
   report(
     "done",
     1.0,
     f"final error {result.final_error[0] * 1e3:.1f} mm, {result.final_error[1]:.3f} rad",
   )
+  final_belief = result.belief if result.belief is not None else belief
   return DemoResult(
-    rows=[r.row() for r in result.pokes],
+    rows=[poke_row(r) for r in result.pokes],
     final_error=tuple(float(x) for x in result.final_error),
     success=result.success,
     wall_time=time.perf_counter() - t0,
@@ -208,8 +276,13 @@ def run_demo(
     plot_path=plot_path,
     log_path=log_path,
     video=video_path,
-    video_note=video_note,
-    violations=dataclasses.asdict(v),
+    violations=dataclasses.asdict(result.violations),
     notes=list(result.notes),
+    perfect_knowledge=bool(result.perfect_knowledge),
+    world=world_line,
+    mu_d_true=float(world.obj.mu_d),
+    mu_d_prior=float(belief.mu_d),
+    mu_d_final=float(final_belief.mu_d),
+    tolerance=tuple(float(v) for v in tolerance),
     episode=result,
   )

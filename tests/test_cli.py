@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 import jaxpoke as jp
+from jaxpoke import cli_demo, cli_status
 from jaxpoke.cli import main
+from jaxpoke.demo import DemoResult
 from jaxpoke.contour import contour_point
 from jaxpoke.impact import tool_velocity_for_impulse
 from jaxpoke.logs import save_log
@@ -21,10 +23,11 @@ def run(capsys, *argv):
 
 
 def test_help_lists_the_subcommands(capsys):
+  # Bare `jaxpoke` is a usage error: the help goes to stderr.
   code, out = run(capsys)
-  assert code == 0
+  assert code == cli_status.BAD_INPUT
   for command in ("slide", "plan", "identify", "demo", "sweep"):
-    assert command in out.out
+    assert command in out.err
 
 
 @pytest.mark.parametrize("model", ["energy", "coupled"])
@@ -52,11 +55,12 @@ def test_slide_reads_an_object_file(capsys, tmp_path):
     (("slide", "--twist", "1,a,0"), "3 comma-separated"),
     (("slide", "--twist", "nan,0,0"), "finite"),
     (("slide", "--object", "box9", "--twist", "1,0,0"), "neither a preset"),
-    (("identify", "/no/such/log.csv"), "cannot read"),
+    (("identify", "/no/such/log.csv"), "no such file"),
 ])
-def test_bad_input_is_refused_with_a_reason(argv, message):
-  with pytest.raises(SystemExit, match=message):
-    main(list(argv))
+def test_bad_input_is_refused_with_a_reason(capsys, argv, message):
+  code, out = run(capsys, *argv)
+  assert code == cli_status.BAD_INPUT
+  assert message in out.err and len(out.err.strip().splitlines()) == 1
 
 
 def test_identify_recovers_mu_from_a_log(capsys, tmp_path):
@@ -79,7 +83,7 @@ def test_plan_json_reaches_a_goal_and_plots(capsys, tmp_path):
                   "0.6,0.1,0.8", "--json", "--plot", str(png))
   assert code == 0
   result = json.loads(out.out)
-  assert result["reachable"] and 1 <= result["k"] <= 4
+  assert result["status"] == "ok" and result["reachable"] and 1 <= result["k"] <= 4
   # The reported impulses, rolled out by the library, end at the goal.
   poses = jp.rollout(jp.TABLE_I["box1"], jnp.array(result["start"]),
                      jnp.array(result["points"]), jnp.array(result["impulses"]), "coupled")
@@ -93,9 +97,11 @@ def test_plan_robot_keeps_every_poke_within_the_impulse_space(capsys):
 
   code, out = run(capsys, "plan", "--object", "box1", "--start", "0.45,-0.1,0", "--goal",
                   "0.6,0.1,0.8", "--robot", "--json")
-  assert code == 0
+  assert code == 0, out.out[-2000:]
   result = json.loads(out.out)
   assert result["robot"] and result["reachable"], result["message"]
+  # Reachable, and the constraints hold within round-off: never "violated by 0.00 mm".
+  assert result["violation_m"] <= 1e-6 and "violated" not in result["message"]
   obj = jp.TABLE_I["box1"]
   space = planner_options(obj, EpisodeConfig())["impulse_space"]
   for i in range(result["k"]):
@@ -117,6 +123,57 @@ def test_plan_robot_keeps_every_poke_within_the_impulse_space(capsys):
     assert np.linalg.norm(v) <= limit * 1.001, (i, np.linalg.norm(v), limit)
 
 
-def test_plan_refuses_nan_goal():
-  with pytest.raises(SystemExit, match="finite"):
-    main(["plan", "--goal", "0.6,nan,0"])
+def test_plan_refuses_nan_goal(capsys):
+  code, out = run(capsys, "plan", "--goal", "0.6,nan,0")
+  assert code == cli_status.BAD_INPUT and "--goal must be finite" in out.err
+
+
+def _fake_demo(success: bool):
+  def row(n, mu):
+    return dict(poke=n, impulse=[0.03, 0.16], impulse_measured=[0.04, 0.17],
+                predicted=[0.48, 0.02, 0.61], observed=[0.48, 0.02, 0.60],
+                true=[0.48, 0.02, 0.60], to_goal_m=0.144, to_goal_rad=0.2, miss_m=0.001,
+                miss_rad=0.01, rehearsals=8, rehearsal_gain=1.07, mu_d=mu, mu_d_se=0.01)
+
+  def fake(**kwargs):
+    return DemoResult(rows=[row(1, 0.33), row(2, 0.35)], final_error=(0.0009, 0.004),
+                      success=success, wall_time=1.0, sim_time=20.0, plot_path="f.png",
+                      log_path="l.csv", video=None, violations=dict(relaxed=3),
+                      notes=["poke 2: a note"], perfect_knowledge=False,
+                      world="mu_d 0.36 (belief 0.3, +20%)", mu_d_true=0.36, mu_d_prior=0.3,
+                      mu_d_final=0.35)
+
+  return fake
+
+
+@pytest.mark.parametrize("success", [True, False])
+def test_demo_table_and_exit_status(capsys, monkeypatch, tmp_path, success):
+  monkeypatch.setattr(cli_demo, "run_demo", _fake_demo(success))
+  code, out = run(capsys, "demo", "--out", str(tmp_path), "--quiet")
+  assert code == (cli_status.OK if success else cli_status.NOT_ACHIEVED)
+  lines = out.out.splitlines()
+  head = next(i for i, line in enumerate(lines) if line.lstrip().startswith("poke"))
+  # Pokes count from 1, as in the figure and the notes.
+  assert [lines[head + k].split()[0] for k in (1, 2)] == ["1", "2"]
+  for column in ("to goal", "miss", "mu_d"):
+    assert column in lines[head]
+  legend = "\n".join(lines[head + 3:])
+  for explained in ("planned J, measured J:", "to goal:", "miss:", "rehearsed:", "mu_d:"):
+    assert explained in legend
+  assert "identified 0.350, true 0.360" in out.out
+  assert "relaxed its torque-rate or collision rows on 3 of 20000 ticks" in out.out
+  assert ("NOT within" in out.out) != success
+
+
+def test_demo_json_status(capsys, monkeypatch, tmp_path):
+  monkeypatch.setattr(cli_demo, "run_demo", _fake_demo(False))
+  code, out = run(capsys, "demo", "--out", str(tmp_path), "--json", "--quiet")
+  result = json.loads(out.out)
+  assert code == cli_status.NOT_ACHIEVED and result["status"] == "not_within_tolerance"
+  assert [p["poke"] for p in result["pokes"]] == [1, 2] and result["mu_d_true"] == 0.36
+
+
+def test_demo_perfect_knowledge_takes_no_world_scales(capsys, tmp_path):
+  code, out = run(capsys, "demo", "--perfect-knowledge", "--world-mu-scale", "1.1", "--out",
+                  str(tmp_path))
+  assert code == cli_status.BAD_INPUT and "--perfect-knowledge" in out.err
