@@ -21,6 +21,8 @@ import pytest
 
 import jaxpoke as jp
 from jaxpoke import sweep
+from jaxpoke.cli_run import add_common
+from jaxpoke.cli_status import InputError
 
 # Rows on 2, 3, 4 devices: the same bits (the same SPMD step on every device).
 # Rows on 1 device against N >= 2: XLA compiles a one-device program without
@@ -395,6 +397,40 @@ def test_leftovers_of_a_kill_are_cleaned_and_torn_chunks_recomputed(tmp_path):
   np.testing.assert_array_equal(sweep.read_results(out)["case"], np.arange(cfg.num_cases))
 
 
+def test_resume_rebuilds_damaged_and_missing_chunks(tmp_path, caplog):
+  out = str(tmp_path / "s")
+  cfg = sweep.parse_config(_config(chunk_size=40))
+  assert cfg.num_chunks >= 3
+  first = sweep.run_sweep(cfg, out)
+  assert first.complete and first.damaged == []
+  reference = sweep.read_results(out)
+  data = os.path.join(out, "data")
+  # Chunk 0 cut short (a full disk, a copy cut short), chunk 1 altered in
+  # place (same size), chunk 2 gone: each committed, with its manifest line.
+  path0 = os.path.join(data, "chunk-00000000.parquet")
+  whole = open(path0, "rb").read()
+  open(path0, "wb").write(whole[:len(whole) // 2])
+  path1 = os.path.join(data, "chunk-00000001.parquet")
+  altered = bytearray(open(path1, "rb").read())
+  altered[len(altered) // 2] ^= 0xFF
+  open(path1, "wb").write(bytes(altered))
+  os.remove(os.path.join(data, "chunk-00000002.parquet"))
+  with caplog.at_level("WARNING", logger="jaxpoke.sweep"):
+    status = sweep.run_sweep(cfg, out)
+  assert status.complete and sorted(status.written) == [0, 1, 2]
+  reasons = {d["chunk"]: d for d in status.damaged}
+  assert "truncated" in reasons[0]["reason"] and "SHA-256" in reasons[1]["reason"]
+  assert "missing" in reasons[2]["reason"] and reasons[2]["moved_to"] is None
+  for chunk in (0, 1):
+    # Set aside, not deleted.
+    assert os.path.exists(reasons[chunk]["moved_to"])
+    assert f"chunk {chunk}:" in caplog.text
+  rows = sweep.read_results(out)
+  for k, v in reference.items():
+    np.testing.assert_array_equal(rows[k], v, err_msg=k)
+  assert sweep.run_sweep(cfg, out).damaged == []
+
+
 def test_out_dir_of_another_sweep_is_refused(tmp_path):
   out = str(tmp_path / "s")
   sweep.run_sweep(sweep.parse_config(_config()), out, max_chunks=1)
@@ -469,20 +505,26 @@ def test_cli_progress_bar_and_results(tmp_path, capsys):
       """))
   parser = argparse.ArgumentParser(prog="jaxpoke")
   sub = parser.add_subparsers(dest="command")
-  sweep.add_parser(sub)
+  add_common(sweep.add_parser(sub))
   args = parser.parse_args(["sweep", str(config), "--out", str(tmp_path / "o")])
   assert args.run(args) == 0
-  err = capsys.readouterr().err
-  assert "3/3 chunks" in err and "ETA" in err and "cases/s" in err
+  out = capsys.readouterr()
+  assert "3/3 chunks" in out.err and "ETA" in out.err and "cases/s" in out.err
+  assert "wrote 3 chunk(s)" in out.out and "complete" in out.out
   rows = sweep.read_results(str(tmp_path / "o"))
   assert len(rows["case"]) == 120 and rows["in_cone"].all()
   meta = sweep.read_meta(str(tmp_path / "o"))
   assert meta["num_chunks"] == 3 and meta["columns"]["rotation_gain"] == "float"
   bad = tmp_path / "bad.toml"
   bad.write_text('task = "poke"\n[object]\npreset = "box1"\n[fixed]\nimpulse = -1.0\n')
-  args = parser.parse_args(["sweep", str(bad), "--no-progress"])
-  assert args.run(args) == 2
-  assert "fixed.impulse: impulse must be >= 0" in capsys.readouterr().err
+  with pytest.raises(InputError, match=r"fixed.impulse: impulse must be >= 0"):
+    args = parser.parse_args(["sweep", str(bad), "--no-progress"])
+    args.run(args)
+  # --no-progress hides the bar, not the summary.
+  args = parser.parse_args(["sweep", str(config), "--out", str(tmp_path / "o"), "--no-progress"])
+  assert args.run(args) == 0
+  out = capsys.readouterr()
+  assert "3 already on disk" in out.out and "complete" in out.out and "ETA" not in out.err
 
 
 def test_two_hosts_write_their_own_chunks(tmp_path):

@@ -1,20 +1,26 @@
 """`jaxpoke sweep CONFIG [--out DIR]`: the command, and its progress bar.
 
 jaxpoke/cli.py wires it with `add_parser(subparsers)`; the parser's default
-`run` is `run(args)`. This module is the only
-part of the sweep that prints (to stderr, so that stdout stays for --json).
+`run` is `run(args)`, which returns the exit status (jaxpoke.cli_status)
+and raises `InputError` for a refusal. This module is the only part of the
+sweep that prints: the progress and notes to stderr, the summary (or
+--json) to stdout.
 """
 
 from __future__ import annotations
 
 import argparse
+import glob
 import json
 import os
 import sys
-import time
 
 import jax
 
+from jaxpoke.cli_args import input_file, join_negative_vectors
+from jaxpoke.cli_progress import Status, log
+from jaxpoke.cli_run import add_common, execute
+from jaxpoke.cli_status import OK, InputError, Interrupted
 from jaxpoke.sweep.config import ConfigError, load_config
 from jaxpoke.sweep.runner import init_distributed, run_sweep
 
@@ -51,25 +57,23 @@ def _duration(seconds: float) -> str:
 
 
 class ProgressBar:
-  """A one-line bar with rate and ETA on a stream; call it with a ChunkDone."""
+  """The sweep's line on a `Status`: "compiling" until the first chunk, then a bar with
+  the rate and ETA; call it with a ChunkDone."""
 
-  def __init__(self, stream=None, width: int = 30):
-    self.stream = sys.stderr if stream is None else stream
-    self.width = width
-    self.begin = time.perf_counter()
+  def __init__(self, status: Status):
+    self.status = status
 
   def __call__(self, report) -> None:
     frac = report.done / max(report.total, 1)
-    filled = int(round(self.width * frac))
     run_s = max(report.seconds - report.compile_seconds, 1e-9)
     eta = run_s / report.done * (report.total - report.done)
-    line = (f"\r[{'#' * filled}{'.' * (self.width - filled)}] {report.done}/{report.total} "
-            f"chunks {100 * frac:5.1f}%  {report.rate:,.0f} cases/s  "
-            f"compile {report.compile_seconds:.1f} s  ETA {_duration(eta)}")
-    self.stream.write(line)
-    if report.done == report.total:
-      self.stream.write("\n")
-    self.stream.flush()
+    self.status.update(f"{report.done}/{report.total} chunks  {report.rate:,.0f} cases/s  "
+                       f"compile {report.compile_seconds:.1f} s  ETA {_duration(eta)}", frac,
+                       key="chunks")
+
+
+def _committed(out: str) -> int:
+  return len(glob.glob(os.path.join(out, "data", "chunk-*.parquet")))
 
 
 def run(args) -> int:
@@ -77,54 +81,62 @@ def run(args) -> int:
   try:
     process_index, process_count = init_distributed()
   except (ValueError, RuntimeError) as e:
-    print(f"error: {e}", file=sys.stderr)
-    return 2
+    raise InputError(str(e)) from None
+  input_file(args.config, "sweep config")
   try:
     cfg = load_config(args.config)
   except ConfigError as e:
-    print(f"error: {e}", file=sys.stderr)
-    return 2
+    raise InputError(str(e)) from None
   out = args.out
   if out is None:
     stem = os.path.splitext(os.path.basename(args.config))[0]
     out = os.path.join(os.path.dirname(os.path.abspath(args.config)), f"sweep_{stem}")
+  if os.path.exists(out) and not os.path.isdir(out):
+    raise InputError(f"--out {out} is a file; give a folder")
   devices = jax.local_devices()
   if args.devices is not None:
     if not 1 <= args.devices <= len(devices):
-      print(f"error: --devices must be in 1..{len(devices)}, got {args.devices}", file=sys.stderr)
-      return 2
+      raise InputError(f"--devices must be in 1..{len(devices)} (the local devices), got "
+                       f"{args.devices}")
     devices = devices[:args.devices]
-  if not args.no_progress:
-    print(f"sweep {args.config}: task {cfg.task}, model {cfg.model}, {cfg.num_cases:,} cases "
-          f"in {cfg.num_chunks:,} chunks of {cfg.chunk_size:,}, {len(devices)} "
-          f"{devices[0].platform} device(s), process {process_index}/{process_count} -> {out}",
-          file=sys.stderr)
-  try:
-    status = run_sweep(cfg, out, devices=devices, max_chunks=args.max_chunks,
-                       max_rows=args.max_rows,
-                       progress=None if args.no_progress else ProgressBar(),
-                       process_index=process_index, process_count=process_count,
-                       overwrite=args.overwrite)
-  except ValueError as e:
-    print(f"error: {e}", file=sys.stderr)
-    return 2
+  log.info(f"sweep {args.config}: task {cfg.task}, model {cfg.model}, {cfg.num_cases:,} cases "
+           f"in {cfg.num_chunks:,} chunks of {cfg.chunk_size:,}, {len(devices)} "
+           f"{devices[0].platform} device(s), process {process_index}/{process_count} -> {out}")
+  before = _committed(out)
+  with Status(enabled=not (args.no_progress or args.quiet)) as status:
+    status.update("verifying the chunks on disk, compiling the sweep step" if before
+                  else "compiling the sweep step")
+    try:
+      result = run_sweep(cfg, out, devices=devices, max_chunks=args.max_chunks,
+                         max_rows=args.max_rows, progress=ProgressBar(status),
+                         process_index=process_index, process_count=process_count,
+                         overwrite=args.overwrite)
+    except KeyboardInterrupt:
+      status.close()
+      now = _committed(out)
+      raise Interrupted(
+        f"{now - before} chunk(s) committed in this run, {now} of "
+        f"{cfg.num_chunks} on disk in {out}; the chunk in flight was discarded. Run the same "
+        "command again to resume") from None
+    except ValueError as e:
+      raise InputError(str(e)) from None
   if args.json:
-    print(json.dumps(status.__dict__, indent=1))
-  elif not args.no_progress:
-    state = "complete" if status.complete else f"{status.remaining} chunk(s) to go"
-    print(f"wrote {len(status.written)} chunk(s), {status.rows_written:,} rows "
-          f"({status.cases_per_second:,.0f} cases/s, compile {status.compile_seconds:.1f} s); "
-          f"skipped {status.skipped} on disk; {state}", file=sys.stderr)
-  return 0
+    print(json.dumps(result.__dict__, indent=1))
+    return OK
+  state = "complete" if result.complete else f"{result.remaining} chunk(s) to go (run again)"
+  print(f"{out}: wrote {len(result.written)} chunk(s), {result.rows_written:,} rows "
+        f"({result.cases_per_second:,.0f} cases/s, compile {result.compile_seconds:.1f} s); "
+        f"{result.skipped} already on disk; {len(result.damaged)} damaged rebuilt; {state}")
+  return OK
 
 
 def main(argv=None) -> int:
   """`python -m jaxpoke.sweep.cli CONFIG ...`, the same as `jaxpoke sweep CONFIG ...`."""
   parser = argparse.ArgumentParser(prog="jaxpoke")
   sub = parser.add_subparsers(dest="command")
-  add_parser(sub)
-  args = parser.parse_args(["sweep"] + list(sys.argv[1:] if argv is None else argv))
-  return args.run(args)
+  add_common(add_parser(sub))
+  argv = join_negative_vectors(["sweep"] + list(sys.argv[1:] if argv is None else argv))
+  return execute(parser.parse_args(argv))
 
 
 if __name__ == "__main__":

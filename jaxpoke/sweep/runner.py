@@ -8,13 +8,15 @@ SPMD program on every device whatever their number, so the rows on 2, 3, 4
 changes. One device is the exception XLA makes: it compiles a single-device
 program without the SPMD partitioner, and the coupled integrator's rows move
 by a few ulps (within rtol 1e-5, atol 1e-6 m or rad; measured 5e-7
-relative). Both are checked in tests/test_sweep.py. Hosts do not talk to each other: host h of P runs the chunks
-c = h (mod P) that are not on disk yet, on its own devices.
+relative). Both are checked in tests/test_sweep.py. Hosts do not talk to
+each other: host h of P runs the chunks c = h (mod P) that are not on disk
+yet, on its own devices.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 from typing import Callable, Sequence
 
@@ -28,6 +30,7 @@ from jaxpoke.sweep.distributed import init_distributed  # noqa: F401  (re-export
 from jaxpoke.sweep.store import Store
 from jaxpoke.sweep.tasks import case_outputs, constants
 
+log = logging.getLogger("jaxpoke.sweep")
 AXIS = "cases"
 # Cases per device per step ("block_size" = "auto"): on a CPU a block's
 # working set stays in cache (the coupled integrator's state is 7 x P floats
@@ -158,7 +161,10 @@ class SweepStatus:
   this call wrote; skipped: chunks found on disk and not recomputed;
   remaining: chunks neither done nor assigned to this call;
   compile_seconds, run_seconds, rows_written, cases_per_second (compile
-  excluded); devices, process_index, process_count.
+  excluded); devices, process_index, process_count; damaged: committed
+  chunks this call found damaged or missing on disk, as dicts (chunk,
+  reason, moved_to: where the damaged file went, or None); those assigned
+  to this process were computed again unless max_chunks / max_rows stopped it.
   """
 
   out: str
@@ -173,6 +179,7 @@ class SweepStatus:
   devices: int
   process_index: int
   process_count: int
+  damaged: list = dataclasses.field(default_factory=list)
 
 
 def run_sweep(cfg: SweepConfig, out: str, devices: Sequence | None = None,
@@ -182,7 +189,9 @@ def run_sweep(cfg: SweepConfig, out: str, devices: Sequence | None = None,
               overwrite: bool = False) -> SweepStatus:
   """Runs (or resumes) a sweep into directory `out`.
 
-  Chunks already on disk are skipped; the others assigned to this process
+  Chunks already on disk are verified against their manifest lines (size
+  and SHA-256; `store`) and skipped; damaged or missing ones are computed
+  again. The others assigned to this process
   (c = process_index mod process_count) are computed and written, each
   atomically, and recorded in this process's manifest. Only one chunk is
   in flight on the devices and one on the host at a time, so memory is
@@ -205,6 +214,11 @@ def run_sweep(cfg: SweepConfig, out: str, devices: Sequence | None = None,
     raise ValueError(f"process_index must be in [0, {pc}), got {pi}")
   store = Store.open(out, cfg, process_index=pi, overwrite=overwrite)
   done = store.done_chunks()
+  for d in store.damage:
+    mine = d.chunk % pc == pi
+    where = f"; the file is now {d.moved_to}" if d.moved_to else ""
+    log.warning(f"chunk {d.chunk}: {d.reason}{where}; "
+                + ("computing it again" if mine else f"left to process {d.chunk % pc}"))
   todo = [c for c in range(pi, cfg.num_chunks, pc) if c not in done]
   if max_chunks is not None:
     todo = todo[:max(max_chunks, 0)]
@@ -239,7 +253,8 @@ def run_sweep(cfg: SweepConfig, out: str, devices: Sequence | None = None,
                            rows_written / max(elapsed, 1e-9)))
     pending = (c, future) if c is not None else None
   run_s = time.perf_counter() - run_begin
-  done = store.done_chunks()
+  # Every file was verified above or written by this call: a listing will do.
+  done = store.done_chunks(verify=False)
   complete = len(done) == cfg.num_chunks
   if complete:
     store.mark_complete()
@@ -250,4 +265,4 @@ def run_sweep(cfg: SweepConfig, out: str, devices: Sequence | None = None,
                      run_seconds=run_s, rows_written=rows_written,
                      cases_per_second=rows_written / run_s if written else 0.0,
                      devices=len(ev.devices) if ev else 0, process_index=pi,
-                     process_count=pc)
+                     process_count=pc, damaged=[dataclasses.asdict(d) for d in store.damage])

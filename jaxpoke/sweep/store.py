@@ -9,10 +9,13 @@ Layout of an output directory::
 
 A chunk file is written to a temporary name, flushed and renamed (atomic on
 POSIX), so a chunk is on disk whole or not at all; a killed sweep leaves at
-most a temporary file, removed on restart. The chunk files are the truth:
-the manifests record who wrote what and when, and a chunk file that a kill
-left without its manifest line is verified (row count and case range) and
-recorded on restart.
+most a temporary file, removed on restart. The manifest line of a chunk
+records its rows, size and SHA-256. A resume (`verify`) checks every chunk
+file against its line: a file truncated or altered after its commit (a full
+disk, a copy cut short), or a line whose file is gone, is reported and the
+chunk is computed again; the damaged file is moved to damaged/, not deleted.
+A chunk file that a kill left without its manifest line is verified (row
+count and case range) and recorded.
 
 Parquet through pyarrow, not zarr: one self-describing file per chunk makes
 the atomic rename the whole commit protocol (a zarr chunk of every column
@@ -23,7 +26,9 @@ polars or DuckDB read as one table.
 
 from __future__ import annotations
 
+import dataclasses
 import glob
+import hashlib
 import json
 import os
 import shutil
@@ -48,6 +53,25 @@ def _pa():
   return pa, pq
 
 
+def file_sha256(path: str) -> str:
+  """Hex SHA-256 of a file, read in 1 MiB blocks (chunks may be larger than memory allows)."""
+  digest = hashlib.sha256()
+  with open(path, "rb") as f:
+    for block in iter(lambda: f.read(1 << 20), b""):
+      digest.update(block)
+  return digest.hexdigest()
+
+
+@dataclasses.dataclass(frozen=True)
+class Damage:
+  """A committed chunk that a resume found damaged or missing: chunk, reason, and
+  where its file went (None when there was none)."""
+
+  chunk: int
+  reason: str
+  moved_to: str | None = None
+
+
 def _atomic_write_bytes(path: str, data: bytes) -> None:
   tmp = f"{path}.tmp-{os.getpid()}"
   with open(tmp, "wb") as f:
@@ -66,6 +90,7 @@ class Store:
     self.process_index = process_index
     self.data = os.path.join(self.root, "data")
     self.manifests = os.path.join(self.root, "manifest")
+    self.damage: list[Damage] = []  # what the last verifying done_chunks() found
 
   @classmethod
   def open(cls, root: str, cfg: SweepConfig, process_index: int = 0,
@@ -117,21 +142,33 @@ class Store:
             entry = json.loads(line)
           except json.JSONDecodeError:
             continue  # a line torn by a kill: its chunk is re-verified below
-          entries[int(entry["chunk"])] = entry
+          chunk = int(entry["chunk"])
+          # A rebuilt chunk has a newer line than its damaged predecessor's.
+          if chunk not in entries or entry.get("time", 0) >= entries[chunk].get("time", 0):
+            entries[chunk] = entry
     return entries
 
   def _expected_rows(self, chunk: int) -> int:
     return min(self.cfg.chunk_size, self.cfg.num_cases - chunk * self.cfg.chunk_size)
 
-  def done_chunks(self) -> set[int]:
-    """Chunks whose file is on disk and whole; records unrecorded ones."""
+  def done_chunks(self, verify: bool = True) -> set[int]:
+    """Chunks committed whole; records unrecorded ones (see the module docstring).
+
+    verify: check each recorded file's size and SHA-256 against its manifest
+    line (reads every file); damaged or missing chunks go to `self.damage`.
+    False: trust what is recorded (a cheap listing, for the end of a run)."""
     _, pq = _pa()
     entries = self.manifest()
-    done = set()
+    files = {}
     for path in glob.glob(os.path.join(self.data, "chunk-*.parquet")):
       chunk = int(os.path.basename(path)[6:14])
-      if chunk >= self.cfg.num_chunks:
-        continue
+      if chunk < self.cfg.num_chunks:
+        files[chunk] = path
+    done = set()
+    if verify:
+      self.damage = [Damage(c, "in the manifest, but its file is missing")
+                     for c in sorted(set(entries) - set(files)) if c < self.cfg.num_chunks]
+    for chunk, path in sorted(files.items()):
       entry = entries.get(chunk)
       if entry is None:
         try:
@@ -142,9 +179,35 @@ class Store:
         if meta.num_rows != self._expected_rows(chunk):
           os.remove(path)
           continue
-        self._record(chunk, meta.num_rows, os.path.getsize(path), recovered=True)
+        self._record(chunk, meta.num_rows, os.path.getsize(path), sha256=file_sha256(path),
+                     recovered=True)
+      elif verify:
+        reason = self._damage(path, entry)
+        if reason:
+          self.damage.append(Damage(chunk, reason, self._set_aside(path)))
+          continue
       done.add(chunk)
     return done
+
+  def _damage(self, path: str, entry: dict) -> str:
+    """'' if the file is the one its manifest line records, else what differs."""
+    size = os.path.getsize(path)
+    if size != entry.get("bytes", size):
+      return f"{size} bytes on disk, {entry['bytes']} when committed (truncated or altered)"
+    if "sha256" in entry and file_sha256(path) != entry["sha256"]:
+      return "its SHA-256 differs from the one committed (the file was altered)"
+    return ""
+
+  def _set_aside(self, path: str) -> str:
+    """Moves a damaged chunk file to damaged/ (kept for inspection, out of the dataset)."""
+    folder = os.path.join(self.root, "damaged")
+    os.makedirs(folder, exist_ok=True)
+    target = os.path.join(folder, f"{os.path.basename(path)}.{int(time.time())}")
+    os.replace(path, target)
+    complete = os.path.join(self.root, "COMPLETE")
+    if os.path.exists(complete):
+      os.remove(complete)
+    return target
 
   def _record(self, chunk: int, rows: int, size: int, **extra) -> None:
     entry = dict(chunk=chunk, rows=rows, bytes=size, host=socket.gethostname(),
@@ -166,11 +229,18 @@ class Store:
     arrow = pa.table({k: pa.array(v) for k, v in table.items()})
     path = self.chunk_path(chunk)
     tmp = os.path.join(self.data, f".chunk-{chunk:08d}.p{self.process_index:04d}.tmp{os.getpid()}")
-    pq.write_table(arrow, tmp, compression="zstd")
-    with open(tmp, "rb+") as f:
-      os.fsync(f.fileno())
-    os.replace(tmp, path)
-    self._record(chunk, n, os.path.getsize(path), devices=devices)
+    try:
+      pq.write_table(arrow, tmp, compression="zstd")
+      with open(tmp, "rb+") as f:
+        os.fsync(f.fileno())
+      digest = file_sha256(tmp)
+      os.replace(tmp, path)
+    except BaseException:
+      # Interrupted or failed (Ctrl-C, a full disk): no half chunk stays behind.
+      if os.path.exists(tmp):
+        os.remove(tmp)
+      raise
+    self._record(chunk, n, os.path.getsize(path), sha256=digest, devices=devices)
 
   def mark_complete(self) -> None:
     _atomic_write_bytes(os.path.join(self.root, "COMPLETE"), b"")
