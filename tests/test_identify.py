@@ -101,7 +101,9 @@ def test_restitution_from_velocity_logs():
   result = identify_batch([TABLE_I["box1"]] * n, logs, fit=("mu_d", "support", "e_r"))
   assert np.median(np.abs(result.e_r / e_true - 1)) < E_R_TOLERANCE
   assert np.median(np.abs(result.mu_d / mu - 1)) < MU_D_TOLERANCE
-  assert np.all(np.isfinite(result.e_r_se))
+  # A log whose impulse rows all end up outliers cannot separate mu_d and e_r: invalid, said so.
+  assert np.all(np.isfinite(result.e_r_se[result.valid])) and result.valid.mean() >= 0.8
+  assert all("do not pin" in r for r, v in zip(result.reason, result.valid) if not v)
 
 
 def test_single_identify_matches_truth_and_flags():

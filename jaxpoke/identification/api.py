@@ -250,7 +250,12 @@ def _validity(theta, free, bounds, converged, remaining, n_outliers, n_moved, pr
       f"{n_outliers} of the {n_moved} rows that moved were rejected as outliers: the model "
       "explains too little of the log"
     )
-  if not converged:
+  if not np.isfinite(remaining):
+    reasons.append(
+      "the errors are not finite: the rows left after missed rows and outliers do not pin "
+      "every fitted parameter (e.g. mu_d and e_r from tool velocities alone); fit fewer"
+    )
+  elif not converged:
     reasons.append(
       f"not converged: a step of {remaining:.2g} standard errors remains (raise iterations)"
     )
