@@ -17,8 +17,12 @@ import os
 import sys
 from pathlib import Path
 
-# Compilations shorter than this are not worth a file (JAX's own default is 1 s).
-MIN_COMPILE_TIME_S = 0.5
+# Every compilation is kept, however short (JAX's own default skips those
+# under 1 s): a fit or a plan compiles dozens of small programs, and it is
+# their sum that a second command-line call pays. A second `jaxpoke identify`
+# fit of the demo's log took 4.6 s with 0 here against 7.6 s with 0.5 (the
+# fit alone, import excluded; a 2-core VM shared with other jobs, back to back).
+MIN_COMPILE_TIME_S = 0.0
 
 
 def cache_dir() -> Path:

@@ -173,6 +173,7 @@ def run(args) -> int:
           mu_d_true=result.mu_d_true,
           mu_d_prior=result.mu_d_prior,
           mu_d_final=finite(result.mu_d_final),
+          mu_d_identifiable=finite(result.mu_d_identifiable),
           pokes=result.rows,
           final_error_m=float(translation),
           final_error_rad=float(rotation),
@@ -200,8 +201,11 @@ def run(args) -> int:
   print(f"final: {translation * 1e3:.1f} mm, {rotation:.3f} rad from the goal ({verdict} the "
         f"tolerance of {tol_t * 1e3:g} mm / {tol_r:g} rad)")
   if not result.perfect_knowledge:
-    print(f"mu_d: identified {result.mu_d_final:.3f}, true {result.mu_d_true:.3f} (the belief "
-          f"before the first poke: {result.mu_d_prior:.3f})")
+    se = result.rows[-1]["mu_d_se"] if result.rows else None
+    print(f"mu_d: identified {result.mu_d_final:.3f}" + (f" +- {se:.3f}" if se else "")
+          + f" from the belief's {result.mu_d_prior:.3f}; the world's is {result.mu_d_true:.3f}, "
+          f"which the slides show as {result.mu_d_identifiable:.3f} through the belief's mass "
+          "(mu_d (m_world / m_belief)^2)")
   episode = result.episode
   if episode is not None:
     # Where the wall time went: the 1 kHz loop against the work between pokes

@@ -41,7 +41,9 @@ class DemoResult:
   notes: list[str] from the episode; perfect_knowledge: the controller knew
   the world's object; world: one line, the world against the belief ('' with
   perfect knowledge); mu_d_true, mu_d_prior, mu_d_final: the world's mu_d,
-  the belief's before the first poke and after the last; tolerance: ([m],
+  the belief's before the first poke and after the last; mu_d_identifiable:
+  what a poke's slides can show of the world's mu_d through the belief's
+  mass, mu_d (m_world / m_belief)^2 (a slide depends on J / m); tolerance: ([m],
   [rad]) of success; episode: the EpisodeResult."""
 
   rows: list
@@ -59,6 +61,7 @@ class DemoResult:
   mu_d_true: float = math.nan
   mu_d_prior: float = math.nan
   mu_d_final: float = math.nan
+  mu_d_identifiable: float = math.nan
   tolerance: tuple = (0.005, 0.02)
   episode: object = dataclasses.field(repr=False, default=None)
 
@@ -283,6 +286,7 @@ def run_demo(
     mu_d_true=float(world.obj.mu_d),
     mu_d_prior=float(belief.mu_d),
     mu_d_final=float(final_belief.mu_d),
+    mu_d_identifiable=float(world.obj.mu_d) * (float(world.obj.mass) / float(belief.mass)) ** 2,
     tolerance=tuple(float(v) for v in tolerance),
     episode=result,
   )

@@ -141,7 +141,7 @@ def _fake_demo(success: bool):
                       log_path="l.csv", video=None, violations=dict(relaxed=3),
                       notes=["poke 2: a note"], perfect_knowledge=False,
                       world="mu_d 0.36 (belief 0.3, +20%)", mu_d_true=0.36, mu_d_prior=0.3,
-                      mu_d_final=0.35)
+                      mu_d_final=0.35, mu_d_identifiable=0.29)
 
   return fake
 
@@ -160,7 +160,8 @@ def test_demo_table_and_exit_status(capsys, monkeypatch, tmp_path, success):
   legend = "\n".join(lines[head + 3:])
   for explained in ("planned J, measured J:", "to goal:", "miss:", "rehearsed:", "mu_d:"):
     assert explained in legend
-  assert "identified 0.350, true 0.360" in out.out
+  assert "identified 0.350 +- 0.010 from the belief's 0.300" in out.out
+  assert "the world's is 0.360, which the slides show as 0.290" in out.out
   assert "relaxed its torque-rate or collision rows on 3 of 20000 ticks" in out.out
   assert ("NOT within" in out.out) != success
 
