@@ -1,6 +1,7 @@
 """Poke planning (Sec. IV, eq. 21-30): the problem, its solvers and `plan`.
 
-- `problem`: decision variables, cost, constraints (`make_problem`, `Problem`).
+- `definition`: `Problem`, `Weights`, `make_problem` and their defaults.
+- `problem`: decision variables, cost, constraints (and `definition`'s names).
 - `cem`, `gradient`, `hybrid`: solver factories returning pure, jit-able
   `solve(problem, key) -> SolverResult`.
 - `plan`: `plan(obj, start, goal, ...) -> Plan`, `plan_batch`.
