@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+import jaxpoke.robot.clearance as arm_clearance
 from jaxpoke.control.collision import ObjectGeometry, object_distances
 from jaxpoke.robot import feasibility
 from jaxpoke.robot.dynamics import tool_pose, translational_jacobian
@@ -304,15 +305,15 @@ def test_poke_motion_keeps_the_arm_off_the_table_and_the_object():
 def test_required_clearance_of_a_move(monkeypatch, start, goal, expected):
   """What a move must clear, from its ends' clearances (the closed form), with
   CONTACT_SLACK as plan_poke_motion asks for it when no clear lift exists."""
-  assert (feasibility.PATH_CLEARANCE, feasibility.CLEARANCE_SLACK, feasibility.TOUCHING,
-          feasibility.CONTACT_SLACK) == (0.003, 0.004, 0.001, 0.002)
-  monkeypatch.setattr(feasibility, "clearance", lambda q, obstacle, tool: np.array([start, goal]))
-  need = feasibility.required_clearance(np.zeros(7), np.ones(7), None, True,
-                                        feasibility.CONTACT_SLACK)
+  assert (arm_clearance.PATH_CLEARANCE, arm_clearance.CLEARANCE_SLACK, arm_clearance.TOUCHING,
+          arm_clearance.CONTACT_SLACK) == (0.003, 0.004, 0.001, 0.002)
+  monkeypatch.setattr(arm_clearance, "clearance", lambda q, obstacle, tool: np.array([start, goal]))
+  need = arm_clearance.required_clearance(np.zeros(7), np.ones(7), None, True,
+                                          arm_clearance.CONTACT_SLACK)
   assert need == pytest.approx(expected)
   # Without the slack (plan_poke_motion's default) no move goes into contact
   # but one that starts there.
-  strict = feasibility.required_clearance(np.zeros(7), np.ones(7), None, True)
+  strict = arm_clearance.required_clearance(np.zeros(7), np.ones(7), None, True)
   assert strict == pytest.approx(max(expected, min(start, 0.0)))
 
 

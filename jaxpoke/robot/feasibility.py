@@ -3,6 +3,9 @@
 `check_poke` answers "can the robot deliver this impulse here, starting from its
 current (possibly moving) state?" with a reason when not; `plan_poke_motion`
 builds the full Sec. V-C chain (retract, avoid, launch, poke, brake) sampled at 1 kHz.
+
+The clearance a move keeps from the table and the object is in
+`jaxpoke.robot.clearance`; the run-up into the impact in `jaxpoke.robot.run_up`.
 """
 
 from __future__ import annotations
@@ -11,14 +14,16 @@ import functools
 from typing import Callable, NamedTuple
 
 import numpy as np
-import pinocchio as pin
 
 from jaxpoke.robot import dynamics
+from jaxpoke.robot.clearance import (CLEARANCE_SLACK, CONTACT_SLACK, PATH_CLEARANCE,
+                                     TABLE_CLEARANCE, TOUCHING, check_clearance, clearance,
+                                     required_clearance, segment_clearance, table_clearance)
 from jaxpoke.robot.ik import IKSolution, horizontal_direction, poking_ik
-from jaxpoke.robot.kinematics import (arm_capsules, arm_spheres, capsule_heights, sphere_centres,
-                                      tool_kinematics)
+from jaxpoke.robot.kinematics import tool_kinematics
 from jaxpoke.robot.limits import max_pokable_mass
 from jaxpoke.robot.model import LIMIT_SAFETY, validate_vector
+from jaxpoke.robot.run_up import STRIKE_DISTANCE, decelerating_acceleration, poke_segments
 from jaxpoke.robot.trajectory import (
   JointLimits,
   JointState,
@@ -30,10 +35,18 @@ from jaxpoke.robot.trajectory import (
   plan_segment,
   planning_limits,
   sample,
-  strike_segment,
   transition_points,
 )
 from jaxpoke.robot.workspace_map import cached_radial_solutions
+
+__all__ = [
+  "CLEARANCE_SLACK", "CONTACT_SLACK", "LAUNCH_FACTORS", "LIFT_BACK_OFF", "LIFT_MIN",
+  "MIDPOINT_PULLS", "PATH_CLEARANCE", "SPLIT_DEPTH", "STRIKE_DISTANCE", "TABLE_CLEARANCE",
+  "TOUCHING", "TRANSIT_RAISE", "PokeFeasibility", "PokeMotion", "check_clearance", "check_poke",
+  "clear_segments", "clearance", "decelerating_acceleration", "library_seeds", "nearest_rest_ik",
+  "plan_poke_motion", "post_impact_velocity", "required_clearance", "segment_clearance",
+  "table_clearance",
+]
 
 # [m] the tool lifts straight to the transit height first when it is more than this below it.
 LIFT_MIN = 0.02
@@ -41,33 +54,9 @@ LIFT_MIN = 0.02
 # its axis while it lifts (an episode stalled with every lift from a tool
 # resting against the object it had barely moved dipping into it).
 LIFT_BACK_OFF = 0.03
-# [m] the "strike" before the impact covers about this much at the poke
-# state's joint acceleration (plan_poke_motion), in STRIKE_DURATION [s]:
-# observed poses are 1-2 mm off, and contacts came up to 6 ms early.
-STRIKE_DISTANCE = 0.025
-STRIKE_DURATION = (0.01, 0.08)
-# [m] least planned gap between the arm's collision geoms and the table or
-# the object: TABLE_CLEARANCE at the transit waypoints' rest configurations,
-# PATH_CLEARANCE along a move (where its ends allow it). Joint-space moves
-# swept the tool and wrist through the table and the QP's damper (3 cm
-# influence, 2 mm stop, witness spheres only) held the arm back until it
-# caught up at its velocity limits; the wrist capsule has no witness and hit.
-TABLE_CLEARANCE = 0.01
-PATH_CLEARANCE = 0.003
-CLEARANCE_STEP = 0.01  # [s] sampling of a segment for the table check
 # A rest-to-rest move that dips is split at its joint-space midpoint, lifted to
 # its ends' height, this many times at most (up to 2**SPLIT_DEPTH moves).
 SPLIT_DEPTH = 3
-# A move may come this much nearer than its nearer end (never into contact
-# where both ends are clear): joint-space moves are not straight lines, and
-# a lift that starts at the object it poked moves within millimetres of it.
-CLEARANCE_SLACK = 0.004
-# [m] a start within TOUCHING of contact is touching; a lift from there that
-# cannot leave cleanly may touch by up to CONTACT_SLACK (plan_poke_motion): a
-# prism episode stalled when every lift from 0.3 mm dipped 1 mm into contact,
-# and allowed at once, a Box 2 episode's arm touched the box for 164 ms.
-TOUCHING = 0.001
-CONTACT_SLACK = 0.002
 # Run-up lengths tried, in units of launch_distance_for(speed).
 LAUNCH_FACTORS = (1.0, 0.7, 0.5)
 # [m] transit waypoints (lift, retract, avoid) are raised by the first of
@@ -207,57 +196,6 @@ class PokeMotion(NamedTuple):
   solution: IKSolution
 
 
-def decelerating_acceleration(
-  q, dq, direction, deceleration: float, limits: JointLimits, panda=None, fraction: float = 0.8
-) -> tuple[np.ndarray, float]:
-  """Joint acceleration (7,) [rad/s^2] that decelerates the tool tip along u at impact.
-
-  Solves J ddq = -a u - J_dot dq (tool-tip linear acceleration, world frame;
-  the drift J_dot dq from pinocchio; the tool's angular acceleration is left
-  free) with the least ddq in units of limits.ddq_max (weighted minimum norm),
-  for a [m/s^2] the largest in [0, deceleration] whose ddq stays within
-  `fraction` x limits.ddq_max (ddq is affine in a: a closed form per joint).
-  Returns (ddq, a used); (zeros, 0) when even a = 0 does not fit (the poke
-  then arrives at constant velocity, as without this option).
-  Why: with jerk-limited braking from ddq = 0 the tool decelerates slower
-  than the object (mu g) right after impact, catches it up and pushes it.
-  """
-  panda = dynamics._panda(panda)
-  model, data = panda.pin_model, panda.pin_data
-  q = np.asarray(q, float)
-  dq = np.asarray(dq, float)
-  u = horizontal_direction(direction)
-  pin.forwardKinematics(model, data, q, dq, np.zeros(7))
-  pin.updateFramePlacements(model, data)
-  drift = np.array(
-    pin.getFrameClassicalAcceleration(model, data, panda.tool_frame, pin.LOCAL_WORLD_ALIGNED).linear
-  )
-  jac = dynamics.translational_jacobian(q, panda)
-  bound = fraction * np.asarray(limits.ddq_max, float)
-  weight = bound**2
-  gain = (weight[:, None] * jac.T) @ np.linalg.inv((jac * weight) @ jac.T)
-  slope, offset = -gain @ u, -gain @ drift  # ddq(a) = a slope + offset
-  if np.any(np.abs(offset) > bound):
-    return np.zeros(7), 0.0
-  with np.errstate(divide="ignore"):
-    room = np.where(slope > 0, (bound - offset) / slope, (-bound - offset) / slope)
-  a = max(0.0, min(float(deceleration), float(np.min(room[slope != 0], initial=np.inf))))
-  # A joint that decelerates into the poke state was faster just before it:
-  # |dq| + ddq^2 / (2 jerk) must stay within the velocity limit (else Ruckig
-  # has no approach); shrink a until it does.
-  for _ in range(20):
-    ddq = a * slope + offset
-    braking = np.sign(ddq) == -np.sign(dq)
-    peak = np.abs(dq) + np.where(braking, ddq**2 / (2 * limits.dddq_max), 0.0)
-    if np.all(peak <= 0.98 * limits.dq_max) or a == 0.0:
-      break
-    a = 0.0 if a < 0.05 else 0.7 * a
-  ddq = a * slope + offset
-  if np.any(np.abs(dq) + ddq**2 / (2 * limits.dddq_max) > 0.98 * limits.dq_max):
-    return np.zeros(7), 0.0
-  return ddq, a
-
-
 def nearest_rest_ik(point, u, previous_q) -> np.ndarray:
   """The rest IK solution at point along u nearest previous_q (raises ValueError
   where unreachable). Cached on the exact inputs: an episode's retries of one
@@ -281,64 +219,6 @@ def _cached_rest_ik(point: bytes, u: bytes, previous_q: bytes):
   return min(solutions, key=lambda s: np.max(np.abs(s.q - previous_q))).q, None
 
 
-def table_clearance(q) -> np.ndarray:
-  """(N,) [m] gap between the table (z = 0) and the lowest collision geom of
-  the arm and tool (models/panda.xml capsules, exact) for q (N, 7)."""
-  return np.min(capsule_heights(np.atleast_2d(np.asarray(q, float))), axis=1)
-
-
-# The tool's tip and rod touch the object by design from the run-up on (the
-# episode checks their approach); the rest of the arm never may.
-TOOL_GEOMS = ("tool_tip_col", "tool_rod_col")
-
-
-def clearance(q, obstacle: Callable | None = None, tool: bool = True) -> np.ndarray:
-  """(N,) [m] least gap of the arm's collision geoms to the table and the obstacle.
-
-  q: (N, 7) [rad]. obstacle(centres (M, 3) [m], radii (M,) [m]) -> (M,) [m]
-  signed sphere distances (e.g. the object's, jaxpoke.control.collision
-  .object_distances), checked with the spheres of `arm_spheres`; None: the
-  table alone. tool: False leaves the tool's tip and rod out of the obstacle check.
-  """
-  q = np.atleast_2d(np.asarray(q, float))
-  gap = table_clearance(q)
-  if obstacle is None:
-    return gap
-  spheres = arm_spheres()
-  if not tool:
-    names = arm_capsules().names
-    keep = np.array([names[g] not in TOOL_GEOMS for g in spheres.geom])
-    spheres = spheres._replace(**{f: getattr(spheres, f)[keep] for f in spheres._fields})
-  centres = sphere_centres(q, spheres)
-  n, m = centres.shape[:2]
-  distance = np.asarray(obstacle(centres.reshape(-1, 3), np.tile(spheres.radius, n)), float)
-  return np.minimum(gap, distance.reshape(n, m).min(axis=1))
-
-
-def segment_clearance(
-  segment: Segment, obstacle: Callable | None = None, tool: bool = True,
-  step: float = CLEARANCE_STEP,
-) -> float:
-  """[m] least `clearance` along a segment, sampled every `step` [s] and at its ends."""
-  t = np.append(np.arange(0.0, segment.duration, step), segment.duration)
-  q = np.array([segment.ruckig_trajectory.at_time(float(x))[0] for x in t])
-  return float(np.min(clearance(q, obstacle, tool)))
-
-
-def required_clearance(q_a, q_b, obstacle, tool, contact_slack: float = 0.0) -> float:
-  """[m] the least `clearance` a move from q_a to q_b must keep (`check_clearance`).
-
-  Low pokes put link 6 within millimetres of the table at the poke state
-  itself, and a lift starts at the object it poked: a move may come
-  CLEARANCE_SLACK nearer than its ends, but not into contact, unless it
-  starts within TOUCHING of it: the robot is where it is, and leaving may
-  then touch by contact_slack (CONTACT_SLACK for a lift, `plan_poke_motion`).
-  """
-  start, goal = clearance(np.stack([q_a, q_b]), obstacle, tool)
-  leaving = min(start, 0.0) - (contact_slack if start < TOUCHING else 0.0)
-  return min(PATH_CLEARANCE, max(min(start, goal) - CLEARANCE_SLACK, leaving))
-
-
 def _clear_rest_ik(target, u, nearer, obstacle, raises=TRANSIT_RAISE):
   """(tool-tip point (3,), q (7,)): the rest configuration at target (raised
   by the first of `raises` [m] that works) whose arm clears the table by
@@ -356,20 +236,6 @@ def _clear_rest_ik(target, u, nearer, obstacle, raises=TRANSIT_RAISE):
     f"no rest configuration at {np.round(target, 3)} clears the table and the object "
     f"(best gap {best * 1e3:.0f} mm, needs {need * 1e3:.0f} mm)"
   )
-
-
-def check_clearance(segment: Segment, obstacle: Callable | None = None, tool: bool = True,
-                    contact_slack: float = 0.0):
-  """Raises ValueError when `segment` passes nearer the table or the obstacle
-  than PATH_CLEARANCE, or than CLEARANCE_SLACK nearer than its ends where they
-  are nearer (contact_slack [m]: into contact, from a start touching it)."""
-  gap = segment_clearance(segment, obstacle, tool)
-  need = required_clearance(segment.start.q, segment.end.q, obstacle, tool, contact_slack)
-  if gap < need:
-    raise ValueError(
-      f"{segment.label}: the joint-space path passes {gap * 1e3:.0f} mm from the table "
-      f"or the object (needs {need * 1e3:.0f} mm)"
-    )
 
 
 # [m] how far towards the base a raised midpoint is pulled when it is out of reach.
@@ -443,33 +309,6 @@ def clear_segments(
   first = clear_segments(state, q_via, limits, label, obstacle, depth - 1, contact_slack)
   return first + clear_segments(JointState(q_via), q_goal, limits, label, obstacle, depth - 1,
                                 contact_slack)
-
-
-def _poke_segments(state, poke: JointState, speed: float, limits, strike_distance: float):
-  """launch state -> poke state: [Ruckig "poke" segment, "strike" segment], or
-  the Ruckig segment alone where no strike fits; decelerating at the poke
-  state where that fits, else at constant velocity."""
-  options = [poke] + ([JointState(poke.q, poke.dq)] if np.any(poke.ddq) else [])
-  error = None
-  for target in options:
-    if strike_distance > 0:
-      duration = float(np.clip(strike_distance / max(speed, 1e-6), *STRIKE_DURATION))
-      try:
-        strike = strike_segment(target, duration, limits)
-        into = plan_segment(state, strike.start, limits, label="poke")
-        # Into a moving strike start Ruckig can overshoot a joint's range
-        # (joint 4 near its end): then strike without it.
-        extrema = into.ruckig_trajectory.position_extrema  # no sampling needed
-        check_joint_range(np.array([[x.min for x in extrema], [x.max for x in extrema]]),
-                          limits, "poke")
-        return [into, strike]
-      except ValueError as e:
-        error = e
-    try:
-      return [plan_segment(state, target, limits, label="poke")]
-    except ValueError as e:
-      error = e
-  raise error
 
 
 def plan_poke_motion(
@@ -639,7 +478,7 @@ def plan_poke_motion(
     ddq_poke, _ = decelerating_acceleration(
       sol.q, sol.joint_velocity, u, impact_deceleration, limits
     )
-  run_up = _poke_segments(state, JointState(sol.q, sol.joint_velocity, ddq_poke), sol.speed,
+  run_up = poke_segments(state, JointState(sol.q, sol.joint_velocity, ddq_poke), sol.speed,
                           limits, strike_distance)
   segments += run_up
   ddq_poke = segments[-1].end.ddq
