@@ -19,14 +19,11 @@ _FIRST_TIME = {
 }
 
 LEGEND = """\
-  planned J, measured J: the plan's impulse and the tactile sensor's (x, y) [N s], in the
-    object's frame at the pose before (origin at the CoM, x along its length)
-  predicted, observed: the plan's rest pose and the camera's (x [m], y [m], theta [rad]), world
-  to goal: the real (MuJoCo) rest pose's distance from the goal [mm / rad]
-  miss: the real rest pose's distance from the plan's predicted one [mm / rad]
+  J: impulse (x, y) [N s], planned and tactile, in the object's frame before the poke (x along
+    its length); predicted, observed: the plan's and the camera's rest pose (x [m], y [m], th [rad])
+  to goal, miss: the real (MuJoCo) rest pose from the goal and from the plan's rest pose [mm / rad]
   rehearsed: rehearsals in the controller's copy of the scene x the impulse scale they chose"""
-LEGEND_MU = ("\n  mu_d: the controller's estimate of the table's friction after the poke, "
-             "+- its standard error")
+LEGEND_MU = "\n  mu_d: the controller's estimate of the table's friction after the poke +- its std. error"
 
 
 def add_parser(sub) -> None:

@@ -158,7 +158,7 @@ def test_demo_table_and_exit_status(capsys, monkeypatch, tmp_path, success):
   for column in ("to goal", "miss", "mu_d"):
     assert column in lines[head]
   legend = "\n".join(lines[head + 3:])
-  for explained in ("planned J, measured J:", "to goal:", "miss:", "rehearsed:", "mu_d:"):
+  for explained in ("J:", "th [rad]", "to goal, miss:", "rehearsed:", "mu_d:"):
     assert explained in legend
   assert "identified 0.350 +- 0.010 from the belief's 0.300" in out.out
   assert "the world's is 0.360, which the slides show as 0.290" in out.out
