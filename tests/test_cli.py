@@ -13,7 +13,7 @@ from jaxpoke.cli import main
 from jaxpoke.demo import DemoResult
 from jaxpoke.contour import contour_point
 from jaxpoke.impact import tool_velocity_for_impulse
-from jaxpoke.logs import save_log
+from jaxpoke.logs import PokeLog, concatenate, save_log
 from jaxpoke.synthetic import synthetic_log
 
 
@@ -75,6 +75,109 @@ def test_identify_recovers_mu_from_a_log(capsys, tmp_path):
   result = json.loads(out.out)
   assert abs(result["mu_d"] - 0.25) < 0.01
   assert png.stat().st_size > 1000
+
+
+def _two_object_log(tmp_path, extra=None):
+  """A log of 'cup' (mu_d 0.3) and 'crate' (mu_d 0.45), both Box 1 shaped, 8 pokes each."""
+  logs = [synthetic_log(jp.TABLE_I["box1"].replace(mu_d=jnp.float32(mu)), 8, seed, object_ids=[name],
+                        corrupt_frac=0.0)
+          for name, mu, seed in (("cup", 0.3, 2), ("crate", 0.45, 3))]
+  path = tmp_path / "two.csv"
+  save_log(concatenate(logs + ([extra] if extra is not None else []), meta={}), path)
+  return path
+
+
+def test_identify_fits_every_object_of_a_table(capsys, tmp_path):
+  path = _two_object_log(tmp_path)
+  models = tmp_path / "models"
+  models.mkdir()
+  (models / "crate.json").write_text(json.dumps(dict(shape="box", mass=0.21,
+                                                     size=[0.237, 0.199, 0.102])))
+  table = tmp_path / "table.json"
+  table.write_text(json.dumps({"cup": "box1", "crate": "models/crate.json", "mug": "box2"}))
+  code, out = run(capsys, "identify", str(path), "--objects", str(table), "--fit", "mu_d",
+                  "--json")
+  assert code == 0, out.err
+  result = json.loads(out.out)
+  assert result["status"] == "ok" and result["n_valid"] == result["n_objects"] == 2
+  for name, mu in (("cup", 0.3), ("crate", 0.45)):
+    fit = result["objects"][name]
+    assert fit["status"] == "ok" and fit["valid"] and abs(fit["mu_d"] / mu - 1) < 0.05
+  assert "mug" in out.err  # a table entry the log does not hold is noted, not fitted
+  # The same table as CSV, human output: one line per object.
+  csv_table = tmp_path / "table.csv"
+  csv_table.write_text("object_id,object\ncup,box1\ncrate,models/crate.json\n")
+  code, out = run(capsys, "identify", str(path), "--objects", str(csv_table), "--fit", "mu_d")
+  assert code == 0, out.err
+  lines = out.out.strip().splitlines()
+  assert "2 objects, 2 valid" in lines[0]
+  assert [line.split()[0] for line in lines[1:]] == ["cup", "crate"]
+  assert all("mu_d 0." in line and line.endswith("valid") for line in lines[1:])
+
+
+def test_identify_table_with_an_invalid_fit_exits_3(capsys, tmp_path):
+  # 'stuck' never moved: no usable rows, so its fit is not a result.
+  stuck = PokeLog.from_arrays(object_id=["stuck"] * 4, pose_before=np.zeros((4, 3)),
+                              contact_point=np.tile([-0.1, 0.0], (4, 1)),
+                              pose_after=np.zeros((4, 3)), impulse=np.tile([0.2, 0.0], (4, 1)),
+                              timestamp=np.arange(4.0))
+  path = _two_object_log(tmp_path, stuck)
+  table = tmp_path / "table.json"
+  table.write_text(json.dumps({"cup": "box1", "crate": "box1", "stuck": "box1"}))
+  code, out = run(capsys, "identify", str(path), "--objects", str(table), "--fit", "mu_d",
+                  "--json")
+  assert code == cli_status.NOT_ACHIEVED
+  result = json.loads(out.out)
+  assert result["status"] == "not_converged" and result["n_valid"] == 2
+  assert result["objects"]["stuck"]["status"] == "not_converged"
+  assert "no usable rows" in result["objects"]["stuck"]["reason"]
+  assert result["objects"]["cup"]["status"] == "ok"
+
+
+@pytest.mark.parametrize("options, words", [
+    ((), ("'cup', 'crate'", "not presets", "--objects TABLE.json", "--object")),
+    (("--object", "box1"), ("holds 2 objects", "--objects")),
+    (("--objects", "TABLE"), ("no model for", "'crate'", "Add them")),
+])
+def test_identify_refuses_objects_without_a_model(capsys, tmp_path, options, words):
+  path = _two_object_log(tmp_path)
+  table = tmp_path / "table.json"
+  table.write_text(json.dumps({"cup": "box1"}))
+  options = tuple(str(table) if o == "TABLE" else o for o in options)
+  code, out = run(capsys, "identify", str(path), *options)
+  assert code == cli_status.BAD_INPUT
+  assert len(out.err.strip().splitlines()) == 1 and out.out == ""
+  for word in words:
+    assert word in out.err, out.err
+
+
+@pytest.mark.parametrize("content, words", [
+    ("[1, 2]", ("JSON list", "object_id -> model")),
+    ('{"cup": "box9"}', ("'cup'", "neither a preset", "no such file")),
+    ('{"cup": 3}', ("'cup'", "must be a preset name")),
+    ('{"cup": {"shape": "blob"}}', ("'cup'", "needs 'shape'")),
+])
+def test_identify_refuses_a_bad_table(capsys, tmp_path, content, words):
+  path = _two_object_log(tmp_path)
+  table = tmp_path / "table.json"
+  table.write_text(content)
+  code, out = run(capsys, "identify", str(path), "--objects", str(table))
+  assert code == cli_status.BAD_INPUT
+  for word in words:
+    assert word in out.err, out.err
+
+
+def test_identify_takes_the_preset_the_log_names(capsys, tmp_path):
+  log = synthetic_log(jp.TABLE_I["box2"].replace(mu_d=jnp.float32(0.3)), 8, 4,
+                      object_ids=["box2"], corrupt_frac=0.0)
+  path = tmp_path / "box2.csv"
+  save_log(log, path)
+  code, out = run(capsys, "identify", str(path), "--fit", "mu_d", "--json")
+  assert code == 0, out.err
+  result = json.loads(out.out)
+  assert result["object"] == "box2" and result["object_model"] == "presets named by the log"
+  assert abs(result["mu_d"] / 0.3 - 1) < 0.05
+  assert "the preset 'box2' that the log's object_id names" in out.err
 
 
 def test_plan_json_reaches_a_goal_and_plots(capsys, tmp_path):

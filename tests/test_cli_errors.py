@@ -102,6 +102,18 @@ def test_unconverged_fit_is_not_success(env):
   assert result["status"] == "not_converged" and not result["valid"] and result["reason"]
 
 
+def test_a_log_of_unknown_objects_needs_a_model(env, tmp_path):
+  # A log naming no preset: refused with its ids, never fitted as a default box.
+  from jaxpoke.logs import save_log
+  from jaxpoke.synthetic import synthetic_log
+
+  path = tmp_path / "crate.csv"
+  save_log(synthetic_log(jaxpoke.TABLE_I["box1"], 3, 0, object_ids=["crate7"]), path)
+  proc = jaxpoke_cli(env, "identify", str(path), "--json")
+  refused(proc, "'crate7'", "not a preset", "--object", "--objects TABLE.json")
+  assert json.loads(proc.stdout)["status"] == "bad_input"
+
+
 @pytest.mark.parametrize("argv, words", [
     (("slide", "--twist", "1,0"), ("--twist", "3 comma-separated")),
     (("slide", "--twist", "nan,0,0"), ("--twist", "finite")),

@@ -139,6 +139,18 @@ def test_save_refuses_to_overwrite_a_sidecar(tmp_path):
   assert not (tmp_path / "pokes.csv").exists()
 
 
+@pytest.mark.parametrize("suffix", [".csv", ".npz"])
+def test_save_into_a_missing_folder_names_it(tmp_path, suffix):
+  path = tmp_path / "no_such_folder" / f"pokes{suffix}"
+  with pytest.raises(LogError, match="no_such_folder does not exist; create it first") as info:
+    save_log(make_log(), path)
+  assert str(path) in str(info.value) and ".tmp" not in str(info.value)
+  assert info.value.column == "path" and not path.parent.exists()
+  (tmp_path / "a_file").write_text("")
+  with pytest.raises(LogError, match="is not a folder"):
+    save_log(make_log(), tmp_path / "a_file" / f"pokes{suffix}")
+
+
 def test_edited_sidecar_is_detected(tmp_path):
   save_log(make_log(**traces_for(4)), tmp_path / "pokes.csv")
   sidecar = tmp_path / "pokes.pose_track.csv"

@@ -337,7 +337,10 @@ def _summarise(
           f"velocities alone); to separate mu_d and e_r add {combo.separate_with}"
         )
       elif wants_e_r and not free[b, 2]:
-        text += "; e_r not identifiable (no tool-velocity rows)"
+        text += (
+          "; e_r not identifiable: every fitted row has a measured impulse, which e_r does not "
+          "enter (e_r needs rows with a tool velocity and no measured impulse)"
+        )
       if reason:
         text += f"; {reason}"
     out["message"].append(text)

@@ -41,7 +41,9 @@ def save_log(
   """Validate `log` and write it to `path` (.csv or .npz); return the path.
 
   Refuses (FileExistsError) to replace an existing file, CSV sidecars
-  included, unless overwrite=True. Each file is written to a temporary file
+  included, unless overwrite=True, and (LogError) a path whose folder does
+  not exist: it is not created, so that a mistyped folder is reported, not
+  made. Each file is written to a temporary file
   in the same folder and moved into place with os.replace, so a crash never
   leaves a half-written log; for CSV the sidecars go first and the main file
   last, and the main file records each sidecar's SHA-256. A sidecar the new
@@ -49,6 +51,13 @@ def save_log(
   """
   path = Path(path)
   suffix = _suffix(path)
+  if not path.parent.is_dir():
+    # Checked here: the atomic write would fail on its hidden temporary file instead.
+    what = "is not a folder" if path.parent.exists() else "does not exist"
+    raise log_error(
+      "path", [], f"cannot save the poke log {path}: its folder {path.parent} {what}; create it "
+      f"first (e.g. Path({str(path.parent)!r}).mkdir(parents=True))"
+    )
   validate(log, ranges)
   if suffix == ".npz":
     files = {path: npz_bytes(log)}
