@@ -201,7 +201,7 @@ def main():
     for name in TRUTH:
       sel = r["object"] == name
       summary[s][name] = {meth: errors(r[meth][sel], r["observed"][sel]) for meth in METHODS}
-  target = {s: all(v["identify"][q] <= v["kv2"][q] for v in summary[s].values()
+  target = {s: all(v["identify"][q] <= v["kv2"][q] for v in summary[s].values() if v["kv2"]["n"]
                    for q in ("median_mm", "p90_mm"))
             for s in SUBSETS}
 
@@ -209,8 +209,9 @@ def main():
         "k (lambda V / (lambda + m))^2 med / p90")
   for s in SUBSETS:
     for name, v in summary[s].items():
-      cells = " | ".join(f"{v[meth]['median_mm']:7.1f} / {v[meth]['p90_mm']:6.1f}"
-                         for meth in METHODS)
+      cells = " | ".join(
+        f"{v[meth]['median_mm']:7.1f} / {v[meth]['p90_mm']:6.1f}" if v[meth]["n"] else "    no rows    "
+        for meth in METHODS)
       print(f"{s:9} | {name:6} | {v['identify']['n']:3d} | {cells}")
   print("identify no worse than k V^2 at the median and p90, per object and pooled: "
         + ", ".join(f"{s} {'yes' if ok else 'NO'}" for s, ok in target.items()))
