@@ -47,6 +47,7 @@ else
   run model_vs_mujoco experiments/model_vs_mujoco.py --out "$OUT"
   run identify_mujoco experiments/identify_mujoco.py --out "$OUT"
 fi
+run identify_straight_hits experiments/identify_straight_hits.py $(quick && echo --hits 10 --seeds 0) --out "$OUT"
 # The sweeps write their Parquet chunks to $OUT/sweep_<name>/ (git-ignored; a
 # rerun resumes them) and keep sweep_<name>.json / .png beside them.
 run sweep_figures experiments/sweep_figures.py --out "$OUT"
