@@ -154,7 +154,7 @@ def bench_agreement(n_twists, timesteps, boxes):
       start = time.perf_counter()
       got[name] = np.asarray(fn(mjx.put_model(model), jnp.asarray(twists[name])))
       compile_s += time.perf_counter() - start
-      same[name] = np.array([free_object._twist_in_sim(free_object._Sim(xml), t, 4.0)
+      same[name] = np.array([free_object.twist_in_sim(free_object.FreeObjectSim(xml), t, 4.0)
                              for t in twists[name]])
     row = dict(mjx_vs_c_same_xml=_stats(cat(got), cat(same)),
                mjx_vs_c_1em4=_stats(cat(got), cat(truth)),

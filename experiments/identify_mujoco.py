@@ -121,10 +121,10 @@ def mujoco_load_shares(truth, timestep: float, twist, duration: float = 0.03) ->
   """
   import mujoco
 
-  from jaxpoke.sim.free_object import _Sim
+  from jaxpoke.sim.free_object import FreeObjectSim
   from jaxpoke.synthetic import support_mjcf
 
-  sim = _Sim(support_mjcf(truth, timestep))
+  sim = FreeObjectSim(support_mjcf(truth, timestep))
   sim.place((0.0, 0.0, 0.0))
   m, d = sim.model, sim.data
   d.qvel[[0, 1, 5]] = twist  # at theta = 0 the body and world axes agree

@@ -125,7 +125,7 @@ def simulate_pokes_mjcf(
   from jaxpoke.sim import free_object
 
   duration = free_object.IMPULSE_DURATION if impulse_duration is None else impulse_duration
-  sim = free_object._Sim(xml)
+  sim = free_object.FreeObjectSim(xml)
   poses = [sim.place(pose0)]
   for point, impulse in zip(np.asarray(points, float), np.asarray(impulses, float)):
     if np.any(impulse != 0):
@@ -372,7 +372,7 @@ def straight_hit_logs(
   logs = []
   for i, obj in enumerate(objs):
     m, half = float(obj.mass), float(np.asarray(obj.size)[0]) / 2
-    sim = free_object._Sim(_mujoco_scene(obj, mujoco_timestep, "shape"))
+    sim = free_object.FreeObjectSim(_mujoco_scene(obj, mujoco_timestep, "shape"))
     pose = sim.place(np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)]))
     speed = rng.uniform(*speed_range, n_hits)
     lam = rng.uniform(*directional_mass, n_hits)

@@ -14,7 +14,7 @@ import pytest
 
 from jaxpoke import box
 from jaxpoke.identify import identify_batch
-from jaxpoke.sim.free_object import IMPULSE_DURATION, _Sim
+from jaxpoke.sim.free_object import IMPULSE_DURATION, FreeObjectSim
 from jaxpoke.synthetic import support_mjcf, synthetic_logs
 
 # The targets (median over objects), and per-object bounds about 2x
@@ -104,7 +104,7 @@ def test_feet_carry_the_balanced_load_at_rest():
   obj = box(
     support=_feet(TRIPOD + [[0.2, 0.9]], 0.8) - [0.03, 0.01], com_offset=(0.03, 0.01), **BOX
   )
-  sim = _Sim(support_mjcf(obj, TIMESTEP))
+  sim = FreeObjectSim(support_mjcf(obj, TIMESTEP))
   sim.place((0.1, -0.2, 0.4), settle_time=0.2)
   m, d = sim.model, sim.data
   load, wrench = np.zeros(len(np.asarray(obj.support_points))), np.zeros(6)

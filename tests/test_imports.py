@@ -13,14 +13,6 @@ import pathlib
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PACKAGE = "jaxpoke"
 
-# Findings in jaxpoke/sim, which is being split into smaller modules; the
-# split removes them, and this set then goes. Cycles as sorted module tuples,
-# private imports as (file relative to the root, module, name).
-_BEING_SPLIT = {
-    ("experiments/identify_mujoco.py", "jaxpoke.sim.free_object", "_Sim"),
-    ("tests/test_identify_mujoco.py", "jaxpoke.sim.free_object", "_Sim"),
-}
-
 
 def package_modules() -> dict[str, pathlib.Path]:
   """Dotted module name -> source file, for every module of the package."""
@@ -136,13 +128,13 @@ def test_checker_finds_a_cycle_and_resolves_relative_imports():
 
 def test_no_import_cycle_in_the_package():
   cycles = set(strongly_connected(import_graph()))
-  unexpected = sorted(cycles - _BEING_SPLIT)
+  unexpected = sorted(cycles)
   assert not unexpected, "import cycles (each a set of modules importing each other):\n" + (
       "\n".join(" <-> ".join(c) for c in unexpected))
 
 
 def test_no_private_name_imported_by_tests_or_experiments():
-  unexpected = sorted(private_imports() - _BEING_SPLIT)
+  unexpected = sorted(private_imports())
   assert not unexpected, ("private names imported (make them public or test through the "
                           "public API):\n" + "\n".join(f"{f}: from {m} import {n}"
                                                       for f, m, n in unexpected))

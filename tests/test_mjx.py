@@ -46,8 +46,8 @@ def test_free_slide_matches_c_mujoco():
   model = mujoco.MjModel.from_xml_string(xml)
   slide = mjx_rollout.make_free_slide(model, slide_time=0.6)
   got = np.asarray(slide(mjx.put_model(model), jnp.asarray([FREE_TWIST])))[0]
-  sim = free_object._Sim(xml)
-  want = free_object._twist_in_sim(sim, np.asarray(FREE_TWIST), max_time=2.0)
+  sim = free_object.FreeObjectSim(xml)
+  want = free_object.twist_in_sim(sim, np.asarray(FREE_TWIST), max_time=2.0)
   print("mjx", got, "C", want)
   assert np.hypot(*(got - want)[:2]) <= TRANSLATION_TOLERANCE
   assert abs(got[2] - want[2]) <= ROTATION_TOLERANCE

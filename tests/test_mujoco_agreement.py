@@ -124,7 +124,7 @@ def test_pure_slide_travels_energy_distance(direction):
 def test_scene_rests_on_its_contacts(name):
   import mujoco
   obj = TABLE_I[name]
-  sim = free_object._Sim(free_object.object_mjcf(obj, GT_TIMESTEP))
+  sim = free_object.FreeObjectSim(free_object.object_mjcf(obj, GT_TIMESTEP))
   sim.place((0.0, 0.0, 0.0))
   mujoco.mj_forward(sim.model, sim.data)
   assert 0 <= float(obj.com_height) - sim.data.qpos[2] < MAX_SINK

@@ -146,7 +146,7 @@ def free_body_scene(model: str, timestep: float, table_contact: str, com_height:
 # Stepping (plain MjModel / MjData; no object needed, so workers get the XML).
 
 
-class _Sim:
+class FreeObjectSim:
   """One model and its data, with the object's planar pose unwrapped in time."""
 
   def __init__(self, xml: str):
@@ -210,7 +210,7 @@ def _relative(start: np.ndarray, end: np.ndarray) -> np.ndarray:
   return np.array([c * dx + s * dy, -s * dx + c * dy, end[2] - start[2]])
 
 
-def _twist_in_sim(sim: _Sim, twist: np.ndarray, max_time: float) -> np.ndarray:
+def twist_in_sim(sim: FreeObjectSim, twist: np.ndarray, max_time: float) -> np.ndarray:
   start = sim.place((0.0, 0.0, 0.0))
   d = sim.data
   c, s = math.cos(start[2]), math.sin(start[2])
@@ -243,8 +243,8 @@ def simulate_twist(obj, twist: Sequence[float], timestep: float = TIMESTEP,
     (3,) [m, m, rad] rest pose (dx, dy, dtheta) relative to the settled start,
     in its body frame; dtheta unwrapped.
   """
-  sim = _Sim(object_mjcf(obj, timestep))
-  return _twist_in_sim(sim, np.asarray(twist, dtype=float), max_time)
+  sim = FreeObjectSim(object_mjcf(obj, timestep))
+  return twist_in_sim(sim, np.asarray(twist, dtype=float), max_time)
 
 
 _WORKER: dict = {}
@@ -254,8 +254,8 @@ def _worker_twist(args) -> np.ndarray:
   xml, twist, max_time = args
   # One model per worker process and scene, rebuilt from the XML string.
   if _WORKER.get("xml") != xml:
-    _WORKER.update(xml=xml, sim=_Sim(xml))
-  return _twist_in_sim(_WORKER["sim"], twist, max_time)
+    _WORKER.update(xml=xml, sim=FreeObjectSim(xml))
+  return twist_in_sim(_WORKER["sim"], twist, max_time)
 
 
 def worker_pool(processes: int = 2):
@@ -307,7 +307,7 @@ def simulate_twists(obj, twists, timestep: float = TIMESTEP, max_time: float = M
 # Pokes as short forces.
 
 
-def _apply_poke(sim: _Sim, point: np.ndarray, impulse: np.ndarray, duration: float,
+def _apply_poke(sim: FreeObjectSim, point: np.ndarray, impulse: np.ndarray, duration: float,
                 record: list | None = None) -> None:
   """Holds force impulse / duration at the body point `point`, at CoM height.
 
@@ -332,7 +332,7 @@ def _apply_poke(sim: _Sim, point: np.ndarray, impulse: np.ndarray, duration: flo
     record.append(_body_twist(sim))
 
 
-def _body_twist(sim: _Sim) -> np.ndarray:
+def _body_twist(sim: FreeObjectSim) -> np.ndarray:
   """Current (vx, vy, omega) of the CoM in the body frame."""
   v = sim.data.qvel
   th = sim.yaw()
@@ -372,7 +372,7 @@ def simulate_pokes(obj, pose0: Sequence[float], points, impulses, timestep: floa
   impulses = np.asarray(impulses, dtype=float).reshape(-1, 2)
   if len(points) != len(impulses):
     raise ValueError(f"points {points.shape} and impulses {impulses.shape} differ in length")
-  sim = _Sim(object_mjcf(obj, timestep))
+  sim = FreeObjectSim(object_mjcf(obj, timestep))
   poses = [sim.place(pose0)]
   twists: list = []
   for point, impulse in zip(points, impulses):

@@ -533,7 +533,7 @@ def simulate_pokes_c(
   For C MuJoCo on exactly the XML (timestep, solver) that MJX runs, e.g.
   `mjx_scene.free_object_mjcf(obj)`.
   """
-  sim = free_object._Sim(xml)
+  sim = free_object.FreeObjectSim(xml)
   poses = [sim.place(np.asarray(pose0, dtype=float))]
   for point, impulse in zip(
     np.asarray(points, float).reshape(-1, 2), np.asarray(impulses, float).reshape(-1, 2)
