@@ -148,7 +148,14 @@ def _default_max_impulse_host(obj: PlanarObject) -> float:
   return DEFAULT_TOOL_SPEED * (1 + DEFAULT_RESTITUTION) * lam * m / (m + lam)
 
 
-def _host_pose(name: str, value) -> np.ndarray:
+def _host_pose(name: str, value):
+  """A (3,) pose, checked where it is concrete; a traced one (inside the
+  caller's jit or vmap) is checked for its shape only and stays traced."""
+  if isinstance(value, jax.core.Tracer):
+    if value.shape != (3,):
+      raise ValueError(f"{name} must be a pose (x, y, theta) of shape (3,), got shape "
+                       f"{value.shape}")
+    return value
   v = np.asarray(value, dtype=float)
   if v.shape != (3,):
     raise ValueError(f"{name} must be a pose (x, y, theta) of shape (3,), got shape {v.shape}")
@@ -184,8 +191,10 @@ def make_problem(obj: PlanarObject, start, goal, max_pokes: int = 4, model="fast
 
   Args:
     obj: the object (concrete; "fast" builds or reuses its `SlideTable`).
-    start, goal: (3,) [m, m, rad] world poses. With validate=False they may
-      carry leading batch dimensions (plan_batch validates them itself).
+    start, goal: (3,) [m, m, rad] world poses, concrete or traced by the
+      caller's jit or vmap (then their finiteness is not checked). With
+      validate=False they may carry leading batch dimensions (plan_batch
+      validates them itself).
     max_pokes: K >= 1.
     model: "energy", "coupled", "fast" or a `SlideTable` (= "fast" with it).
     weights: `Weights` or (w1, w2, w3), all >= 0.
@@ -282,8 +291,10 @@ def make_problem(obj: PlanarObject, start, goal, max_pokes: int = 4, model="fast
   check_last_poke_travel(last_poke_travel)
   dtype = np.dtype(dtype)
   f = lambda x: np.asarray(x, dtype)  # noqa: E731
+  # Poses traced by the caller's jit or vmap stay traced.
+  pose = lambda x: x.astype(dtype) if isinstance(x, jax.core.Tracer) else f(x)  # noqa: E731
   return Problem(
-      obj=obj, start=f(start), goal=f(goal), weights=f(w), max_impulse=f(max_impulse),
+      obj=obj, start=pose(start), goal=pose(goal), weights=f(w), max_impulse=f(max_impulse),
       cone=f(cone_fraction * np.arctan(float(obj.mu_s))), corner_margin=f(corner_margin),
       symmetry=f(symmetry), workspace=None if workspace is None else _leaves_as(workspace, dtype),
       workspace_margin=f(workspace_margin), table_bounds=table_bounds, penalty=f(penalty),
