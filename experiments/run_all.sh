@@ -80,6 +80,7 @@ else
     --elites 4 --iterations 3 --out "$OUT"
 fi
 run bench_tracker experiments/bench_tracker.py --seed 0 --out "$OUT"
+run bench_compile experiments/bench_compile.py $(quick && echo --quick) --out "$OUT"
 
 # MuJoCo episodes: the accuracy tables (closed loop, open loop, Box 1 timed one
 # episode at a time), then what is read from them.
