@@ -170,8 +170,8 @@ def main():
     default=["perfect"],
     choices=["perfect", "prior", "online"],
     help="what the controller knows of the world: perfect (its belief is the world's object), "
-    "prior (the Table I object, fixed), online (the Table I object, mu_d identified after "
-    "each poke); prior and online need --mismatch",
+    "prior (the Table I object, fixed; the slide gain adapts), online (the Table I object, "
+    "mu_d identified after each poke and used); prior and online need --mismatch",
   )
   parser.add_argument(
     "--only",
@@ -300,7 +300,7 @@ def run_one(job, settings) -> dict:
   rng = np.random.default_rng([seed, e])
   fields = {"closed_loop": mode == "closed", "impact_model": impact_model, **extra}
   if knowledge == "online":
-    fields["estimates"] = {**fields.get("estimates", {}), "identify": True}
+    fields["estimates"] = {**fields.get("estimates", {}), "identify": True, "update_belief": True}
   config = EpisodeConfig.from_dict(fields)
   prior = TABLE_I[name]
   world = World(prior)

@@ -143,7 +143,8 @@ def test_online_identification_moves_the_belief_toward_the_world(monkeypatch):
       if len(executions) == 2:
         raise _Stop
 
-  config = EpisodeConfig(poke_budget=2, estimates=EstimateConfig(identify=True))
+  config = EpisodeConfig(poke_budget=2,
+                         estimates=EstimateConfig(identify=True, update_belief=True))
   result = {}
   plain_record = episode.PokeRecord
 

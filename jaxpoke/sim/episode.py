@@ -120,10 +120,9 @@ def run_episode(
     # a support spread would fit noise.
     identifier = online_identifier(obj, fit=("mu_d",))
     id_state = identifier.init()
-    if replanner.options["model"] == "fast":
+    if config.estimates.update_belief and replanner.options["model"] == "fast":
       # The prior's table serves every mu_d (read through sigma): no rebuild per update.
       replanner.options["model"] = slide_table_for(obj)
-  identified = []  # (mu_d, standard error) after each poke, with identification
 
   report("observe", 0.0, "observing the object")
   q_now, _ = sim.robot_state()
@@ -337,10 +336,11 @@ def run_episode(
     contact_delay = impact.t_impact - (execution.t_start + motion.impact_time)
     planned_travel = float(np.linalg.norm(predicted[:2] - np.asarray(pose_ref, float)[:2]))
     tactile = float(np.linalg.norm(impact.impulse))
-    # With identification the travel updates mu_d instead: both would explain it.
+    # A belief that takes the identified mu_d explains the travel instead.
+    feeds_belief = identifier is not None and config.estimates.update_belief
     if (
       config.closed_loop and config.estimates.slide_gain_update and estimates.slide_gains
-      and identifier is None and impact.contact and planned_travel > 0 and tactile > 0
+      and not feeds_belief and impact.contact and planned_travel > 0 and tactile > 0
     ):
       # This poke's gain: observed over planned travel, for the impulse the
       # tool delivered (travel ~ J^2). The camera's noise weighs short pokes less.
@@ -377,12 +377,12 @@ def run_episode(
         for k, v in identifier.estimate(id_state).items()
       }
       mu_d_estimate, mu_d_se = float(estimate["mu_d"]), float(estimate["mu_d_se"])
-      identified.append((mu_d_estimate, mu_d_se))
-      # From the next poke on the planner, the impulses and the twin use it.
-      obj = obj.replace(mu_d=jnp.asarray(mu_d_estimate, jnp.asarray(obj.mu_d).dtype))
-      replanner.obj = obj
-      if twin is not None:
-        twin.set_friction(mu_d_estimate)
+      if feeds_belief:
+        # From the next poke on the planner, the impulses and the twin use it.
+        obj = obj.replace(mu_d=jnp.asarray(mu_d_estimate, jnp.asarray(obj.mu_d).dtype))
+        replanner.obj = obj
+        if twin is not None:
+          twin.set_friction(mu_d_estimate)
     records.append(
       PokeRecord(
         index=len(records),
