@@ -17,6 +17,7 @@ import json
 import math
 import pathlib
 import re
+import statistics
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "experiments" / "results"
@@ -289,6 +290,66 @@ def twin(d):
            "median [rad]", "max [rad]"], rows)
 
 
+def mismatch(d):
+  by_row = {}
+  for key, rows in d["episodes"].items():
+    by_row.setdefault(key.split("/")[-1], []).extend(rows)
+  out = []
+  for knowledge, rows in by_row.items():
+    hit = sum(r["error_m"] <= 0.005 and r["error_rad"] <= 0.02 for r in rows)
+    paper = sum(r["error_m"] <= 0.05 and r["error_rad"] <= 0.2 for r in rows)
+    errors = []
+    for name in ("mu_d_error", "mu_d_identifiable_error"):
+      after = []
+      for k in (1, 2, 3):
+        e = [r[name][k - 1] for r in rows
+             if len(r[name]) >= k and r[name][k - 1] is not None and math.isfinite(r[name][k - 1])]
+        after.append(pct(statistics.median(e)) if e else "")
+      errors.append(" / ".join(after))
+    out.append([knowledge, len(rows), f"{hit} ({pct(hit / len(rows))})", paper,
+                num(statistics.mean(r["pokes"] for r in rows)),
+                num(statistics.median(r["wall"] for r in rows), 3),
+                sum(r["violations"] for r in rows), errors[0], errors[1]])
+  return (["belief", "episodes", "within 5 mm / 0.02 rad", "within 0.05 m / 0.2 rad",
+           "pokes (mean)", "wall median [s]", "limit violations",
+           "mu_d error after 1 / 2 / 3 pokes (median)",
+           "against mu_d (m_world / m_belief)^2"], out)
+
+
+def compile_time(d):
+  rows = []
+  for name, e in d["entries"].items():
+    cold, warm = e.get("cold") or {}, e.get("warm") or {}
+    rows.append([name, num(cold.get("time_to_first_result_s"), 3),
+                 num(warm.get("time_to_first_result_s"), 3),
+                 num(cold.get("second_call_s"), 2), e.get("kernels", {}).get("count", "")
+                 if isinstance(e.get("kernels"), dict) else e.get("kernels", "")])
+  for t in d["targets"]:
+    rows.append([f"target: {t['target']}", num(t["value"], 3), f"limit {t['limit']} {t['unit']}",
+                 "pass" if t["passed"] else "fail", ""])
+  return (["entry", "cold: to first result [s]", "warm cache [s]", "second call [s]",
+           "sequential kernels"], rows)
+
+
+def calibration(d):
+  rows = []
+  for key, f in d["fits"].items():
+    rows.append([key, f["n"], f["valid"], pct(f["median_abs_err"]), pct(f["bias"]),
+                 num(f["bias_in_se"], 2), pct(f["coverage_95"])])
+  return (["logs/parameter", "logs", "valid", "median abs error", "bias", "bias in SE",
+           "95% coverage"], rows)
+
+
+def straight_hits(d):
+  rows = []
+  for subset, per in d["summary"].items():
+    for obj, methods in per.items():
+      rows.append([subset, obj] + [f"{num(m['median_mm'], 2)} / {num(m['p90_mm'], 2)}"
+                                   for m in (methods["identify"], methods["kv2"])])
+  return (["test rows", "object", "identify: median / p90 [mm]", "d = k V^2: median / p90 [mm]"],
+          rows)
+
+
 # (file, title, what it measures, numbers)
 SECTIONS = [
   ("accuracy_table_closed.json", "Closed-loop accuracy (Table I objects in MuJoCo)",
@@ -297,6 +358,12 @@ SECTIONS = [
    "paper's 0.05 m / 0.2 rad.", accuracy),
   ("accuracy_table_open.json", "Open-loop accuracy (same problems)",
    "The same problems executed open loop: one plan, no feedback.", accuracy),
+  ("accuracy_table_closed_mismatch.json", "Closed loop in worlds the controller does not know",
+   "The accuracy table's problems (3 per object here) in worlds drawn around each Table I "
+   "object (mu_d x U(0.7, 1.3), mass and inertia x U(0.85, 1.15)); the controller's belief is "
+   "the world's object (perfect), the Table I object with the slide gain adapting (prior), or "
+   "the Table I object with mu_d identified after each poke and fed to the planner and the "
+   "twin (online).", mismatch),
   ("accuracy_table_closed_box1_timing.json", "Closed-loop timing (Box 1, one episode at a time)",
    "Real-time factor of the control loop and the QP tracker's tick, one episode at a time "
    "(--workers 1) so that the loop has a core to itself.", timing),
@@ -322,12 +389,23 @@ SECTIONS = [
    "mu_d and support spread of many objects identified from synthetic logs in one batched "
    "call.", identify),
   ("bench_identify_gpu.json", "Batched identification (GPU)", "The same on a GPU.", identify),
+  ("identify_calibration.json", "Identification: are the standard errors calibrated?",
+   "Synthetic logs with known parameters (C MuJoCo with noise, noiseless, and the model's own); "
+   "how often the 95% interval holds the truth, and the bias in standard errors.", calibration),
+  ("identify_straight_hits.json", "Identification on straight-hit logs, held out",
+   "Synthetic C MuJoCo straight hits (70% missed, no end heading): held-out travel error of the "
+   "identified model against a d = k V^2 fit per object on the same split.", straight_hits),
   ("identify_mujoco.json", "Identification on MuJoCo-made logs",
    "48 boxes over 6 support layouts poked in C MuJoCo, and e_r from robot strikes.",
    identify_mujoco),
   ("model_vs_mujoco.json", "Slide models against C MuJoCo",
    "Rest pose of free slides from random twists: each model against C MuJoCo at 1e-4 s.",
    model_vs_mujoco),
+  ("bench_compile.json", "Time to first result and sequential kernels",
+   "Each entry point in a fresh process: to its first result with an empty persistent "
+   "compilation cache and with a warm one, its second call, and the sequential kernels of its "
+   "compiled program (the GPU latency proxy), against the targets; CPU, a loaded machine (the "
+   "load averages are in the file).", compile_time),
   ("bench_robot.json", "Robot: poke feasibility", "Time of one poke's feasibility check "
    "(IK, limits, Ruckig trajectory).", robot),
   ("bench_contour_distances.json", "Contour distances",
