@@ -30,7 +30,8 @@ def add_parser(sub) -> None:
   p = sub.add_parser(
     "demo", help="plan pokes and execute them with a simulated Panda in MuJoCo",
     description="One closed-loop episode: by default MuJoCo's world differs from what the "
-    "controller believes (mu_d and mass scaled) and the controller identifies mu_d online.")
+    "controller believes (mu_d and mass scaled); the controller identifies mu_d online and "
+    "reports it, while its slide gain adapts the impulses to what it observes.")
   p.add_argument("--object", default="box1",
                  help="the controller's belief: preset (box1..box4, cylinder, prism) or JSON file")
   p.add_argument("--start", default=None, help="x,y,theta [m, m, rad]; default 0.45,-0.1,0")
@@ -190,7 +191,8 @@ def run(args) -> int:
     )
     return STATUSES[state]
   if result.world:
-    print(f"world: {result.world}; the controller identifies mu_d online")
+    print(f"world: {result.world}; the controller identifies mu_d online (reported; its slide "
+          "gain adapts the impulses)")
   else:
     print("perfect knowledge: MuJoCo simulates the controller's own object")
   _print_table(args, result)

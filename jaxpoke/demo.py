@@ -199,7 +199,7 @@ def run_demo(
   optionally frames.npz go (created; those files are replaced).
   perfect_knowledge: the world is the belief's own object; else MuJoCo
   simulates the belief with mu_d scaled by world_mu_scale and mass (and
-  inertia) by world_mass_scale, and the controller identifies mu_d online.
+  inertia) by world_mass_scale, and the controller identifies mu_d online (reported; its slide gain adapts the impulses).
   video: render 30 Hz frames with mujoco.Renderer.
   Raises ValueError for bad input, a video without an OpenGL backend included.
   """
@@ -270,6 +270,7 @@ def run_demo(
     f"final error {result.final_error[0] * 1e3:.1f} mm, {result.final_error[1]:.3f} rad",
   )
   final_belief = result.belief if result.belief is not None else belief
+  identified = [r.mu_d_estimate for r in result.pokes if math.isfinite(r.mu_d_estimate)]
   return DemoResult(
     rows=[poke_row(r) for r in result.pokes],
     final_error=tuple(float(x) for x in result.final_error),
@@ -285,7 +286,7 @@ def run_demo(
     world=world_line,
     mu_d_true=float(world.obj.mu_d),
     mu_d_prior=float(belief.mu_d),
-    mu_d_final=float(final_belief.mu_d),
+    mu_d_final=identified[-1] if identified else float(final_belief.mu_d),
     mu_d_identifiable=float(world.obj.mu_d) * (float(world.obj.mass) / float(belief.mass)) ** 2,
     tolerance=tuple(float(v) for v in tolerance),
     episode=result,
