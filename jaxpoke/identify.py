@@ -44,7 +44,8 @@ when it moved far less than its logged hit moves the object at any friction
 inside the bounds, so the threshold scales with the poke.
 """
 
-from jaxpoke.identification.api import Combination, Identification, identify, identify_batch
+from jaxpoke.identification.api import identify, identify_batch
+from jaxpoke.identification.result import Combination, Identification
 from jaxpoke.identification.bounds import DEFAULT_BOUNDS, Bounds
 from jaxpoke.identification.closed_form import (IdentificationError, closed_form_estimates,
                                                 mu_d_closed_form, restitution_closed_form,
