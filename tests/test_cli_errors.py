@@ -194,8 +194,9 @@ preset = "box1"
 [design.axes]
 mu_d = {start = 0.2, stop = 0.5, num = 20}
 vx = {start = 0.1, stop = 1.0, num = 20}
-omega = {start = -3, stop = 3, num = 100}
+omega = {start = -3, stop = 3, num = 400}
 """
+_SWEEP_CHUNKS = 800  # ~15 s of chunks on 2 cores: the interrupt lands well before the end
 
 
 def test_ctrl_c_in_a_sweep_says_how_to_resume(env, tmp_path):
@@ -206,17 +207,18 @@ def test_ctrl_c_in_a_sweep_says_how_to_resume(env, tmp_path):
                            out], env=env, cwd=ROOT, stdout=subprocess.PIPE,
                           stderr=subprocess.PIPE, text=True)
   deadline = time.time() + 120
-  while len(glob.glob(os.path.join(out, "data", "chunk-*.parquet"))) < 3:
+  while len(glob.glob(os.path.join(out, "data", "chunk-*.parquet"))) < 2:
     assert proc.poll() is None, proc.stderr.read()[-2000:]
     assert time.time() < deadline, "no chunk written in time"
     time.sleep(0.02)
   proc.send_signal(signal.SIGINT)
   stdout, stderr = proc.communicate(timeout=60)
+  on_disk = len(glob.glob(os.path.join(out, "data", "chunk-*.parquet")))
+  assert on_disk < _SWEEP_CHUNKS, "the sweep ended before the interrupt"
   assert proc.returncode == cli_status.INTERRUPTED, stderr[-2000:]
   assert "Traceback" not in stderr
   line = next(line for line in stderr.splitlines() if "interrupted" in line)
-  on_disk = len(glob.glob(os.path.join(out, "data", "chunk-*.parquet")))
-  assert f"{on_disk} of 200 on disk" in line and "again to resume" in line
+  assert f"{on_disk} of {_SWEEP_CHUNKS} on disk" in line and "again to resume" in line
   assert not [n for n in os.listdir(os.path.join(out, "data")) if "tmp" in n]
   resumed = jaxpoke_cli(env, "sweep", str(config), "--out", out, "--no-progress")
   assert resumed.returncode == 0 and f"{on_disk} already on disk" in resumed.stdout
