@@ -40,7 +40,7 @@ def main():
   for n in lengths:
     body = rng.uniform(-0.15, 0.15, (int(n), 2))
     t = time.perf_counter()
-    padded = _contour_distances(obj, body)
+    padded = contour_distances(obj, body)
     times["padded_jit"].append(time.perf_counter() - t)
     t = time.perf_counter()
     eager = np.asarray(distance_to_contour(obj, body))

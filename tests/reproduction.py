@@ -15,7 +15,6 @@ against; regenerate it only for a change that is meant to change behaviour.
 import argparse
 import hashlib
 import json
-import math
 import sys
 
 import numpy as np
