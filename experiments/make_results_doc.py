@@ -359,7 +359,7 @@ SECTIONS = [
   ("accuracy_table_open.json", "Open-loop accuracy (same problems)",
    "The same problems executed open loop: one plan, no feedback.", accuracy),
   ("accuracy_table_closed_mismatch.json", "Closed loop in worlds the controller does not know",
-   "The accuracy table's problems (3 per object here) in worlds drawn around each Table I "
+   "The accuracy table's first 5 problems per object in worlds drawn around each Table I "
    "object (mu_d x U(0.7, 1.3), mass and inertia x U(0.85, 1.15)); the controller's belief is "
    "the world's object (perfect), the Table I object with the slide gain adapting (prior), or "
    "the Table I object with mu_d identified after each poke and fed to the planner and the "
