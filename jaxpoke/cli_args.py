@@ -55,38 +55,31 @@ def parse_floats(text: str, n: int, name: str, finite: bool = True) -> list[floa
   return values
 
 
+def _checked(text: str, convert, ok, allowed: str):
+  """text converted by `convert` if `ok` of it holds, else argparse's error saying `allowed`."""
+  try:
+    value = convert(text)
+  except ValueError:
+    value = None
+  if value is None or not ok(value):
+    raise argparse.ArgumentTypeError(f"must be {allowed}, got {text!r}")
+  return value
+
+
 def pokes(text: str) -> int:
   """argparse type of a poke count (demo --pokes, plan --max-pokes, as a sweep's
   plan.max_pokes): an integer >= 1."""
-  try:
-    value = int(text)
-  except ValueError:
-    value = 0
-  if value < 1:
-    raise argparse.ArgumentTypeError(f"must be a whole number of pokes >= 1, got {text!r}")
-  return value
+  return _checked(text, int, lambda v: v >= 1, "a whole number of pokes >= 1")
 
 
 def seed(text: str) -> int:
   """argparse type of a random seed: an integer >= 0."""
-  try:
-    value = int(text)
-  except ValueError:
-    value = -1
-  if value < 0:
-    raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
-  return value
+  return _checked(text, int, lambda v: v >= 0, "an integer >= 0")
 
 
 def scale(text: str) -> float:
   """argparse type of a scale factor: a finite number > 0."""
-  try:
-    value = float(text)
-  except ValueError:
-    value = math.nan
-  if not (math.isfinite(value) and value > 0):
-    raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
-  return value
+  return _checked(text, float, lambda v: math.isfinite(v) and v > 0, "a finite number > 0")
 
 
 def input_file(path: str, what: str) -> str:
