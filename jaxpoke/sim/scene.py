@@ -68,6 +68,14 @@ def object_body_mjcf(obj, pose=(0.55, 0.0, 0.0), name: str = "object") -> tuple[
   return asset, body
 
 
+def tool_solref_ok(solref, timestep: float = DT) -> bool:
+  """Whether (time constant [s], damping ratio) is a tool contact MuJoCo can
+  integrate at `timestep`: the time constant at least 2 timesteps, damping > 0."""
+  solref = np.asarray(solref, float)
+  return bool(solref.shape == (2,) and np.all(np.isfinite(solref))
+              and solref[0] >= 2 * timestep and solref[1] > 0)
+
+
 def episode_mjcf(obj, pose=(0.55, 0.0, 0.0), timestep: float = DT, tool_solref=None) -> str:
   """The episode scene as one MJCF string: panda.xml + table + the object at `pose`.
 
@@ -85,9 +93,7 @@ def episode_mjcf(obj, pose=(0.55, 0.0, 0.0), timestep: float = DT, tool_solref=N
   contact = f'friction="{mu_s:.9g} 0.005 0.0001"'
   if tool_solref is not None:
     solref = np.asarray(tool_solref, float)
-    if solref.shape != (2,) or not np.all(np.isfinite(solref)) or solref[0] < 2 * timestep or (
-      solref[1] <= 0
-    ):
+    if not tool_solref_ok(solref, timestep):
       raise ValueError(
         f"tool_solref must be (time constant >= 2 timesteps = {2 * timestep:g} s, "
         f"damping ratio > 0), got {tool_solref!r}"

@@ -15,6 +15,7 @@ import math
 import numpy as np
 
 from jaxpoke.objects import PlanarObject
+from jaxpoke.sim.scene import DT, tool_solref_ok
 
 
 @dataclasses.dataclass(frozen=True)
@@ -28,13 +29,12 @@ class World:
   def __post_init__(self):
     if not isinstance(self.obj, PlanarObject):
       raise ValueError(f"World.obj must be a PlanarObject, got {type(self.obj).__name__}")
-    if self.tool_solref is not None:
-      solref = np.asarray(self.tool_solref, float)
-      if solref.shape != (2,) or not np.all(np.isfinite(solref)) or np.any(solref <= 0):
-        raise ValueError(
-          "World.tool_solref must be None or (time constant [s] > 0, damping ratio > 0), got "
-          f"{self.tool_solref!r}"
-        )
+    if self.tool_solref is not None and not tool_solref_ok(self.tool_solref):
+      # Checked where the world is made, as the scene will check it.
+      raise ValueError(
+        f"World.tool_solref must be None or (time constant [s] >= 2 timesteps = {2 * DT:g} s, "
+        f"damping ratio > 0), got {self.tool_solref!r}"
+      )
 
 
 def as_world(world) -> World:
