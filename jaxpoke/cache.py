@@ -9,13 +9,21 @@ persistent cache at `cache_dir() / "jax"` so that a second call loads them:
   macOS, %LOCALAPPDATA% on Windows) / "jaxpoke";
 - a JAX cache the user configured already (the `jax_compilation_cache_dir`
   option or $JAX_COMPILATION_CACHE_DIR) is left as it is.
+
+`read_arrays` / `write_arrays` keep computed tables (slide tables, IK
+tables) under the same root: written atomically, so parallel processes never
+read half a file, and skipped where the root is read-only. Everything under
+the root is safe to delete.
 """
 
 from __future__ import annotations
 
 import os
 import sys
+import zipfile
 from pathlib import Path
+
+import numpy as np
 
 # Every compilation is kept, however short (JAX's own default skips those
 # under 1 s): a fit or a plan compiles dozens of small programs, and it is
@@ -61,3 +69,25 @@ def enable_compilation_cache() -> Path | None:
   jax.config.update("jax_compilation_cache_dir", str(path))
   jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_TIME_S)
   return path
+
+
+def read_arrays(path: Path) -> dict[str, np.ndarray] | None:
+  """The arrays of an .npz written by `write_arrays`; None if absent or unreadable."""
+  try:
+    with np.load(path) as stored:
+      return {name: stored[name] for name in stored.files}
+  except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
+    return None  # absent, cut short or from another layout: the caller recomputes it
+
+
+def write_arrays(path: Path, arrays: dict[str, np.ndarray]) -> bool:
+  """Writes an .npz atomically; False (and nothing written) where it cannot."""
+  partial = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
+  try:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(partial, **arrays)
+    os.replace(partial, path)
+    return True
+  except OSError:
+    partial.unlink(missing_ok=True)
+    return False

@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import itertools
+import pathlib
 from typing import Union
 
 import jax
@@ -23,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxpoke._checks import require_finite
+from jaxpoke.cache import cache_dir, read_arrays, write_arrays
 from jaxpoke.objects import GRAVITY, PlanarObject
 
 # Coupled integrator, run in logarithmic time: each step advances a fixed
@@ -491,14 +494,41 @@ _TABLES: dict = {}
 
 
 def slide_table_for(obj: PlanarObject) -> SlideTable:
-  """A cached `SlideTable` for a concrete object (built on first use)."""
+  """A cached `SlideTable` for a concrete object: built on first use, then kept in
+  memory and on disk (`slide_table_dir()`) for the next process (building one
+  costs 42k coupled slides, seconds on a CPU)."""
   key = (obj.shape, obj.support) + tuple(
       np.asarray(x).tobytes() for x in (obj.support_points, obj.support_weights,
                                         obj.inertia, obj.mass, obj.com_height,
                                         obj.load_transfer, obj.mu_d))
   if key not in _TABLES:
-    _TABLES[key] = build_slide_table(obj)
+    path = slide_table_dir() / f"slide_table_{_table_file_key(key)}.npz"
+    stored = read_arrays(path)
+    if stored is not None and set(stored) == set(_TABLE_FIELDS):
+      _TABLES[key] = SlideTable(**{f: jnp.asarray(stored[f]) for f in _TABLE_FIELDS})
+    else:
+      _TABLES[key] = build_slide_table(obj)
+      write_arrays(path, {f: np.asarray(getattr(_TABLES[key], f)) for f in _TABLE_FIELDS})
   return _TABLES[key]
+
+
+_TABLE_FIELDS = ("values", "cells", "gyration", "log_sigma")
+
+
+def slide_table_dir():
+  """Where `slide_table_for` keeps its tables: `jaxpoke.cache.cache_dir()` /
+  "slide_tables" (about 8 MB each). Safe to delete."""
+  return cache_dir() / "slide_tables"
+
+
+def _table_file_key(key: tuple) -> str:
+  """The object's key, this module's source (the model and the table's defaults),
+  jax's version and the backend: a table is reused only where it would be rebuilt
+  bit for bit."""
+  digest = hashlib.sha256(repr(key).encode())
+  digest.update(pathlib.Path(__file__).read_bytes())
+  digest.update(f"{jax.__version__} {jax.default_backend()}".encode())
+  return digest.hexdigest()[:24]
 
 
 _slide_energy_jit = jax.jit(slide_energy)

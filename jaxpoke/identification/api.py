@@ -35,6 +35,7 @@ from jaxpoke.identification.solver import _robust_rho, fit_theta
 from jaxpoke.identification.model import _residuals_and_jacobian
 from jaxpoke.logs import PokeLog
 from jaxpoke.objects import PlanarObject
+from jaxpoke.programs import Program
 
 # LM iterations (robust phase, refit on the inliers), for both entry points.
 DEFAULT_ITERATIONS = (4, 2)
@@ -147,12 +148,11 @@ def _batch_fn(config: FitConfig, chunk: int):
     obj, data, theta0, free = args
     return fit_theta(obj, data, theta0, config, free=free)
 
-  @jax.jit
   def run(objs, data, theta0, free):
     # Blocks one after another keep a block's slides in cache on a CPU.
     return jax.lax.map(one, (objs, data, theta0, free), batch_size=chunk)
 
-  return run
+  return Program("identify", run, repr((config, chunk)))
 
 
 def _e_r_low(fit, e_r, bounds: Bounds) -> float:
@@ -198,7 +198,7 @@ def _run(stacked, singles, rows_list, free, combined, problems, object_ids, fit,
   data = FitData(*[np.stack(x) for x in zip(*[_pad(r.data, n) for r in rows_list])])
   data = jax.tree.map(lambda x: jnp.asarray(x, dtype if x.dtype.kind == "f" else x.dtype), data)
   args = (stacked, data, jnp.asarray(theta0, dtype), jnp.asarray(free))
-  compiled = _batch_fn(config, int(chunk)).lower(*args).compile()
+  compiled = _batch_fn(config, int(chunk)).compiled(*args)
   t2 = time.perf_counter()
   result = jax.block_until_ready(compiled(*args))
   t3 = time.perf_counter()

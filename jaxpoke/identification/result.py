@@ -15,6 +15,10 @@ from jaxpoke.identification.data import _Rows
 from jaxpoke.identification.model import fitted_object
 from jaxpoke.identification.solver import FitResult
 from jaxpoke.objects import PlanarObject
+from jaxpoke.programs import Program
+
+# One compiled program (eagerly, vmap dispatches each op: 0.6 s per call).
+_fitted_objects = Program("fitted-objects", jax.vmap(fitted_object))
 
 # A fit has converged when the Gauss-Newton step left at its end is below
 # this many standard errors in every fitted parameter: more iterations would
@@ -242,7 +246,7 @@ def summarise(
       if reason:
         text += f"; {reason}"
     out["message"].append(text)
-  fitted = jax.vmap(fitted_object)(objs, jnp.asarray(theta, objs.mass.dtype))
+  fitted = _fitted_objects(objs, jnp.asarray(theta, objs.mass.dtype))
   failed = np.array([bool(p) for p in problems])
   combined = np.asarray(combined, bool)
   nan_if = lambda x, mask: np.where(mask.reshape(mask.shape + (1,) * (np.ndim(x) - 1)), np.nan, x)

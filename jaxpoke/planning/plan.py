@@ -23,6 +23,7 @@ from jaxpoke.planning.hybrid import GPU_BUDGET, hybrid
 from jaxpoke.planning.problem import (DEFAULT_TOLERANCE, Problem, Weights, choose_k,
                                       cost_terms, from_bounded, make_problem, poke_masks,
                                       simulate)
+from jaxpoke.programs import Program
 
 METHODS = ("hybrid", "cem", "gradient", "random")
 # Budgets tuned on the 2-core CPU for K = 4 and the fast model
@@ -184,7 +185,7 @@ def _compiled(method: str, budget: tuple, batched: bool, chunk: int | None, rest
     out = jax.lax.map(body, chunked)
     return jax.tree.map(lambda a: a.reshape((n,) + a.shape[2:]), out)
 
-  return jax.jit(run)
+  return Program(f"plan-{method}", run, repr((budget, batched, chunk, restarts)))
 
 
 def _problem_axes(problem: Problem):

@@ -25,11 +25,11 @@ import dataclasses
 import functools
 import hashlib
 import math
-import os
 import pathlib
 
 import numpy as np
 
+from jaxpoke.cache import cache_dir, read_arrays, write_arrays
 from jaxpoke.impulse_space import ImpulseSpace
 from jaxpoke.objects import GRAVITY
 from jaxpoke.robot import dynamics, ik, kinematics, model
@@ -198,19 +198,12 @@ def cached_radial_solutions(z_cm: int) -> RadialSolutions:
   per process and kept on disk (`radial_cache_dir`) for the next one: a fresh
   process's first episode spent about 25 s computing 10-12 heights."""
   path = radial_cache_dir() / f"radial_z{int(z_cm)}_{_radial_cache_key()}.npz"
-  try:
-    with np.load(path) as stored:
-      return RadialSolutions(float(stored["z"]), *(stored[f] for f in _RADIAL_ARRAYS))
-  except (OSError, KeyError, ValueError):
-    pass  # absent, unreadable or from another layout: compute it
+  stored = read_arrays(path)
+  if stored is not None and all(f in stored for f in ("z",) + _RADIAL_ARRAYS):
+    return RadialSolutions(float(stored["z"]), *(stored[f] for f in _RADIAL_ARRAYS))
   solutions = radial_solutions(z_cm / 100.0)
-  try:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez(partial, z=solutions.z, **{f: getattr(solutions, f) for f in _RADIAL_ARRAYS})
-    os.replace(partial, path)  # atomic: parallel workers never read half a file
-  except OSError:
-    pass  # a read-only home: stay in memory
+  write_arrays(path, dict(z=np.asarray(solutions.z),
+                          **{f: getattr(solutions, f) for f in _RADIAL_ARRAYS}))
   return solutions
 
 
@@ -218,10 +211,9 @@ _RADIAL_ARRAYS = ("radii", "directions", "q", "valid", "directional_mass", "max_
 
 
 def radial_cache_dir() -> pathlib.Path:
-  """Where cached_radial_solutions keeps its tables: $JAXPOKE_CACHE_DIR/radial, else
-  ~/.cache/jaxpoke/radial. Safe to delete."""
-  root = os.environ.get("JAXPOKE_CACHE_DIR") or os.path.expanduser("~/.cache/jaxpoke")
-  return pathlib.Path(root) / "radial"
+  """Where cached_radial_solutions keeps its tables: `jaxpoke.cache.cache_dir()` /
+  "radial". Safe to delete."""
+  return cache_dir() / "radial"
 
 
 @functools.cache
