@@ -54,7 +54,10 @@ def git_state(root: str = ROOT) -> dict:
     return dict(commit=git("rev-parse", "HEAD").strip(),
                 dirty=bool(git("status", "--porcelain").strip()))
   except (OSError, subprocess.CalledProcessError):
-    return dict(commit=None, dirty=None)  # not a git checkout (an unpacked copy)
+    # Not a git checkout (a copy sent to another machine): the sender names
+    # its commit in $JAXPOKE_COMMIT, recorded as such.
+    sent = os.environ.get("JAXPOKE_COMMIT")
+    return dict(commit=sent, dirty=None, commit_from="JAXPOKE_COMMIT" if sent else None)
 
 
 def machine() -> dict:
