@@ -85,3 +85,26 @@ def test_radial_solutions_are_kept_on_disk_and_read_back(tmp_path, monkeypatch):
     np.testing.assert_array_equal(again.q, computed.q)
   finally:
     workspace_map.cached_radial_solutions.cache_clear()
+
+
+def test_the_impulse_space_is_kept_on_disk_and_read_back(tmp_path, monkeypatch):
+  monkeypatch.setenv("JAXPOKE_CACHE_DIR", str(tmp_path))
+  workspace_map.cached_impulse_space.cache_clear()
+  try:
+    computed = workspace_map.cached_impulse_space(0.11, 3.5, 100)
+    (path,) = (tmp_path / "radial").glob("impulse_space_z100_*.npz")
+    workspace_map.cached_impulse_space.cache_clear()
+    loaded = workspace_map.cached_impulse_space(0.11, 3.5, 100)  # from the file this time
+    assert loaded is not computed
+    for field in ("center", "values", "radius0", "radius_step", "restitution",
+                  "directional_mass"):
+      np.testing.assert_array_equal(np.asarray(getattr(loaded, field)),
+                                    np.asarray(getattr(computed, field)))
+    assert "_0.11_3.5_" in path.name  # the impact model is in the key
+    # A file cut short is recomputed.
+    path.write_bytes(path.read_bytes()[:100])
+    workspace_map.cached_impulse_space.cache_clear()
+    again = workspace_map.cached_impulse_space(0.11, 3.5, 100)
+    np.testing.assert_array_equal(np.asarray(again.values), np.asarray(computed.values))
+  finally:
+    workspace_map.cached_impulse_space.cache_clear()

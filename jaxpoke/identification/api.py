@@ -196,8 +196,9 @@ def _run(stacked, singles, rows_list, free, combined, problems, object_ids, fit,
   n = max(len(r.observed) for r in rows_list)
   dtype = stacked.mass.dtype
   data = FitData(*[np.stack(x) for x in zip(*[_pad(r.data, n) for r in rows_list])])
-  data = jax.tree.map(lambda x: jnp.asarray(x, dtype if x.dtype.kind == "f" else x.dtype), data)
-  args = (stacked, data, jnp.asarray(theta0, dtype), jnp.asarray(free))
+  # Converted on the host: an eager jnp conversion compiles a program per shape.
+  data = jax.tree.map(lambda x: np.asarray(x, dtype if x.dtype.kind == "f" else x.dtype), data)
+  args = (stacked, data, np.asarray(theta0, dtype), np.asarray(free))
   compiled = _batch_fn(config, int(chunk)).compiled(*args)
   t2 = time.perf_counter()
   result = jax.block_until_ready(compiled(*args))
@@ -488,7 +489,7 @@ def identify(
     strict=True
   )
   config = _make_config(free[0], model, loss, jacobian, iterations, outlier_k, step, span, bounds)
-  stacked = jax.tree.map(lambda x: jnp.asarray(x)[None], obj_guess)
+  stacked = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[None]), obj_guess)
   theta0 = np.stack([_theta0(obj_guess, rows_list[0], free[0], e_r, combined[0], bounds)])
   if solver == "lbfgs":
     dtype = obj_guess.mass.dtype

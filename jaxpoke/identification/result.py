@@ -104,7 +104,11 @@ class Identification:
     out = {}
     for f in dataclasses.fields(self):
       v = getattr(self, f.name)
-      out[f.name] = jax.tree.map(lambda x: x[i], v) if f.name == "obj" else v[i]
+      # Sliced on the host: an eager slice compiles a program per leaf shape.
+      if f.name == "obj":
+        out[f.name] = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[i]), v)
+      else:
+        out[f.name] = v[i]
     return Identification(**out)
 
   def __len__(self) -> int:

@@ -424,5 +424,17 @@ def _launch_fraction(sol: RadialSolutions, azimuths, reach, speed, levels: int =
 def cached_impulse_space(
   restitution: float, directional_mass: float, z_mm: int, erode: str | None = "direction"
 ):
-  """`impulse_space` at height z_mm / 1000 m, computed once per process and setting."""
-  return impulse_space(restitution, directional_mass, z=z_mm / 1000.0, erode=erode)
+  """`impulse_space` at height z_mm / 1000 m, computed once per setting and kept in
+  memory and on disk (`radial_cache_dir`): its IK solves cost 4-10 s a process."""
+  path = radial_cache_dir() / (f"impulse_space_z{int(z_mm)}_{erode}_{float(restitution)!r}_"
+                               f"{float(directional_mass)!r}_{_radial_cache_key()}.npz")
+  stored = read_arrays(path)
+  if stored is not None and set(stored) == set(_SPACE_FIELDS):
+    return ImpulseSpace(center=stored["center"], values=stored["values"],
+                        **{f: float(stored[f]) for f in _SPACE_FIELDS[2:]})
+  space = impulse_space(restitution, directional_mass, z=z_mm / 1000.0, erode=erode)
+  write_arrays(path, {f: np.asarray(getattr(space, f)) for f in _SPACE_FIELDS})
+  return space
+
+
+_SPACE_FIELDS = ("center", "values", "radius0", "radius_step", "restitution", "directional_mass")
