@@ -472,13 +472,17 @@ def _build(shape, mass, size, mu_d, mu_s, support, offset, com_height, inertia, 
   if np.any(np.abs(offset) >= np.asarray(size[:2]) / 2):
     raise ValueError(f"com_offset {offset} lies outside the footprint {size[:2]}")
   f = _float()
+  # Converted on the host and placed as is: jnp.asarray(x, dtype) compiles a
+  # conversion per shape (tens of ms each in a fresh process).
+  def array(x):
+    return jax.device_put(np.asarray(x, f))
+
   obj = PlanarObject(
-      mass=jnp.asarray(mass, f), inertia=jnp.asarray(inertia, f), mu_d=jnp.asarray(mu_d, f),
-      mu_s=jnp.asarray(mu_s, f), size=jnp.asarray(size, f), com_offset=jnp.asarray(offset, f),
-      com_height=jnp.asarray(com_height, f), radius=jnp.asarray(radius, f),
-      contour=jnp.asarray(contour, f), support_points=jnp.asarray(points, f),
-      support_weights=jnp.asarray(weights, f),
-      load_transfer=jnp.asarray(_non_negative("load_transfer", load_transfer), f),
+      mass=array(mass), inertia=array(inertia), mu_d=array(mu_d), mu_s=array(mu_s),
+      size=array(size), com_offset=array(offset), com_height=array(com_height),
+      radius=array(radius), contour=array(contour), support_points=array(points),
+      support_weights=array(weights),
+      load_transfer=array(_non_negative("load_transfer", load_transfer)),
       shape=shape, support=kind)
   _validate(obj)
   return obj

@@ -489,7 +489,7 @@ def identify(
     strict=True
   )
   config = _make_config(free[0], model, loss, jacobian, iterations, outlier_k, step, span, bounds)
-  stacked = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[None]), obj_guess)
+  stacked = jax.tree.map(lambda x: jax.device_put(np.asarray(x)[None]), obj_guess)
   theta0 = np.stack([_theta0(obj_guess, rows_list[0], free[0], e_r, combined[0], bounds)])
   if solver == "lbfgs":
     dtype = obj_guess.mass.dtype

@@ -106,7 +106,7 @@ class Identification:
       v = getattr(self, f.name)
       # Sliced on the host: an eager slice compiles a program per leaf shape.
       if f.name == "obj":
-        out[f.name] = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[i]), v)
+        out[f.name] = jax.tree.map(lambda x: jax.device_put(np.asarray(x)[i]), v)
       else:
         out[f.name] = v[i]
     return Identification(**out)
@@ -250,7 +250,7 @@ def summarise(
       if reason:
         text += f"; {reason}"
     out["message"].append(text)
-  fitted = _fitted_objects(objs, jnp.asarray(theta, objs.mass.dtype))
+  fitted = _fitted_objects(objs, np.asarray(theta, objs.mass.dtype))
   failed = np.array([bool(p) for p in problems])
   combined = np.asarray(combined, bool)
   nan_if = lambda x, mask: np.where(mask.reshape(mask.shape + (1,) * (np.ndim(x) - 1)), np.nan, x)
