@@ -38,11 +38,9 @@ loops (a CPU lowering; XLA:GPU runs threefry2x32 as one kernel) as one.
 loop_breakdown() names the loops with the most kernels and their source lines.
 
 JAXPOKE_CACHE_DIR points at a fresh folder per entry as well (shared by its
-cold and warm runs); what the package writes there is listed. The robot's
-impulse space (`planner_options`, `cached_impulse_space`) is cached in memory
-only: it solves its IK tables (`radial_solutions`) in every new process. The
-on-disk tables (`cached_radial_solutions`, $JAXPOKE_CACHE_DIR/radial) belong to
-the episode's motion planning, which no entry here reaches.
+cold and warm runs); what the package writes there is listed: compiled
+programs (`jaxpoke.programs`, loaded by the warm run without tracing or
+XLA), slide tables and the robot's impulse space.
 
   .venv/bin/python experiments/bench_compile.py --out experiments/results
   .venv/bin/python experiments/bench_compile.py --entries trivial,plan --out /tmp/x
@@ -304,20 +302,21 @@ IDENTIFY_POKES = 20
 BATCH_LOGS, BATCH_POKES = 16, 10
 
 ENTRIES = {
-  # name: (what, main program name or None for the costliest)
+  # name: (what, main program name (a prefix: jaxpoke.programs names a program
+  # for the source's hash) or None for the costliest)
   "trivial": ("jax.jit(lambda x: x + 1) (baseline: the fixed per-process cost)", "jit__lambda"),
   "slide_energy": ("jaxpoke.slide(box1, twist, 'energy')", "jit_slide_energy"),
   "slide_coupled": ("jaxpoke.slide(box1, twist, 'coupled')", "jit_slide_coupled"),
   "slide_fast": ("jaxpoke.slide(box1, twist, 'fast') (builds the SlideTable)", "jit_slide_fast"),
-  "plan_cem": ("jaxpoke.plan(box1, start, goal, method='cem') (baseline)", "jit_run"),
-  "plan": ("jaxpoke.plan(box1, start, goal) (hybrid, default budget)", "jit_run"),
+  "plan_cem": ("jaxpoke.plan(box1, start, goal, method='cem') (baseline)", "jit_plan_"),
+  "plan": ("jaxpoke.plan(box1, start, goal) (hybrid, default budget)", "jit_plan_"),
   "plan_robot_r1": ("plan(..., **planner_options(box1, EpisodeConfig()), restarts=1): "
-                    "the episode's first search", "jit_run"),
+                    "the episode's first search", "jit_plan_"),
   "plan_robot_r8": ("plan(..., **planner_options(box1, EpisodeConfig())) (8 restarts): "
-                    "the episode's restarts", "jit_run"),
+                    "the episode's restarts", "jit_plan_"),
   "demo_planners": ("the demo's two planners in one process: planner_options, then the "
-                    "restarts=1 and the 8-restart plan", "jit_run"),
-  "plan_batch": (f"jaxpoke.plan_batch(box1, {BATCH} starts, {BATCH} goals)", "jit_run"),
+                    "restarts=1 and the 8-restart plan", "jit_plan_"),
+  "plan_batch": (f"jaxpoke.plan_batch(box1, {BATCH} starts, {BATCH} goals)", "jit_plan_"),
   "identify": (f"jaxpoke.identify(box1, log of {IDENTIFY_POKES} pokes) (loaded from .npz)", None),
   "identify_batch": (f"jaxpoke.identify_batch({BATCH_LOGS} x box1, {BATCH_LOGS} logs of "
                      f"{BATCH_POKES} pokes)", None),
@@ -339,7 +338,9 @@ NOTES = dict(
          "time_to_first_result_s (spawn to the first result); second_call_s: the same call again",
   caches="cold: JAX_COMPILATION_CACHE_DIR a new empty folder; warm: the same folder after the "
          "cold run (every program cached: min compile time 0); JAXPOKE_CACHE_DIR a new folder "
-         "per entry (jaxpoke_cache_files lists what the package wrote there)",
+         "per entry, shared by its cold and warm runs: the warm run loads jaxpoke's stored "
+         "programs (programs/: no trace, no XLA), slide tables and IK tables "
+         "(jaxpoke_cache_files lists what the package wrote there)",
   kernels="sequential_kernels() on the optimized CPU HLO of the entry's main program (see the "
           "script's docstring); 'programs' lists the programs compiled for the first result",
   compile="per phase: trace_s, lower_s, xla_compile_s summed over programs (jax.monitoring); "
@@ -621,7 +622,7 @@ def _main_kernels(row: dict, main: str | None):
   """The kernels of the entry's main program(s): the named one (the largest of that
   name), else the program with the most kernels."""
   progs = [p for p in row.get("programs", []) if "kernels" in p and p["phase"] != "second"]
-  named = [p for p in progs if main is None or p["name"] == main] or progs
+  named = [p for p in progs if main is None or p["name"].startswith(main)] or progs
   if not named:
     return None
   best = max(named, key=lambda p: p["kernels"])
