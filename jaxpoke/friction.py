@@ -370,11 +370,18 @@ def build_slide_table(obj: PlanarObject, n_lat: int = 33, n_lon: int = 64,
     return rest * (mu * GRAVITY) * jnp.array([1.0, 1.0, 1.0], dtype) * jnp.stack(
         [jnp.ones_like(k), jnp.ones_like(k), k])
 
-  values = jnp.stack([level(obj, ls) for ls in log_sigma], 1)  # (n_lat n_lon, n_sigma, 3)
-  values = values.reshape(n_lat, n_lon, n_sigma, 3)
-  cells = _corner_cells(_refine(values, refine)).astype(cell_dtype)
+  levels = [level(obj, ls) for ls in log_sigma]
+  values, cells = _tabulate(levels, (n_lat, n_lon, n_sigma), refine, jnp.dtype(cell_dtype))
   return SlideTable(values=values, cells=cells, gyration=k,
                     log_sigma=jnp.stack([log_sigma[0], log_sigma[-1]]))
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2, 3))
+def _tabulate(levels, shape, refine: int, cell_dtype):
+  """The integrated levels as values (n_lat, n_lon, n_sigma, 3) and their cells:
+  one compiled program (run eagerly, these steps compiled a program each, ~3 s)."""
+  values = jnp.stack(levels, 1).reshape(shape + (3,))  # (n_lat n_lon, n_sigma, 3) before
+  return values, _corner_cells(_refine(values, refine)).astype(cell_dtype)
 
 
 # Catmull-Rom weights as polynomials: w_i(t) = sum_a _CATMULL_ROM[i, a] t^a.
