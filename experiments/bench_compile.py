@@ -45,6 +45,7 @@ XLA), slide tables and the robot's impulse space.
   .venv/bin/python experiments/bench_compile.py --out experiments/results
   .venv/bin/python experiments/bench_compile.py --entries trivial,plan --out /tmp/x
   .venv/bin/python experiments/bench_compile.py --quick --out experiments/results/quick
+  .venv/bin/python experiments/bench_compile.py --baseline-rev f7e04a1 --out experiments/results
 
 Writes bench_compile.json and .png (bench_compile_gpu.* on a GPU).
 """
@@ -322,10 +323,14 @@ ENTRIES = {
                      f"{BATCH_POKES} pokes)", None),
   "cli_plan": ("`jaxpoke plan --goal ... --json` (the command, to its exit)", None),
   "cli_plan_robot": ("`jaxpoke plan --robot --goal ... --json` (the command, to its exit)", None),
+  "cli_identify": ("`jaxpoke identify examples/box1_demo/poke_log.csv --object box1 --json` "
+                   "(the command, to its exit)", None),
 }
 CLI_ENTRIES = {
   "cli_plan": ["plan", "--goal", ",".join(map(str, GOAL)), "--json", "-q"],
   "cli_plan_robot": ["plan", "--robot", "--goal", ",".join(map(str, GOAL)), "--json", "-q"],
+  "cli_identify": ["identify", "examples/box1_demo/poke_log.csv", "--object", "box1", "--json",
+                   "-q"],
 }
 NOTES = dict(
   cpu="CPU seconds (user + sys) beside the wall times, less sensitive to the other jobs of a "
@@ -565,7 +570,8 @@ def _files(folder: str) -> list:
   return sorted(out)
 
 
-def run_once(name: str, jax_cache: str, own_cache: str, data_dir: str, timeout: float) -> dict:
+def run_once(name: str, jax_cache: str, own_cache: str, data_dir: str, timeout: float,
+             code_root: str | None = None) -> dict:
   """One fresh process for `name`; times from its spawn."""
   env = dict(os.environ)
   env.update(JAX_COMPILATION_CACHE_DIR=jax_cache, JAXPOKE_CACHE_DIR=own_cache,
@@ -576,15 +582,18 @@ def run_once(name: str, jax_cache: str, own_cache: str, data_dir: str, timeout: 
   before = len(_files(jax_cache))
   load_before = os.getloadavg()
   usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+  repo = code_root or os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+  if code_root:  # the baseline's checkout, its own jaxpoke and its own child code
+    env["PYTHONPATH"] = os.pathsep.join([code_root] + [p for p in [env.get("PYTHONPATH")] if p])
   if name in CLI_ENTRIES:
     cmd = [sys.executable, "-c", "import sys; from jaxpoke.cli import main; sys.exit(main())",
            *CLI_ENTRIES[name]]
   else:
-    cmd = [sys.executable, os.path.abspath(__file__), "--child", name, "--data", data_dir]
+    cmd = [sys.executable, os.path.join(repo, "experiments", "bench_compile.py"), "--child",
+           name, "--data", data_dir]
   t0 = time.time()
   try:
-    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout,
-                       cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout, cwd=repo)
     wall = time.time() - t0
     stdout, stderr, rc = r.stdout, r.stderr, r.returncode
   except subprocess.TimeoutExpired as e:
@@ -773,6 +782,11 @@ def main():
                  help=f"only {', '.join(QUICK_ENTRIES)}")
   p.add_argument("--no-warm", action="store_true", help="cold runs only")
   p.add_argument("--timeout", type=float, default=600, help="[s] per process")
+  p.add_argument("--baseline-rev", default=None, metavar="REV",
+                 help="also run --baseline-entries at this git revision (a temporary worktree), "
+                 "in the same run, and record each entry's time over the baseline's")
+  p.add_argument("--baseline-entries", default="trivial,plan,plan_robot_r1,demo_planners,"
+                 "identify,cli_plan,cli_identify", help="entries of the baseline run")
   p.add_argument("--replot", default=None, metavar="JSON",
                  help="redraw the PNG and reprint the table of a written JSON")
   p.add_argument("--child", default=None, help=argparse.SUPPRESS)
@@ -824,8 +838,15 @@ def main():
             f"{cold['load_before'][0]:.2f}" + (f"  ERROR {rows[name].get('error_cold')}"[:300]
                                               if rows[name].get("error_cold") else ""),
             flush=True)
+    if args.baseline_rev:
+      out["baseline"] = _baseline(args, root, data_dir)
   finally:
     shutil.rmtree(root, ignore_errors=True)
+  for name, b in (out.get("baseline") or {}).get("entries", {}).items():
+    for label in ("cold", "warm"):
+      v, w = _ttfr(rows.get(name, {}), label), _ttfr(b, label)
+      if v is not None and w:
+        rows[name][label]["over_baseline"] = v / w
   base = _ttfr(rows["trivial"]) if "trivial" in rows else None
   base_warm = _ttfr(rows["trivial"], "warm") if "trivial" in rows else None
   for r in rows.values():
@@ -851,6 +872,32 @@ def main():
   print(f"wrote {path}")
 
 
+def _baseline(args, root: str, data_dir: str) -> dict:
+  """The baseline entries at args.baseline_rev, each cold then warm as above."""
+  repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+  tree = os.path.join(root, "baseline_tree")
+  commit = subprocess.run(["git", "rev-parse", args.baseline_rev], cwd=repo, check=True,
+                          capture_output=True, text=True).stdout.strip()
+  subprocess.run(["git", "worktree", "add", "--detach", tree, commit], cwd=repo, check=True,
+                 capture_output=True)
+  entries = {}
+  try:
+    for name in [n.strip() for n in args.baseline_entries.split(",") if n.strip()]:
+      caches = [os.path.join(root, "baseline", name, c) for c in ("jax", "jaxpoke")]
+      for c in caches:
+        os.makedirs(c)
+      cold = run_once(name, *caches, data_dir, args.timeout, code_root=tree)
+      warm = run_once(name, *caches, data_dir, args.timeout, code_root=tree)
+      for r in (cold, warm):
+        r.pop("programs", None)  # the kernels are the same programs' as above
+      entries[name] = dict(cold=cold, warm=warm)
+      print(f"baseline {name:16s} cold {_ttfr(entries[name])} s, warm "
+            f"{_ttfr(entries[name], 'warm')} s", flush=True)
+  finally:
+    subprocess.run(["git", "worktree", "remove", "--force", tree], cwd=repo, capture_output=True)
+  return dict(rev=args.baseline_rev, commit=commit, entries=entries)
+
+
 def report(out: dict, png: str) -> None:
   """The PNG, the table and the targets of a result."""
   rows, m = out["entries"], out["machine"]
@@ -863,6 +910,16 @@ def report(out: dict, png: str) -> None:
     v = t["value"]
     print(f"target {t['target']}: {'-' if v is None else round(v, 2)} {t['unit']} <= "
           f"{t['limit']} -> {'pass' if t['passed'] else 'FAIL'}")
+  baseline = out.get("baseline")
+  if baseline:
+    print(f"against {baseline['rev']} ({baseline['commit'][:10]}), same run:")
+    for name, b in baseline["entries"].items():
+      parts = []
+      for label in ("cold", "warm"):
+        v, w = _ttfr(rows.get(name, {}), label), _ttfr(b, label)
+        if v is not None and w:
+          parts.append(f"{label} {v:.2f} s vs {w:.2f} s ({v / w:.2f}x)")
+      print(f"  {name:16s} " + ", ".join(parts))
   print(f"load average {out['load_average_start']} -> {out['load_average_end']}")
 
 
