@@ -322,8 +322,14 @@ def compile_time(d):
     cold, warm = e.get("cold") or {}, e.get("warm") or {}
     rows.append([name, num(cold.get("time_to_first_result_s"), 3),
                  num(warm.get("time_to_first_result_s"), 3),
-                 num(cold.get("second_call_s"), 2), e.get("kernels", {}).get("count", "")
+                 num(cold.get("second_call_s"), 2), e.get("kernels", {}).get("kernels", "")
                  if isinstance(e.get("kernels"), dict) else e.get("kernels", "")])
+  baseline = d.get("baseline")
+  for name, e in (baseline or {}).get("entries", {}).items():
+    cold, warm = e.get("cold") or {}, e.get("warm") or {}
+    rows.append([f"{name} at {baseline['commit'][:7]} (same run)",
+                 num(cold.get("time_to_first_result_s"), 3),
+                 num(warm.get("time_to_first_result_s"), 3), num(cold.get("second_call_s"), 2), ""])
   for t in d["targets"]:
     rows.append([f"target: {t['target']}", num(t["value"], 3), f"limit {t['limit']} {t['unit']}",
                  "pass" if t["passed"] else "fail", ""])
