@@ -317,6 +317,8 @@ ENTRIES = {
                     "the episode's restarts", "jit_plan_"),
   "demo_planners": ("the demo's two planners in one process: planner_options, then the "
                     "restarts=1 and the 8-restart plan", "jit_plan_"),
+  "plan_gpu_budget": ("jaxpoke.plan(box1, start, goal, budget=GPU_BUDGET) (what one plan "
+                      "runs on a GPU)", "jit_plan_"),
   "plan_batch": (f"jaxpoke.plan_batch(box1, {BATCH} starts, {BATCH} goals)", "jit_plan_"),
   "identify": (f"jaxpoke.identify(box1, log of {IDENTIFY_POKES} pokes) (loaded from .npz)", None),
   "identify_batch": (f"jaxpoke.identify_batch({BATCH_LOGS} x box1, {BATCH_LOGS} logs of "
@@ -379,6 +381,10 @@ def _setup(name: str, data_dir: str):
     return details, [("call", lambda: jaxpoke.plan(obj, start, goal))]
   if name == "plan_cem":
     return details, [("call", lambda: jaxpoke.plan(obj, start, goal, method="cem"))]
+  if name == "plan_gpu_budget":
+    from jaxpoke.planning.hybrid import GPU_BUDGET
+
+    return details, [("call", lambda: jaxpoke.plan(obj, start, goal, budget=GPU_BUDGET))]
   if name in ("plan_robot_r1", "plan_robot_r8", "demo_planners"):
     from jaxpoke.sim.config import EpisodeConfig
     from jaxpoke.sim.replanner import planner_options
