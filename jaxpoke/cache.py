@@ -19,6 +19,7 @@ the root is safe to delete.
 from __future__ import annotations
 
 import os
+import shutil
 import sys
 import zipfile
 from pathlib import Path
@@ -91,3 +92,26 @@ def write_arrays(path: Path, arrays: dict[str, np.ndarray]) -> bool:
   except OSError:
     partial.unlink(missing_ok=True)
     return False
+
+
+# What jaxpoke writes under the root (`jax` only where it holds JAX's cache).
+OWN_FOLDERS = ("programs", "slide_tables", "radial", "jax")
+
+
+def cache_usage(root: Path | None = None) -> dict[str, dict[str, int]]:
+  """Files and bytes in each of jaxpoke's folders under the root."""
+  root = cache_dir() if root is None else root
+  usage = {}
+  for name in OWN_FOLDERS:
+    files = [p for p in (root / name).rglob("*") if p.is_file()] if (root / name).is_dir() else []
+    usage[name] = dict(files=len(files), bytes=sum(p.stat().st_size for p in files))
+  return usage
+
+
+def clear_cache(root: Path | None = None) -> int:
+  """Deletes jaxpoke's folders under the root (nothing else there); bytes freed."""
+  root = cache_dir() if root is None else root
+  freed = sum(u["bytes"] for u in cache_usage(root).values())
+  for name in OWN_FOLDERS:
+    shutil.rmtree(root / name, ignore_errors=True)
+  return freed

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxpoke
-from jaxpoke import cli_demo, cli_identify, cli_plan
+from jaxpoke import cli_cache, cli_demo, cli_identify, cli_plan
 from jaxpoke.cli_args import join_negative_vectors, parse_floats, parse_object
 from jaxpoke.cli_run import add_common, execute
 from jaxpoke.cli_status import BAD_INPUT, EPILOG, OK, STATUSES
@@ -75,6 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
   cli_identify.add_parser(sub)
   cli_demo.add_parser(sub)
   sweep_cli.add_parser(sub)
+  cli_cache.add_parser(sub)
   for subparser in sub.choices.values():
     add_common(subparser)
   return parser

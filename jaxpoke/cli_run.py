@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import sys
 
 from jaxpoke.cache import enable_compilation_cache
 from jaxpoke.cli_progress import log, setup_logging
-from jaxpoke.cli_status import EPILOG, STATUSES, CliError
+from jaxpoke.cli_status import EPILOG, STATUSES, STDOUT_CLOSED, CliError
 
 
 def add_common(p: argparse.ArgumentParser) -> None:
@@ -49,6 +51,11 @@ def execute(args) -> int:
     return refuse(args, e.status, e.message)
   except KeyboardInterrupt:
     return refuse(args, "interrupted", "Ctrl-C before it finished")
+  except BrokenPipeError:
+    # The reader closed stdout early (`jaxpoke ... | head`): nothing left to
+    # say, and Python's flush at exit must not raise again.
+    os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return STDOUT_CLOSED
   except OSError as e:
     # A file-system error the upfront checks could not foresee (a disk that
     # fills up, a folder removed meanwhile).

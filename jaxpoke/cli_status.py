@@ -8,7 +8,9 @@ Every subcommand ends with one of:
   not valid, a non-finite result);
 - 2 `BAD_INPUT`: it refused the input (arguments, files, configs, paths it
   cannot read or write), before or instead of running;
-- 130 `INTERRUPTED`: Ctrl-C (128 + SIGINT, as shells report it).
+- 130 `INTERRUPTED`: Ctrl-C (128 + SIGINT, as shells report it);
+- 141 `STDOUT_CLOSED`: the reader of stdout closed it early (`| head`),
+  quietly (128 + SIGPIPE, as shells report it).
 
 1 is left to Python: an uncaught exception, which is a bug in jaxpoke.
 With --json, stdout holds one JSON object whose "status" is one of
@@ -21,6 +23,7 @@ OK = 0
 BAD_INPUT = 2
 NOT_ACHIEVED = 3
 INTERRUPTED = 130
+STDOUT_CLOSED = 141
 
 # The "status" of --json output -> the exit code it goes with.
 STATUSES = {
@@ -36,7 +39,8 @@ STATUSES = {
 EPILOG = (
   "exit status: 0 success; 3 it ran but the result is not what was asked (unreachable, not "
   "within tolerance, not converged, non-finite); 2 bad input (arguments, files, paths); "
-  "130 interrupted. With --json, stdout is one JSON object whose \"status\" is one of: "
+  "130 interrupted; 141 stdout closed early (a pipe). With --json, stdout is one JSON "
+  "object whose \"status\" is one of: "
   + ", ".join(STATUSES) + "."
 )
 

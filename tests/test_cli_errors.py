@@ -241,3 +241,33 @@ def test_caches_share_one_root_and_respect_the_users_jax_cache(env, tmp_path):
                                 if k not in ("JAXPOKE_CACHE_DIR", "XDG_CACHE_HOME")},
                              "HOME": str(tmp_path / "home")})
   assert home.stdout.split() == [str(tmp_path / "home" / ".cache" / "jaxpoke" / "jax")] * 2
+
+
+def test_cache_reports_and_clears_only_its_own_folders(env, tmp_path):
+  root = tmp_path / "root"
+  (root / "programs").mkdir(parents=True)
+  (root / "programs" / "plan-x.xla").write_bytes(b"x" * 1000)
+  (root / "slide_tables").mkdir()
+  (root / "slide_tables" / "t.npz").write_bytes(b"y" * 500)
+  (root / "mine").mkdir()
+  (root / "mine" / "keep.txt").write_text("the user's own")
+  run = jaxpoke_cli(env, "cache", "--json", JAXPOKE_CACHE_DIR=str(root))
+  assert run.returncode == cli_status.OK, run.stderr
+  out = json.loads(run.stdout)
+  assert out["status"] == "ok" and out["root"] == str(root)
+  assert out["folders"]["programs"] == {"files": 1, "bytes": 1000}
+  assert out["folders"]["slide_tables"] == {"files": 1, "bytes": 500}
+  run = jaxpoke_cli(env, "cache", "--clear", "--json", JAXPOKE_CACHE_DIR=str(root))
+  assert json.loads(run.stdout)["freed_bytes"] == 1500
+  assert not (root / "programs").exists() and not (root / "slide_tables").exists()
+  assert (root / "mine" / "keep.txt").read_text() == "the user's own"
+
+
+def test_a_reader_that_closes_stdout_early_gets_no_traceback(env):
+  # `jaxpoke ... | true`: the reader is gone before the JSON is written.
+  proc = subprocess.Popen([sys.executable, "-m", "jaxpoke.cli", "cache", "--json"], env=env,
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+  proc.stdout.close()
+  _, stderr = proc.communicate(timeout=300)
+  assert proc.returncode == cli_status.STDOUT_CLOSED
+  assert b"Traceback" not in stderr
