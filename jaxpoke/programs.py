@@ -10,7 +10,7 @@ a second.
 
 A stored executable is used only where everything that shaped it matches:
 the program's name and static options, the arguments' tree structure,
-shapes and dtypes, jaxpoke's source (a hash of every module), the versions
+shapes, dtypes and shardings, jaxpoke's source (a hash of every module), the versions
 of jax and jaxlib, the backend and its devices, the XLA flags, a few JAX
 options and, on a CPU, the processor's instruction-set flags (an executable
 built for one CPU can crash on another: shared home directories on
@@ -45,7 +45,7 @@ from jaxpoke.cache import cache_dir
 log = logging.getLogger(__name__)
 
 # Bumped when the file layout below changes.
-_FORMAT = 2
+_FORMAT = 3
 _CONFIG_OPTIONS = ("jax_enable_x64", "jax_default_matmul_precision", "jax_numpy_dtype_promotion",
                    "jax_threefry_partitionable", "jax_default_prng_impl")
 _ENVIRONMENT: dict[str, str] = {}
@@ -110,7 +110,8 @@ def _environment() -> dict[str, str]:
 
 
 def _signature(treedef, leaves) -> str:
-  return repr((str(treedef), [str(jax.typeof(x)) for x in leaves]))
+  return repr((str(treedef), [(str(jax.typeof(x)), str(getattr(x, "sharding", None)))
+                              for x in leaves]))
 
 
 class Program:
@@ -143,8 +144,10 @@ class Program:
     """The executable for these (concrete) arguments: loaded, or compiled and stored."""
     leaves, treedef = jax.tree.flatten(args)
     # A cheap in-memory key; the disk's (jax.typeof of every leaf) only on a miss.
+    # The sharding too: an executable is compiled for its inputs' placement.
     key = (treedef, tuple((getattr(x, "shape", ()), getattr(x, "dtype", type(x)),
-                           getattr(x, "weak_type", False)) for x in leaves))
+                           getattr(x, "weak_type", False), getattr(x, "sharding", None))
+                          for x in leaves))
     if key not in self._executables:
       self._executables[key] = self._load_or_compile(_signature(treedef, leaves), args)
     return self._executables[key]
@@ -168,7 +171,11 @@ class Program:
           needs, payload = pickle.load(f)
         if needs.get("lapack") and not _lapack_ready():
           raise RuntimeError("LAPACK could not be initialised")
-        executable = serialize_executable.deserialize_and_load(*payload)
+        # On the devices it was compiled for (by default it would span them all).
+        by_id = {d.id: d for d in jax.devices()}
+        devices = [by_id[i] for i in needs["devices"]]
+        executable = serialize_executable.deserialize_and_load(*payload,
+                                                               execution_devices=devices)
         log.debug("loaded program %s from %s in %.2f s", self.name, path,
                   time.perf_counter() - start)
         return executable
@@ -210,7 +217,8 @@ def _store(path: Path, executable) -> None:
   """Writes the executable atomically; a cache that cannot be written is skipped."""
   try:
     payload = serialize_executable.serialize(executable)
-    needs = {"lapack": jax.default_backend() == "cpu" and "lapack_" in executable.as_text()}
+    needs = {"lapack": jax.default_backend() == "cpu" and "lapack_" in executable.as_text(),
+             "devices": [d.id for d in executable.runtime_executable().local_devices()]}
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:

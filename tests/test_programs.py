@@ -136,3 +136,23 @@ def test_a_plan_from_a_stored_program_is_the_compiled_plan(cache):
   assert jp.planning.trace_count() == traces
   for x, y in zip(jax.tree.leaves(first), jax.tree.leaves(loaded)):
     np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_inputs_on_another_device_get_their_own_program(cache):
+  # An executable is compiled for where its inputs live: the same shapes on
+  # another device are another program, not an error or a silent copy.
+  script = (
+    "import jax, jax.numpy as jnp, numpy as np; from jaxpoke.programs import Program; "
+    "p = Program('test-twice', lambda x: 2 * x); d0, d1 = jax.devices()[:2]; "
+    "a = p(jax.device_put(jnp.arange(3.0), d0)); b = p(jax.device_put(jnp.arange(3.0), d1)); "
+    "assert a.devices() == {d0} and b.devices() == {d1}, (a.devices(), b.devices()); "
+    "print(np.asarray(a).tolist(), np.asarray(b).tolist())"
+  )
+  env = dict(os.environ, JAXPOKE_CACHE_DIR=str(cache), JAX_PLATFORMS="cpu",
+             XLA_FLAGS="--xla_force_host_platform_device_count=2")
+  runs = [subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
+                         timeout=300) for _ in range(2)]  # the second loads both from disk
+  for run in runs:
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.strip() == "[0.0, 2.0, 4.0] [0.0, 2.0, 4.0]"
+  assert len(list((cache / "programs").glob("test-twice-*.xla"))) == 2
