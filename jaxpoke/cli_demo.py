@@ -12,9 +12,10 @@ from jaxpoke.cli_status import STATUSES, InputError
 from jaxpoke.demo import (DEFAULT_GOAL, DEFAULT_START, DEFAULT_WORLD_MASS_SCALE,
                           DEFAULT_WORLD_MU_SCALE, run_demo, video_backend_error)
 
-# What a stage's first message adds: the wait it starts is compilation, once a process.
+# What a stage's first message adds: the wait it starts is compilation, once a
+# machine (later processes load the stored programs).
 _FIRST_TIME = {
-  "plan": " (the first plan compiles the planner: a minute or more on a CPU)",
+  "plan": " (a first run compiles the planners, about a minute on a CPU; later runs load them)",
   "motion": " (the first motion compiles the IK)",
 }
 
