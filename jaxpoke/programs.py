@@ -10,11 +10,12 @@ a second.
 
 A stored executable is used only where everything that shaped it matches:
 the program's name and static options, the arguments' tree structure,
-shapes, dtypes and shardings, jaxpoke's source (a hash of every module), the versions
-of jax and jaxlib, the backend and its devices, the XLA flags, a few JAX
-options and, on a CPU, the processor's instruction-set flags (an executable
-built for one CPU can crash on another: shared home directories on
-clusters). Anything else compiles afresh and is stored beside the others.
+shapes, dtypes and shardings, jaxpoke's source (a hash of every module),
+the versions of jax and jaxlib, the backend and its devices, the XLA flags,
+a few JAX options and, on a CPU, the processor's instruction-set flags (an
+executable built for one CPU can crash on another: shared home directories
+on clusters). Anything else compiles afresh and is stored beside the
+others. It is loaded onto the devices it was compiled for.
 
 Called with traced arguments (inside a user's `jit`, `vmap` or `grad`), a
 `Program` is the plain jitted function. $JAXPOKE_PROGRAM_CACHE=0 turns the
@@ -38,6 +39,7 @@ from typing import Any, Callable
 
 import jax
 import jaxlib
+import numpy as np
 from jax.experimental import serialize_executable
 
 from jaxpoke.cache import cache_dir
@@ -203,8 +205,7 @@ def _lapack_ready() -> bool:
   LAPACK call. Where this cannot be done, the program is compiled instead.
   """
   try:
-    import numpy as np
-    from jaxlib import lapack
+    from jaxlib import lapack  # here: a jaxlib without it only disables loading
 
     lapack.prepare_lapack_call("getrf_ffi", np.float32)  # loads every LAPACK symbol once
     return True
