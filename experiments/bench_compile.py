@@ -828,13 +828,8 @@ def main():
   rows = {}
   try:
     for name in names:
-      jax_cache = os.path.join(root, name, "jax")
-      own_cache = os.path.join(root, name, "jaxpoke")
-      os.makedirs(jax_cache)
-      os.makedirs(own_cache)
-      cold = run_once(name, jax_cache, own_cache, data_dir, args.timeout)
-      warm = None if args.no_warm else run_once(name, jax_cache, own_cache, data_dir,
-                                                  args.timeout)
+      cold, warm, jax_cache = _cold_and_warm(name, os.path.join(root, name), data_dir, args,
+                                             warm=not args.no_warm)
       rows[name] = summarise(name, cold, warm)
       rows[name]["jax_cache_files"] = len(_files(jax_cache))
       c, w = _ttfr(rows[name]), _ttfr(rows[name], "warm")
@@ -878,6 +873,18 @@ def main():
   print(f"wrote {path}")
 
 
+def _cold_and_warm(name: str, folder: str, data_dir: str, args, warm: bool,
+                   code_root: str | None = None):
+  """The entry with empty caches, then (if warm) with the caches it filled:
+  (cold, warm or None, the JAX cache folder)."""
+  jax_cache, own_cache = os.path.join(folder, "jax"), os.path.join(folder, "jaxpoke")
+  os.makedirs(jax_cache)
+  os.makedirs(own_cache)
+  runs = [run_once(name, jax_cache, own_cache, data_dir, args.timeout, code_root)
+          for _ in range(2 if warm else 1)]
+  return runs[0], (runs[1] if len(runs) > 1 else None), jax_cache
+
+
 def _baseline(args, root: str, data_dir: str) -> dict:
   """The baseline entries at args.baseline_rev, each cold then warm as above."""
   repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -889,11 +896,8 @@ def _baseline(args, root: str, data_dir: str) -> dict:
   entries = {}
   try:
     for name in [n.strip() for n in args.baseline_entries.split(",") if n.strip()]:
-      caches = [os.path.join(root, "baseline", name, c) for c in ("jax", "jaxpoke")]
-      for c in caches:
-        os.makedirs(c)
-      cold = run_once(name, *caches, data_dir, args.timeout, code_root=tree)
-      warm = run_once(name, *caches, data_dir, args.timeout, code_root=tree)
+      cold, warm, _ = _cold_and_warm(name, os.path.join(root, "baseline", name), data_dir, args,
+                                     warm=True, code_root=tree)
       for r in (cold, warm):
         r.pop("programs", None)  # the kernels are the same programs' as above
       entries[name] = dict(cold=cold, warm=warm)

@@ -108,10 +108,11 @@ def cache_usage(root: Path | None = None) -> dict[str, dict[str, int]]:
   return usage
 
 
-def clear_cache(root: Path | None = None) -> int:
-  """Deletes jaxpoke's folders under the root (nothing else there); bytes freed."""
+def clear_cache(root: Path | None = None) -> dict[str, dict[str, int]]:
+  """Deletes jaxpoke's folders under the root (nothing else there); returns the
+  `cache_usage` they had."""
   root = cache_dir() if root is None else root
-  freed = sum(u["bytes"] for u in cache_usage(root).values())
+  usage = cache_usage(root)
   for name in OWN_FOLDERS:
     shutil.rmtree(root / name, ignore_errors=True)
-  return freed
+  return usage

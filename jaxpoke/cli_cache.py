@@ -19,8 +19,8 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
   root = cache_dir()
-  usage = cache_usage(root)
-  freed = clear_cache(root) if args.clear else 0
+  usage = clear_cache(root) if args.clear else cache_usage(root)
+  freed = sum(u["bytes"] for u in usage.values()) if args.clear else 0
   if args.json:
     print(json.dumps(dict(status="ok", root=str(root), folders=usage, cleared=args.clear,
                           freed_bytes=freed), indent=2))

@@ -127,24 +127,36 @@ class Program:
   def __init__(self, name: str, fn: Callable, options: str = ""):
     self.name = name
     self.options = options
+    self._fn = fn
+    self._executables: dict[Any, Any] = {}
+
+  @functools.cached_property
+  def jitted(self):
+    """The plain `jax.jit` of the function (built at first use: naming it hashes
+    jaxpoke's source, which import time should not pay)."""
+    fn = self._fn
 
     def program(*args):
       return fn(*args)
 
     # Named for jaxpoke's source: after an edit, JAX's own persistent cache
     # misses too, so the fresh compile can be stored (see _load_or_compile).
-    program.__name__ = program.__qualname__ = f"{name.replace('-', '_')}_{_source_hash()[:12]}"
-    self.jitted = jax.jit(program)
-    self._executables: dict[str, Any] = {}
+    name = f"{self.name.replace('-', '_')}_{_source_hash()[:12]}"
+    program.__name__ = program.__qualname__ = name
+    return jax.jit(program)
 
   def __call__(self, *args):
-    if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(args)):
+    leaves, treedef = jax.tree.flatten(args)
+    if any(isinstance(x, jax.core.Tracer) for x in leaves):
       return self.jitted(*args)
-    return self.compiled(*args)(*args)
+    return self._executable(treedef, leaves, args)(*args)
 
   def compiled(self, *args):
     """The executable for these (concrete) arguments: loaded, or compiled and stored."""
     leaves, treedef = jax.tree.flatten(args)
+    return self._executable(treedef, leaves, args)
+
+  def _executable(self, treedef, leaves, args):
     # A cheap in-memory key; the disk's (jax.typeof of every leaf) only on a miss.
     # The sharding too: an executable is compiled for its inputs' placement.
     key = (treedef, tuple((getattr(x, "shape", ()), getattr(x, "dtype", type(x)),
