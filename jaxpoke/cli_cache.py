@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 from jaxpoke.cache import cache_dir, cache_usage, clear_cache
-from jaxpoke.cli_status import OK
+from jaxpoke.cli_status import OK, InputError
 
 
 def add_parser(sub) -> None:
@@ -19,6 +19,9 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
   root = cache_dir()
+  if root.exists() and not root.is_dir():
+    raise InputError(f"the cache root {root} is a file, not a folder; point JAXPOKE_CACHE_DIR "
+                     "at a folder (or unset it for the platform's cache folder)")
   usage = clear_cache(root) if args.clear else cache_usage(root)
   freed = sum(u["bytes"] for u in usage.values()) if args.clear else 0
   if args.json:

@@ -261,6 +261,9 @@ def test_cache_reports_and_clears_only_its_own_folders(env, tmp_path):
   assert json.loads(run.stdout)["freed_bytes"] == 1500
   assert not (root / "programs").exists() and not (root / "slide_tables").exists()
   assert (root / "mine" / "keep.txt").read_text() == "the user's own"
+  # A root that is a file is refused, not reported empty.
+  refused(jaxpoke_cli(env, "cache", JAXPOKE_CACHE_DIR=str(root / "mine" / "keep.txt")),
+          "is a file, not a folder", "JAXPOKE_CACHE_DIR")
 
 
 def test_a_reader_that_closes_stdout_early_gets_no_traceback(env):
