@@ -134,15 +134,17 @@ class Program:
   def jitted(self):
     """The plain `jax.jit` of the function (built at first use: naming it hashes
     jaxpoke's source, which import time should not pay)."""
+    return self._named_jit(_source_hash()[:12])
+
+  def _named_jit(self, suffix: str):
+    # The name is the compiled module's, part of JAX's own cache key: named for
+    # jaxpoke's source, an edit misses JAX's persistent cache too.
     fn = self._fn
 
     def program(*args):
       return fn(*args)
 
-    # Named for jaxpoke's source: after an edit, JAX's own persistent cache
-    # misses too, so the fresh compile can be stored (see _load_or_compile).
-    name = f"{self.name.replace('-', '_')}_{_source_hash()[:12]}"
-    program.__name__ = program.__qualname__ = name
+    program.__name__ = program.__qualname__ = f"{self.name.replace('-', '_')}_{suffix}"
     return jax.jit(program)
 
   def __call__(self, *args):
@@ -199,13 +201,15 @@ class Program:
     start, hits = time.perf_counter(), _JAX_CACHE_HITS["n"]
     executable = self.jitted.lower(*args).compile()
     log.debug("compiled program %s in %.2f s", self.name, time.perf_counter() - start)
-    if _JAX_CACHE_HITS["n"] == hits:
-      _store(path, executable)
-    else:
+    if _JAX_CACHE_HITS["n"] != hits:
       # Loaded from JAX's own persistent cache: such an executable serialises
       # without its kernels (loading it back fails with "Function ... not
-      # found"), so only a fresh compile is stored.
-      log.debug("program %s came from JAX's compilation cache; not stored", self.name)
+      # found"). A copy under a one-off name misses that cache and compiles.
+      log.debug("program %s came from JAX's compilation cache; compiling one to store",
+                self.name)
+      executable = self._named_jit(f"{_source_hash()[:12]}_{os.urandom(4).hex()}").lower(
+        *args).compile()
+    _store(path, executable)
     return executable
 
 
