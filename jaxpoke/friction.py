@@ -26,7 +26,7 @@ import numpy as np
 
 from jaxpoke._checks import require_finite
 from jaxpoke.cache import cache_dir, read_arrays, write_arrays
-from jaxpoke.objects import GRAVITY, PlanarObject
+from jaxpoke.objects import GRAVITY, PlanarObject, check_object
 
 # Coupled integrator, run in logarithmic time: each step advances a fixed
 # fraction of the estimated time left, so slow and fast pokes cost the same
@@ -504,6 +504,7 @@ def slide_table_for(obj: PlanarObject) -> SlideTable:
   """A cached `SlideTable` for a concrete object: built on first use, then kept in
   memory and on disk (`slide_table_dir()`) for the next process (building one
   costs 42k coupled slides, seconds on a CPU)."""
+  check_object(obj)  # a NaN or negative parameter would tabulate (and store) garbage
   key = (obj.shape, obj.support) + tuple(
       np.asarray(x).tobytes() for x in (obj.support_points, obj.support_weights,
                                         obj.inertia, obj.mass, obj.com_height,
@@ -562,6 +563,9 @@ def slide(obj: PlanarObject, twist: jax.Array, model: Model = "coupled") -> jax.
   if twist.shape[-1:] != (3,):
     raise ValueError(f"twist must have shape (..., 3) = (vx, vy, omega), got {twist.shape}")
   require_finite("twist", twist, "a twist is (vx, vy, omega) in m/s, m/s, rad/s")
+  concrete = not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(obj))
+  if concrete and np.ndim(obj.mass) == 0:
+    check_object(obj)  # a NaN or negative parameter is refused, not slid
   # Jitted entry points: called eagerly (scripts, tests), each model compiles
   # once per shape instead of re-tracing its scan on every call.
   if isinstance(model, SlideTable):

@@ -121,7 +121,7 @@ def from_dict(spec: dict) -> PlanarObject:
         k: (v if k in ("shape", "support") else jnp.asarray(v, dtype=_float()))
         for k, v in spec.items()
     })
-    _validate(obj)
+    check_object(obj)
     return obj
   shape = spec.pop("shape", None)
   factories = {"box": box, "cylinder": cylinder, "prism": prism}
@@ -484,7 +484,7 @@ def _build(shape, mass, size, mu_d, mu_s, support, offset, com_height, inertia, 
       support_weights=array(weights),
       load_transfer=array(_non_negative("load_transfer", load_transfer)),
       shape=shape, support=kind)
-  _validate(obj)
+  check_object(obj)
   return obj
 
 
@@ -500,8 +500,8 @@ def _parse_support(support: Any) -> tuple[str, np.ndarray, np.ndarray | None]:
   return "points", support, None
 
 
-def _validate(obj: PlanarObject) -> None:
-  """Host-side checks of a concrete object."""
+def check_object(obj: PlanarObject) -> None:
+  """Host-side checks of one concrete object: ValueError naming what is wrong."""
   if obj.shape not in SHAPES:
     raise ValueError(f"shape must be one of {SHAPES}, got {obj.shape!r}")
   if obj.support not in SUPPORTS:

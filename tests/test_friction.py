@@ -390,3 +390,11 @@ def test_nan_input_is_refused_eagerly_and_passes_under_jit():
   # Under jit nothing can be inspected: the value flows through (NaN in, NaN out).
   out = jax.jit(lambda t: jp.slide(BOX, t, "energy"))(jnp.array([1.0, jnp.nan, 0.0]))
   assert np.isnan(np.asarray(out)).any()
+
+
+@pytest.mark.parametrize("model", ["energy", "coupled", "fast"])
+@pytest.mark.parametrize("field, value", [("mu_d", float("nan")), ("mass", -0.2)])
+def test_slide_refuses_a_nan_or_negative_parameter(model, field, value):
+  bad = BOX.replace(**{field: jnp.float32(value)})
+  with pytest.raises(ValueError, match=f"{field} must be a finite positive scalar"):
+    jp.slide(bad, jnp.array([1.0, 0.0, 3.0]), model)
