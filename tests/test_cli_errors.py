@@ -194,9 +194,11 @@ preset = "box1"
 [design.axes]
 mu_d = {start = 0.2, stop = 0.5, num = 20}
 vx = {start = 0.1, stop = 1.0, num = 20}
-omega = {start = -3, stop = 3, num = 400}
+omega = {start = -3, stop = 3, num = 4000}
 """
-_SWEEP_CHUNKS = 800  # ~15 s of chunks on 2 cores: the interrupt lands well before the end
+# ~1-2 min of chunks on 2 cores: the interrupt lands long before the end even
+# when a loaded machine starves this test's polling for many seconds.
+_SWEEP_CHUNKS = 8000
 
 
 def test_ctrl_c_in_a_sweep_says_how_to_resume(env, tmp_path):
@@ -220,9 +222,13 @@ def test_ctrl_c_in_a_sweep_says_how_to_resume(env, tmp_path):
   line = next(line for line in stderr.splitlines() if "interrupted" in line)
   assert f"{on_disk} of {_SWEEP_CHUNKS} on disk" in line and "again to resume" in line
   assert not [n for n in os.listdir(os.path.join(out, "data")) if "tmp" in n]
-  resumed = jaxpoke_cli(env, "sweep", str(config), "--out", out, "--no-progress")
-  assert resumed.returncode == 0 and f"{on_disk} already on disk" in resumed.stdout
-  assert "complete" in resumed.stdout
+  # Resuming skips what is on disk and goes on from there (a few chunks of it).
+  resumed = jaxpoke_cli(env, "sweep", str(config), "--out", out, "--no-progress",
+                        "--max-chunks", "3")
+  assert resumed.returncode == 0, resumed.stderr[-2000:]
+  assert "wrote 3 chunk(s)" in resumed.stdout and f"{on_disk} already on disk" in resumed.stdout
+  assert f"{_SWEEP_CHUNKS - on_disk - 3} chunk(s) to go" in resumed.stdout
+  assert len(glob.glob(os.path.join(out, "data", "chunk-*.parquet"))) == on_disk + 3
 
 
 def test_caches_share_one_root_and_respect_the_users_jax_cache(env, tmp_path):
