@@ -29,6 +29,7 @@ import json
 import os
 import sys
 import time
+import zlib
 
 import numpy as np
 
@@ -99,9 +100,10 @@ def summarise(rows):
 
 
 def _identified_errors(rows) -> dict:
-  """Median |mu_d error| (relative) after the first, second and third poke, where identified."""
+  """Median |mu_d error| and |mass error| (relative) after the first, second and third poke,
+  where identified."""
   out = {}
-  for name in ("mu_d_error", "mu_d_identifiable_error"):
+  for name in ("mu_d_error", "mass_error"):
     for k in range(3):
       values = [r[name][k] for r in rows if len(r.get(name, ())) > k and np.isfinite(r[name][k])]
       if values:
@@ -162,7 +164,8 @@ def main():
     default=None,
     help="JSON of jaxpoke.sim.world.Mismatch fields ('{}': mu_d x U(0.7, 1.3), mass x "
     "U(0.85, 1.15)): episode e's world is drawn around the Table I object from seed "
-    "(seed, e, 1), the same world for every --knowledge row; default: the Table I object itself",
+    "(seed, e, 1, crc32(object)), the same world for every --knowledge row; default: the "
+    "Table I object itself",
   )
   parser.add_argument(
     "--knowledge",
@@ -289,7 +292,7 @@ def _single_threaded():
 def run_one(job, settings) -> dict:
   """One episode: (object, mode, episode index, knowledge) -> its row. Problem
   e of an object is drawn from seed (seed, e), its world (with a mismatch)
-  from (seed, e, 1): the same in every mode and row and for any number of
+  from (seed, e, 1, crc32(object)): the same in every mode and row and for any number of
   workers."""
   from jaxpoke import TABLE_I
   from jaxpoke.sim import EpisodeConfig, run_episode
@@ -305,7 +308,8 @@ def run_one(job, settings) -> dict:
   prior = TABLE_I[name]
   world = World(prior)
   if mismatch is not None:
-    world = draw_world(prior, Mismatch(**mismatch), np.random.default_rng([seed, e, 1]))
+    world = draw_world(prior, Mismatch(**mismatch),
+                       np.random.default_rng([seed, e, 1, zlib.crc32(name.encode())]))
   belief = None if knowledge == "perfect" else prior
   draws = 1
   if reachable:
@@ -318,10 +322,9 @@ def run_one(job, settings) -> dict:
   res = run_episode(world, start, goal, config, belief=belief, seed=seed + e)
   v = res.violations
   true_mu = float(world.obj.mu_d)
-  # Travel goes as (J / m)^2 / mu_d: with the belief's mass, the mu_d that
-  # predicts the world's slides is mu_d (m_world / m_belief)^2.
-  identifiable_mu = true_mu * (float(world.obj.mass) / float(prior.mass)) ** 2
+  true_mass = float(world.obj.mass)
   identified = [float(r.mu_d_estimate) for r in res.pokes]
+  masses = [float(r.mass_estimate) for r in res.pokes]
   return dict(
     episode=e,
     knowledge="perfect knowledge" if res.perfect_knowledge else knowledge,
@@ -330,7 +333,9 @@ def run_one(job, settings) -> dict:
     mu_d_identified=identified,
     mu_d_se=[float(r.mu_d_se) for r in res.pokes],
     mu_d_error=[abs(m / true_mu - 1) for m in identified],
-    mu_d_identifiable_error=[abs(m / identifiable_mu - 1) for m in identified],
+    mass_identified=masses,
+    mass_se=[float(r.mass_se) for r in res.pokes],
+    mass_error=[abs(m / true_mass - 1) for m in masses],
     start=start.tolist(),
     goal=goal.tolist(),
     draws=draws,

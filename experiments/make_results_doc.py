@@ -299,7 +299,7 @@ def mismatch(d):
     hit = sum(r["error_m"] <= 0.005 and r["error_rad"] <= 0.02 for r in rows)
     paper = sum(r["error_m"] <= 0.05 and r["error_rad"] <= 0.2 for r in rows)
     errors = []
-    for name in ("mu_d_error", "mu_d_identifiable_error"):
+    for name in ("mu_d_error", "mass_error"):
       after = []
       for k in (1, 2, 3):
         e = [r[name][k - 1] for r in rows
@@ -313,7 +313,7 @@ def mismatch(d):
   return (["belief", "episodes", "within 5 mm / 0.02 rad", "within 0.05 m / 0.2 rad",
            "pokes (mean)", "wall median [s]", "limit violations",
            "mu_d error after 1 / 2 / 3 pokes (median)",
-           "against mu_d (m_world / m_belief)^2"], out)
+           "mass error after 1 / 2 / 3 pokes (median)"], out)
 
 
 def compile_time(d):

@@ -88,7 +88,7 @@ class EstimateConfig:
   slide_gain: float | None = SLIDE_GAIN_PRIOR  # prior slide gain (None: impulses not scaled)
   slide_gain_update: bool = True  # re-estimate the gain after each poke
   contact_loss: bool = False  # add mu_d m g t_bar to each impulse (exclusive with slide_gain)
-  identify: bool = False  # identify mu_d online and report it after each poke
+  identify: bool = False  # fit mu_d and mass to the camera's slide tracks after each poke
   update_belief: bool = False  # with identify: planning, impulses and twin use the estimate
 
 

@@ -15,7 +15,8 @@ Per poke, `run_episode`:
    waits for the object to rest;
 6. measures the impact (`measure_impact`) and updates the controller's
    estimates: e_r, the slide gain, the contact window and, when asked, the
-   online identifier.
+   belief's mu_d and mass, from the twin's replay of every poke so far
+   (`twin_calibration`).
 
 The stages live in their own modules: scene, episode_sim, config,
 observation, replanner, poke_motion, rehearsal, execution, estimates, records.
@@ -28,14 +29,11 @@ import time
 from typing import Callable
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jaxpoke.contour import contour_point
 from jaxpoke.control import tracking_planning_limits
 from jaxpoke.friction import slide_table_for
-from jaxpoke.identification.online import Poke
-from jaxpoke.identify import online_identifier
 from jaxpoke.logs import LogError
 from jaxpoke.sim.config import EpisodeConfig
 from jaxpoke.sim.episode_sim import EpisodeSim
@@ -48,6 +46,7 @@ from jaxpoke.sim.observation import near_tolerance_edge, pooled_pose, pose_error
 from jaxpoke.sim.poke_motion import (IMPULSE_RETRIES, default_poke_height, poke_motion,
                                      predicted_pose, rotation)
 from jaxpoke.sim.records import EpisodeResult, PokeRecord, poke_log
+from jaxpoke.sim.twin_calibration import calibrated_object, poke_evidence, relinearised
 from jaxpoke.sim.rehearsal import ExecutedPoke, rehearse_and_correct, twin_of
 from jaxpoke.sim.replanner import Replanner, first_poke, planner_options
 from jaxpoke.sim.world import World, as_world, check_belief
@@ -114,12 +113,9 @@ def run_episode(
   report("setup", 0.0, "the robot's impulse space and the planner's options")
   replanner = Replanner(obj, goal, config, planner_options(obj, config), notes)
   max_impulse = replanner.max_impulse
-  identifier, id_state, estimate = None, None, None
-  if config.estimates.identify:
-    # mu_d alone: the scene's support is the shape's own (corners, rim), so
-    # a support spread would fit noise.
-    identifier = online_identifier(obj, fit=("mu_d",))
-    id_state = identifier.init()
+  identify = config.estimates.identify
+  evidence, estimate = [], None  # each poke's evidence of mu_d and mass; the latest pooling
+  if identify:
     if config.estimates.update_belief and replanner.options["model"] == "fast":
       # The prior's table serves every mu_d (read through sigma): no rebuild per update.
       replanner.options["model"] = slide_table_for(obj)
@@ -337,7 +333,7 @@ def run_episode(
     planned_travel = float(np.linalg.norm(predicted[:2] - np.asarray(pose_ref, float)[:2]))
     tactile = float(np.linalg.norm(impact.impulse))
     # A belief that takes the identified mu_d explains the travel instead.
-    feeds_belief = identifier is not None and config.estimates.update_belief
+    feeds_belief = identify and config.estimates.update_belief
     if (
       config.closed_loop and config.estimates.slide_gain_update and estimates.slide_gains
       and not feeds_belief and impact.contact and planned_travel > 0 and tactile > 0
@@ -354,35 +350,23 @@ def run_episode(
           float(camera.noise[0]) * math.sqrt(2.0 / camera.rest_frames),
         ),
       )
-    mu_d_estimate = mu_d_se = math.nan
-    if identifier is not None and impact.contact:
-      disp = np.array(
-        [*(rot_before.T @ (observed[:2] - pose_before_obs[:2])), observed[2] - pose_before_obs[2]]
-      )
-      # The table brakes the object while the tool's pulse lasts: the
-      # identifier's model starts the slide half the contact window early.
-      id_state = identifier.update(
-        id_state,
-        Poke(
-          point=command_point,
-          impulse=to_body(impact.impulse),
-          tool_velocity=to_body(impact.tool_speed * tool_direction),
-          directional_mass=np.asarray(lam),
-          displacement=disp,
-          contact_delay=np.asarray(impact.duration / 2),
-        ),
-      )
-      estimate = {
-        k: (v.tolist() if isinstance(v, np.ndarray) else v)
-        for k, v in identifier.estimate(id_state).items()
-      }
-      mu_d_estimate, mu_d_se = float(estimate["mu_d"]), float(estimate["mu_d_se"])
+    mu_d_estimate = mu_d_se = mass_estimate = mass_se = math.nan
+    if identify and impact.contact:
+      # The belief's twin replays what the arm did: its misses measure mu_d and mass.
+      make_twin = lambda o: twin_of(sim, World(o, world.tool_solref if perfect else None))
+      found = poke_evidence(make_twin, obj, motion, pose_before_obs, observed, impact.impulse,
+                            float(camera.noise[0]) * math.sqrt(2.0 / camera.rest_frames))
+      if found is not None:
+        evidence.append(found)
+      calibration, evidence = relinearised(make_twin, prior, evidence)
+      estimate = dict(calibration._asdict(), n_pokes=calibration.pokes)
+      mu_d_estimate, mu_d_se = calibration.mu_d, calibration.mu_d_se
+      mass_estimate, mass_se = calibration.mass, calibration.mass_se
       if feeds_belief:
         # From the next poke on the planner, the impulses and the twin use it.
-        obj = obj.replace(mu_d=jnp.asarray(mu_d_estimate, jnp.asarray(obj.mu_d).dtype))
+        obj = calibrated_object(prior, calibration)
         replanner.obj = obj
-        if twin is not None:
-          twin.set_friction(mu_d_estimate)
+        twin = None  # rebuilt from the new belief at its next use
     records.append(
       PokeRecord(
         index=len(records),
@@ -421,6 +405,8 @@ def run_episode(
         contact_delay=contact_delay if impact.contact else math.nan,
         mu_d_estimate=mu_d_estimate,
         mu_d_se=mu_d_se,
+        mass_estimate=mass_estimate,
+        mass_se=mass_se,
       )
     )
 

@@ -42,8 +42,9 @@ class PokeRecord:
   rehearsal_miss: the executed (nearest) rehearsal's rest pose from the
   planner's (translation [m], rotation [rad]; () without rehearsals): what the
   twin left of the miss, against `error`'s share that it could not see.
-  mu_d_estimate, mu_d_se: the belief's mu_d after this poke and its standard
-  error (EstimateConfig.identify; NaN when off or without contact).
+  mu_d_estimate, mu_d_se, mass_estimate [kg], mass_se: the identified mu_d
+  and mass after this poke and their standard errors (EstimateConfig.identify;
+  NaN when off or without contact).
   """
 
   index: int
@@ -82,6 +83,8 @@ class PokeRecord:
   rehearsal_miss: tuple = ()
   mu_d_estimate: float = math.nan
   mu_d_se: float = math.nan
+  mass_estimate: float = math.nan
+  mass_se: float = math.nan
 
   def row(self) -> dict:
     """A flat dict for tables (JSON-ready floats)."""
@@ -148,7 +151,7 @@ def poke_log(records, object_id: str, obj, config, e_r: float, estimate,
   """The episode's poke log (jaxpoke.logs.PokeLog): one row per executed poke,
   the tactile impulse where the tool touched, the observed poses; meta holds
   the controller's prior object, the settings, the planner's impulses and rest
-  poses and the online mu_d estimate after each poke.
+  poses and the online mu_d and mass estimates after each poke.
   Raises jaxpoke.logs.LogError (a ValueError) where a row is implausible."""
   n = len(records)
   tool_velocity = np.array(
@@ -169,6 +172,7 @@ def poke_log(records, object_id: str, obj, config, e_r: float, estimate,
     identification=estimate,
     knowledge="perfect knowledge" if perfect_knowledge else "belief",
     mu_d_estimate=[[r.mu_d_estimate, r.mu_d_se] for r in records],
+    mass_estimate=[[r.mass_estimate, r.mass_se] for r in records],
     impulse_source="tool-tip contact force, 100 Hz boxcar samples, integrated",
     planned_impulse=[r.planned_impulse.tolist() for r in records],
     predicted_pose=[r.predicted_pose.tolist() for r in records],

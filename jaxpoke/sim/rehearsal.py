@@ -91,6 +91,7 @@ def reset_twin(twin, q, pose) -> None:
   twin.theta = float(pose[2])
   twin.obstacle_pose = np.asarray(pose, float).copy()
   twin.camera.frames.clear()
+  twin.tactile.reset()
   twin.reset_contacts()
 
 

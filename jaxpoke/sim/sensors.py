@@ -99,10 +99,15 @@ class TactileSensor:
     self.model, self.tool_geom, self.object_body = model, tool_geom, object_body
     self.period = 1.0 / rate
     self.samples: list[tuple[float, float, float, float]] = []  # (t, fx, fy, fz) world
+    self._buf = np.zeros(6)
+    self.reset()
+
+  def reset(self) -> None:
+    """Forgets every sample (a scene reset to time 0)."""
+    self.samples = []
     self._acc = np.zeros(3)
     self._acc_time = 0.0
     self._window_end = self.period
-    self._buf = np.zeros(6)
 
   def contact_force(self, data: mujoco.MjData) -> np.ndarray:
     """(3,) [N] world force the tool applies to the object now."""
