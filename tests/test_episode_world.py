@@ -9,7 +9,7 @@ import pytest
 from jaxpoke import TABLE_I
 from jaxpoke.sim import EpisodeConfig, EstimateConfig, run_episode
 from jaxpoke.sim import episode, replanner
-from jaxpoke.sim.world import (NO_MISMATCH, Mismatch, World, check_belief, draw_world,
+from jaxpoke.sim.world import (NO_MISMATCH, Mismatch, World, check_belief, describe, draw_world,
                                scaled_object)
 
 _START, _GOAL = (0.5, -0.05, 0.0), (0.62, -0.02, 0.0)
@@ -93,6 +93,7 @@ def test_a_belief_must_be_an_object_of_the_worlds_shape_class():
   (dict(mass=(1.2, 0.8)), "Mismatch.mass must be two finite scales 0 < low <= high"),
   (dict(mass=(1.0,)), "Mismatch.mass must be"),
   (dict(mu_d="wide"), "Mismatch.mu_d must be"),
+  (dict(tool_time_constant=(0.5, math.inf)), "Mismatch.tool_time_constant must be two finite"),
 ])
 def test_a_mismatch_range_that_is_not_a_range_is_refused(fields, match):
   with pytest.raises(ValueError, match=match):
@@ -122,6 +123,21 @@ def test_worlds_are_drawn_reproducibly_within_their_ranges():
   np.testing.assert_allclose(inertia, mass, rtol=1e-6)  # the same shape, denser or lighter
   assert mu.min() < 0.8 and mu.max() > 1.2  # the range is used, not a point of it
   assert _leaves_equal(draw_world(belief, NO_MISMATCH, np.random.default_rng(0)).obj, belief)
+  assert draw_world(belief, NO_MISMATCH, np.random.default_rng(0)).tool_solref is None
+
+
+def test_the_tool_contact_is_drawn_after_mu_d_and_mass():
+  belief = TABLE_I["box1"]
+  fixed_tool = Mismatch(tool_time_constant=(1.0, 1.0))
+  worlds = [draw_world(belief, m, np.random.default_rng([3, e])) for e in range(40)
+            for m in (Mismatch(), fixed_tool)]
+  # The tool's draw comes last: mu_d and mass are those of a fixed tool.
+  for with_tool, without in zip(worlds[::2], worlds[1::2]):
+    assert _leaves_equal(with_tool.obj, without.obj) and without.tool_solref is None
+  times = np.array([w.tool_solref[0] for w in worlds[::2]])
+  assert np.all((0.01 <= times) & (times <= 0.03)) and times.min() < 0.013 and times.max() > 0.027
+  assert all(w.tool_solref[1] == 1.0 for w in worlds[::2])
+  assert "tool contact time constant" in describe(worlds[0], belief)
 
 
 def test_online_identification_moves_the_belief_toward_the_world(monkeypatch):
@@ -162,6 +178,10 @@ def test_online_identification_moves_the_belief_toward_the_world(monkeypatch):
   # tactile impulse and the camera's noise), with a standard error.
   assert abs(first["mu_d_estimate"] - true) < 0.5 * abs(prior - true), first["mu_d_estimate"]
   assert 0 < first["mu_d_se"] < 0.1 * true
+  # The mass is the world's (the belief's here) within a few percent: the
+  # twin's tactile impulse tells it apart from mu_d.
+  assert first["mass_estimate"] == pytest.approx(float(world.obj.mass), rel=0.05)
+  assert 0 < first["mass_se"] < 0.05 * float(world.obj.mass)
   # The first poke was planned with the prior, the second with the estimate.
   assert executions[0] >= 1 and len(planned_with) > executions[0]
   assert all(mu == pytest.approx(prior) for mu in planned_with[:executions[0]])

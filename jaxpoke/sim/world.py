@@ -87,26 +87,39 @@ class Mismatch:
   drawn uniformly from its (low, high) range (1, 1: the belief's own).
 
   mu_d: table friction; mass: mass, with the inertia scaled alike (the same
-  shape, denser or lighter)."""
+  shape, denser or lighter); tool_time_constant: the tool tip's contact
+  time constant, MuJoCo's default 0.02 s scaled (critically damped; the
+  belief keeps panda.xml's). In this scene the tool's restitution follows
+  the contact's softness more than its damping: at 0.3 m/s on Box 1, e_r by
+  eq. (33) is 0.59 at 0.0125 s, 0.75 at 0.02 s, and 0.54-0.64 for damping
+  ratios 0.35-2 (a position-controlled arm drives the contact)."""
 
   mu_d: tuple = (0.7, 1.3)
   mass: tuple = (0.85, 1.15)
+  tool_time_constant: tuple = (0.5, 1.5)
 
   def __post_init__(self):
     for field in dataclasses.fields(self):
       _range(getattr(self, field.name), field.name)
 
 
-NO_MISMATCH = Mismatch(mu_d=(1.0, 1.0), mass=(1.0, 1.0))
+NO_MISMATCH = Mismatch(mu_d=(1.0, 1.0), mass=(1.0, 1.0), tool_time_constant=(1.0, 1.0))
+DEFAULT_TOOL_TIME_CONSTANT = 0.02  # [s] MuJoCo's default solref, panda.xml's tool tip
 
 
 def draw_world(belief: PlanarObject, mismatch: Mismatch, rng: np.random.Generator) -> World:
-  """One world of `mismatch` around `belief`; the draw order is fixed (mu_d, mass)."""
+  """One world of `mismatch` around `belief`; the draw order is fixed (mu_d,
+  mass, tool_time_constant). A tool range of (1, 1) keeps panda.xml's contact."""
   if not isinstance(mismatch, Mismatch):
     raise ValueError(f"mismatch must be a Mismatch, got {type(mismatch).__name__}")
   mu_scale = rng.uniform(*_range(mismatch.mu_d, "mu_d"))
   mass_scale = rng.uniform(*_range(mismatch.mass, "mass"))
-  return World(scaled_object(belief, mu_d=mu_scale, mass=mass_scale))
+  tool = _range(mismatch.tool_time_constant, "tool_time_constant")
+  tool_solref = None
+  if tool != (1.0, 1.0):
+    scale = rng.uniform(*tool)
+    tool_solref = (DEFAULT_TOOL_TIME_CONSTANT * scale, 1.0)
+  return World(scaled_object(belief, mu_d=mu_scale, mass=mass_scale), tool_solref)
 
 
 def scaled_object(obj: PlanarObject, mu_d: float = 1.0, mass: float = 1.0) -> PlanarObject:
@@ -125,4 +138,7 @@ def describe(world: World, belief: PlanarObject) -> str:
   for name, unit in (("mu_d", ""), ("mass", " kg")):
     w, b = float(getattr(world.obj, name)), float(getattr(belief, name))
     parts.append(f"{name} {w:.3g}{unit} (belief {b:.3g}, {100 * (w / b - 1):+.0f}%)")
+  if world.tool_solref is not None:
+    parts.append(f"tool contact time constant {1e3 * world.tool_solref[0]:.3g} ms (belief "
+                 f"{1e3 * DEFAULT_TOOL_TIME_CONSTANT:.3g} ms)")
   return ", ".join(parts)
