@@ -24,7 +24,8 @@ LEGEND = """\
     its length); predicted, observed: the plan's and the camera's rest pose (x [m], y [m], th [rad])
   to goal, miss: the real (MuJoCo) rest pose from the goal and from the plan's rest pose [mm / rad]
   rehearsed: rehearsals in the controller's copy of the scene x the impulse scale they chose"""
-LEGEND_MU = "\n  mu_d: the controller's estimate of the table's friction after the poke +- its std. error"
+LEGEND_MU = ("\n  mu_d, mass: the controller's estimates of the table's friction and the object's "
+             "mass [kg] after the poke +- their std. errors")
 
 
 def add_parser(sub) -> None:
@@ -81,7 +82,7 @@ def _print_table(args, result) -> None:
   head = (f"{'poke':>4}  {'planned J':>15}  {'measured J':>15}  {'predicted x,y,th':>20}  "
           f"{'observed x,y,th':>20}  {'to goal':>14}  {'miss':>14}  {'rehearsed':>10}")
   if identified:
-    head += f"  {'mu_d':>14}"
+    head += f"  {'mu_d':>14}  {'mass':>14}"
   print(head)
   for row in result.rows:
     line = (f"{row['poke']:>4}  {_vec(row['impulse'], 7, 4)}  "
@@ -91,9 +92,11 @@ def _print_table(args, result) -> None:
             f"{row['miss_m'] * 1e3:6.1f} /{row['miss_rad']:6.3f}  "
             f"{row['rehearsals']:>4}x {row['rehearsal_gain']:5.3f}")
     if identified:
-      mu, se = row["mu_d"], row["mu_d_se"]
-      text = "(no contact)" if mu is None else f"{mu:.3f}" + ("" if se is None else f" +- {se:.3f}")
-      line += f"  {text:>14}"
+      for name in ("mu_d", "mass"):
+        value, se = row.get(name), row.get(f"{name}_se")
+        text = ("(no contact)" if value is None
+                else f"{value:.3f}" + ("" if se is None else f" +- {se:.3f}"))
+        line += f"  {text:>14}"
     print(line)
   print(LEGEND + (LEGEND_MU if identified else ""))
 
@@ -172,7 +175,9 @@ def run(args) -> int:
           mu_d_true=result.mu_d_true,
           mu_d_prior=result.mu_d_prior,
           mu_d_final=finite(result.mu_d_final),
-          mu_d_identifiable=finite(result.mu_d_identifiable),
+          mass_true=result.mass_true,
+          mass_prior=result.mass_prior,
+          mass_final=finite(result.mass_final),
           pokes=result.rows,
           final_error_m=float(translation),
           final_error_rad=float(rotation),
@@ -192,8 +197,8 @@ def run(args) -> int:
     )
     return STATUSES[state]
   if result.world:
-    print(f"world: {result.world}; the controller identifies mu_d online (reported; its slide "
-          "gain adapts the impulses)")
+    print(f"world: {result.world}; the controller identifies mu_d and mass online and plans "
+          "with them")
   else:
     print("perfect knowledge: MuJoCo simulates the controller's own object")
   _print_table(args, result)
@@ -201,11 +206,13 @@ def run(args) -> int:
   print(f"final: {translation * 1e3:.1f} mm, {rotation:.3f} rad from the goal ({verdict} the "
         f"tolerance of {tol_t * 1e3:g} mm / {tol_r:g} rad)")
   if not result.perfect_knowledge:
-    se = result.rows[-1]["mu_d_se"] if result.rows else None
-    print(f"mu_d: identified {result.mu_d_final:.3f}" + (f" +- {se:.3f}" if se else "")
-          + f" from the belief's {result.mu_d_prior:.3f}; the world's is {result.mu_d_true:.3f}, "
-          f"which the slides show as {result.mu_d_identifiable:.3f} through the belief's mass "
-          "(mu_d (m_world / m_belief)^2)")
+    last = result.rows[-1] if result.rows else {}
+    for name, unit in (("mu_d", ""), ("mass", " kg")):
+      final, se = getattr(result, f"{name}_final"), last.get(f"{name}_se")
+      true, prior = getattr(result, f"{name}_true"), getattr(result, f"{name}_prior")
+      print(f"{name}: identified {final:.3f}" + (f" +- {se:.3f}" if se else "") + f"{unit}, "
+            f"the world's {true:.3f}{unit} ({100 * (final / true - 1):+.1f}%), the belief's "
+            f"prior {prior:.3f}{unit}")
   episode = result.episode
   if episode is not None:
     # Where the wall time went: the 1 kHz loop against the work between pokes

@@ -40,11 +40,9 @@ class DemoResult:
   violations: dict of limit-violation counts (jaxpoke.sim.episode_sim.Violations);
   notes: list[str] from the episode; perfect_knowledge: the controller knew
   the world's object; world: one line, the world against the belief ('' with
-  perfect knowledge); mu_d_true, mu_d_prior, mu_d_final: the world's mu_d,
-  the belief's before the first poke and after the last; mu_d_identifiable:
-  what a poke's slides can show of the world's mu_d through the belief's
-  mass, mu_d (m_world / m_belief)^2 (a slide depends on J / m); tolerance: ([m],
-  [rad]) of success; episode: the EpisodeResult."""
+  perfect knowledge); mu_d_true, mu_d_prior, mu_d_final (and mass_*, [kg]):
+  the world's, the belief's before the first poke and after the last;
+  tolerance: ([m], [rad]) of success; episode: the EpisodeResult."""
 
   rows: list
   final_error: tuple
@@ -61,7 +59,9 @@ class DemoResult:
   mu_d_true: float = math.nan
   mu_d_prior: float = math.nan
   mu_d_final: float = math.nan
-  mu_d_identifiable: float = math.nan
+  mass_true: float = math.nan
+  mass_prior: float = math.nan
+  mass_final: float = math.nan
   tolerance: tuple = (0.005, 0.02)
   episode: object = dataclasses.field(repr=False, default=None)
 
@@ -71,8 +71,8 @@ def poke_row(record) -> dict:
 
   to_goal_m, to_goal_rad: the true (MuJoCo) rest pose from the goal;
   miss_m, miss_rad: the true rest pose from the plan's predicted one;
-  mu_d, mu_d_se: the belief's mu_d after the poke and its standard error
-  (None without online identification)."""
+  mu_d, mu_d_se, mass, mass_se: the belief's mu_d and mass [kg] after the
+  poke and their standard errors (None without online identification)."""
   row = record.row()
   true, predicted = np.asarray(record.true_pose, float), np.asarray(record.predicted_pose, float)
   turn = float(np.mod(true[2] - predicted[2] + np.pi, 2 * np.pi) - np.pi)
@@ -85,6 +85,8 @@ def poke_row(record) -> dict:
     miss_rad=abs(turn),
     mu_d=finite(record.mu_d_estimate),
     mu_d_se=finite(record.mu_d_se),
+    mass=finite(record.mass_estimate),
+    mass_se=finite(record.mass_se),
   )
   return row
 
@@ -199,7 +201,8 @@ def run_demo(
   optionally frames.npz go (created; those files are replaced).
   perfect_knowledge: the world is the belief's own object; else MuJoCo
   simulates the belief with mu_d scaled by world_mu_scale and mass (and
-  inertia) by world_mass_scale, and the controller identifies mu_d online (reported; its slide gain adapts the impulses).
+  inertia) by world_mass_scale, and the controller identifies both online and
+  plans, aims and rehearses with what it identified from the next poke on.
   video: render 30 Hz frames with mujoco.Renderer.
   Raises ValueError for bad input, a video without an OpenGL backend included.
   """
@@ -223,7 +226,7 @@ def run_demo(
   else:
     world = World(scaled_object(belief, mu_d=world_mu_scale, mass=world_mass_scale))
     world_line = describe(world, belief)
-    estimates = EstimateConfig(identify=True)
+    estimates = EstimateConfig(identify=True, update_belief=True)
   out = pathlib.Path(out_dir)
   out.mkdir(parents=True, exist_ok=True)
   config = EpisodeConfig(
@@ -270,7 +273,7 @@ def run_demo(
     f"final error {result.final_error[0] * 1e3:.1f} mm, {result.final_error[1]:.3f} rad",
   )
   final_belief = result.belief if result.belief is not None else belief
-  identified = [r.mu_d_estimate for r in result.pokes if math.isfinite(r.mu_d_estimate)]
+  identified = [r for r in result.pokes if math.isfinite(r.mu_d_estimate)]
   return DemoResult(
     rows=[poke_row(r) for r in result.pokes],
     final_error=tuple(float(x) for x in result.final_error),
@@ -286,8 +289,10 @@ def run_demo(
     world=world_line,
     mu_d_true=float(world.obj.mu_d),
     mu_d_prior=float(belief.mu_d),
-    mu_d_final=identified[-1] if identified else float(final_belief.mu_d),
-    mu_d_identifiable=float(world.obj.mu_d) * (float(world.obj.mass) / float(belief.mass)) ** 2,
+    mu_d_final=identified[-1].mu_d_estimate if identified else float(final_belief.mu_d),
+    mass_true=float(world.obj.mass),
+    mass_prior=float(belief.mass),
+    mass_final=identified[-1].mass_estimate if identified else float(final_belief.mass),
     tolerance=tuple(float(v) for v in tolerance),
     episode=result,
   )

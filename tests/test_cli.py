@@ -236,7 +236,8 @@ def _fake_demo(success: bool):
     return dict(poke=n, impulse=[0.03, 0.16], impulse_measured=[0.04, 0.17],
                 predicted=[0.48, 0.02, 0.61], observed=[0.48, 0.02, 0.60],
                 true=[0.48, 0.02, 0.60], to_goal_m=0.144, to_goal_rad=0.2, miss_m=0.001,
-                miss_rad=0.01, rehearsals=8, rehearsal_gain=1.07, mu_d=mu, mu_d_se=0.01)
+                miss_rad=0.01, rehearsals=8, rehearsal_gain=1.07, mu_d=mu, mu_d_se=0.01,
+                mass=0.2, mass_se=0.004)
 
   def fake(**kwargs):
     return DemoResult(rows=[row(1, 0.33), row(2, 0.35)], final_error=(0.0009, 0.004),
@@ -244,7 +245,7 @@ def _fake_demo(success: bool):
                       log_path="l.csv", video=None, violations=dict(relaxed=3),
                       notes=["poke 2: a note"], perfect_knowledge=False,
                       world="mu_d 0.36 (belief 0.3, +20%)", mu_d_true=0.36, mu_d_prior=0.3,
-                      mu_d_final=0.35, mu_d_identifiable=0.29)
+                      mu_d_final=0.35, mass_true=0.189, mass_prior=0.21, mass_final=0.19)
 
   return fake
 
@@ -258,13 +259,15 @@ def test_demo_table_and_exit_status(capsys, monkeypatch, tmp_path, success):
   head = next(i for i, line in enumerate(lines) if line.lstrip().startswith("poke"))
   # Pokes count from 1, as in the figure and the notes.
   assert [lines[head + k].split()[0] for k in (1, 2)] == ["1", "2"]
-  for column in ("to goal", "miss", "mu_d"):
+  for column in ("to goal", "miss", "mu_d", "mass"):
     assert column in lines[head]
   legend = "\n".join(lines[head + 3:])
-  for explained in ("J:", "th [rad]", "to goal, miss:", "rehearsed:", "mu_d:"):
+  for explained in ("J:", "th [rad]", "to goal, miss:", "rehearsed:", "mu_d, mass:"):
     assert explained in legend
-  assert "identified 0.350 +- 0.010 from the belief's 0.300" in out.out
-  assert "the world's is 0.360, which the slides show as 0.290" in out.out
+  # The identified values beside the world's and the prior's.
+  assert "mu_d: identified 0.350 +- 0.010, the world's 0.360 (-2.8%), the belief's prior 0.300" \
+    in out.out
+  assert "mass: identified 0.190 +- 0.004 kg, the world's 0.189 kg (+0.5%)" in out.out
   assert "relaxed its torque-rate or collision rows on 3 of 20000 ticks" in out.out
   assert ("NOT within" in out.out) != success
 
