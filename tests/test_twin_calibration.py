@@ -66,14 +66,14 @@ def test_relinearising_removes_the_bias_of_a_far_linearisation(monkeypatch):
 
   def replay(twin, motion, start):
     size, impulse = outcome_at(np.log([float(twin.mu_d), float(twin.mass)]))
-    return np.array([start[0] + size, start[1], start[2]]), np.array([impulse, 0.0]), True
+    return np.array([start[0] + size, start[1], start[2]]), np.array([impulse, 0.0]), 1.0, True
 
   monkeypatch.setattr(tc, "replay", replay)
   make_twin = lambda obj: obj  # the stand-in replays the object itself
   start = np.zeros(3)
   size, impulse = outcome_at(x_world)
   world_rest, world_impulse = np.array([size, 0.0, 0.0]), np.array([impulse, 0.0])
-  first = tc.poke_evidence(make_twin, prior, None, start, world_rest, world_impulse, 1e-4)
+  first = tc.poke_evidence(make_twin, prior, None, start, world_rest, world_impulse, 1.0, 1e-4)
   once = tc.calibrate(prior, [first])
   cal, evidence = tc.relinearised(make_twin, prior, [first], rounds=4)
   true_mu, true_mass = np.exp(x_world)
@@ -85,11 +85,15 @@ def test_relinearising_removes_the_bias_of_a_far_linearisation(monkeypatch):
 
 def test_a_poke_that_measures_nothing_gives_no_evidence(monkeypatch):
   prior = TABLE_I["box1"]
-  monkeypatch.setattr(tc, "replay", lambda twin, motion, start: (start, np.zeros(2), False))
+  monkeypatch.setattr(tc, "replay",
+                      lambda twin, motion, start: (start, np.zeros(2), math.nan, False))
   start = np.zeros(3)
-  assert tc.poke_evidence(lambda o: o, prior, None, start, start, np.zeros(2), 1e-4) is None
-  moved = np.array([0.1, 0.0, 0.0])
-  assert tc.poke_evidence(lambda o: o, prior, None, start, moved, np.array([0.1, 0]), 1e-4) is None
+  assert tc.poke_evidence(lambda o: o, prior, None, start, start, np.zeros(2), 1.0, 1e-4) is None
+  moved, impulse = np.array([0.1, 0.0, 0.0]), np.array([0.1, 0.0])
+  # The world's poke moved, but the twin's tool never touched.
+  assert tc.poke_evidence(lambda o: o, prior, None, start, moved, impulse, 1.0, 1e-4) is None
+  # No measured tool speed: nothing to compare the impulse with.
+  assert tc.poke_evidence(lambda o: o, prior, None, start, moved, impulse, math.nan, 1e-4) is None
 
 
 def test_a_bad_prior_spread_is_refused():

@@ -355,6 +355,7 @@ def run_episode(
       # The belief's twin replays what the arm did: its misses measure mu_d and mass.
       make_twin = lambda o: twin_of(sim, World(o, world.tool_solref if perfect else None))
       found = poke_evidence(make_twin, obj, motion, pose_before_obs, observed, impact.impulse,
+                            impact.tool_speed,
                             float(camera.noise[0]) * math.sqrt(2.0 / camera.rest_frames))
       if found is not None:
         evidence.append(found)

@@ -104,18 +104,22 @@ def run_up_start(motion) -> int:
   return int(starts[0])
 
 
-def rehearse(twin, motion, pose, max_wait: float = 4.0) -> tuple[np.ndarray, bool]:
+def rehearse(twin, motion, pose, max_wait: float = 4.0,
+             before_contact: list | None = None) -> tuple[np.ndarray, bool]:
   """Plays motion's run-up, impact and brake in the twin from the object at pose (3,).
 
   The robot starts at rest where the run-up starts (the launch waypoint),
   as in the episode. Returns (the object's rest pose (3,), whether the tool
-  touched it)."""
+  touched it). before_contact: a list that gets the joints' (q, dq) of the
+  last tick before the tool touched."""
   traj = motion.trajectory
   labels = [s.label for s in motion.segments]
   k0 = run_up_start(motion)
   reset_twin(twin, traj.q[k0], pose)
   for k in range(k0, len(traj.t)):
     exempt = TOOL_EXEMPT if labels[traj.segment[k]] in POKE_WINDOW_SEGMENTS else frozenset()
+    if before_contact is not None and not twin.contact_times:
+      before_contact[:] = [c.copy() for c in twin.robot_state()]
     twin.tick(Reference(traj.q[k], traj.dq[k], traj.ddq[k]), exempt)
   hold = Reference(traj.q[-1], np.zeros(7), np.zeros(7))
   dt = twin.model.opt.timestep

@@ -2,9 +2,9 @@
 
 After each poke the twin (the belief's copy of the scene) replays the motion
 the arm executed, from the pose the camera saw before it, and compares two
-outcomes with the world's: the tactile impulse, which for one tool motion
-grows with the object's mass, and the slide's size (travel and turn), which
-shrinks with mu_d. Two more replays, at mu_d and at mass 10% up, measure how
+outcomes with the world's, each over the tool's measured speed: the tactile
+impulse, which for one tool motion grows with the object's mass, and the
+slide's size (travel and turn), which shrinks with mu_d. Two more replays, at mu_d and at mass 10% up, measure how
 the twin's outcomes move with each (`poke_evidence`); `calibrate` solves
 for the (log mu_d, log mass) that explain every poke so far, each poke
 linearised about the twin it was replayed in, with a Gaussian prior about
@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxpoke.objects import PlanarObject
+from jaxpoke.robot.dynamics import translational_jacobian
 from jaxpoke.sim.estimates import impact_window
 from jaxpoke.sim.rehearsal import rehearse
 
@@ -71,46 +72,62 @@ def slide_size(start, rest, gyration: float) -> float:
   return float(math.hypot(np.linalg.norm(rest[:2] - start[:2]), gyration * turn))
 
 
-def replay(twin, motion, pose) -> tuple[np.ndarray, np.ndarray, bool]:
+def tool_direction(motion) -> np.ndarray:
+  """(2,) world unit vector of the tool's run-up (launch -> poke), as the episode measures."""
+  d = motion.waypoints["poke"][:2] - motion.waypoints["launch"][:2]
+  return d / max(float(np.linalg.norm(d)), 1e-12)
+
+
+def replay(twin, motion, pose) -> tuple[np.ndarray, np.ndarray, float, bool]:
   """Plays the executed motion in the twin from pose (3,): (rest pose (3,),
-  tactile impulse (2,) [N s] world, whether the tool touched)."""
-  rest, touched = rehearse(twin, motion, pose)
+  tactile impulse (2,) [N s] world, the tool's speed [m/s] along its run-up
+  just before contact, whether the tool touched)."""
+  before: list = []
+  rest, touched = rehearse(twin, motion, pose, before_contact=before)
   if not touched:
-    return rest, np.zeros(2), False
+    return rest, np.zeros(2), math.nan, False
   t0, t1, _, _ = impact_window(twin.contact_times)
   dt = twin.model.opt.timestep
   impulse = twin.tactile.impulse(t0 - IMPULSE_WINDOW_PAD * dt, t1 + dt)[:2]
-  return rest, impulse, True
+  speed = math.nan
+  if before:
+    speed = float((translational_jacobian(before[0]) @ before[1])[:2] @ tool_direction(motion))
+  return rest, impulse, speed, True
 
 
-def outcome(belief: PlanarObject, start, rest, impulse) -> np.ndarray | None:
-  """(2,) (log |J|, log slide size) of a poke, None where it measures nothing."""
+def outcome(belief: PlanarObject, start, rest, impulse, tool_speed: float) -> np.ndarray | None:
+  """(2,) (log |J| / V, log size / V^2) of a poke, V the tool's measured speed
+  (an arm that hits 1% faster delivers 1% more impulse and slides 2% further,
+  whatever the object); None where it measures nothing."""
   gyration = math.sqrt(float(belief.inertia) / float(belief.mass))
   size, j = slide_size(start, rest, gyration), float(np.linalg.norm(impulse))
-  if not (j > 0 and size > MIN_SIZE):
+  if not (j > 0 and size > MIN_SIZE and math.isfinite(tool_speed) and tool_speed > 0):
     return None
-  return np.array([math.log(j), math.log(size)])
+  log_v = math.log(tool_speed)
+  return np.array([math.log(j) - log_v, math.log(size) - 2 * log_v])
 
 
 def poke_evidence(make_twin, belief: PlanarObject, motion, start, world_rest, world_impulse,
-                  pose_noise: float) -> PokeEvidence | None:
+                  world_tool_speed: float, pose_noise: float) -> PokeEvidence | None:
   """What one poke says of the world's mu_d and mass; None where it measures nothing.
 
   make_twin(obj): a twin EpisodeSim of the scene with obj; belief: the
   object the controller holds now; motion: the executed PokeMotion; start
   (3,): the observed pose before the poke; world_rest (3,), world_impulse
-  (2,) [N s]: the camera's rest pose and the tactile impulse; pose_noise [m]:
+  (2,) [N s], world_tool_speed [m/s]: the camera's rest pose, the tactile
+  impulse and the tool's speed before contact (joints); pose_noise [m]:
   std of an observed displacement. Costs three replays: at the belief, and
   at mu_d and at mass FD_STEP above it."""
-  world = outcome(belief, start, world_rest, world_impulse)
+  world = outcome(belief, start, world_rest, world_impulse, world_tool_speed)
   if world is None:
     return None
   at = np.log([float(belief.mu_d), float(belief.mass)])
   outcomes = []
   for k in range(3):
     x = at + FD_STEP * (np.arange(2) == k - 1)
-    rest, impulse, touched = replay(make_twin(with_log_parameters(belief, x)), motion, start)
-    y = outcome(belief, start, rest, impulse) if touched else None
+    rest, impulse, speed, touched = replay(make_twin(with_log_parameters(belief, x)), motion,
+                                           start)
+    y = outcome(belief, start, rest, impulse, speed) if touched else None
     if y is None:
       return None
     outcomes.append(y)
@@ -119,7 +136,7 @@ def poke_evidence(make_twin, belief: PlanarObject, motion, start, world_rest, wo
   size = math.exp(world[1])
   sd = np.array([REPEAT_SCATTER, math.hypot(REPEAT_SCATTER, pose_noise / size)])
   return PokeEvidence(world, outcomes[0], at, jacobian, sd,
-                      (motion, start, world_rest, world_impulse, pose_noise))
+                      (motion, start, world_rest, world_impulse, world_tool_speed, pose_noise))
 
 
 def relinearised(make_twin, prior: PlanarObject, evidence: Sequence[PokeEvidence],
