@@ -41,22 +41,24 @@ def _pokes(obj, rng, n):
 
 
 def test_a_straight_slide_gives_mu_d_and_mass_of_the_closed_form():
-  # Box 1 hit through its CoM slides straight: x(t) = v t - mu g t^2 / 2 until
-  # v / (mu g), with v = J / m. The track is built from that, not the model.
+  # Box 1 hit through its CoM slides straight: with the push's force centroid
+  # t_c after contact onset and friction from the onset, x(t) = (J (t - t_c)
+  # - mu m g (t^2 - t_c^2) / 2) / m from t_c until it stops at J / (mu m g)
+  # (to O(t_c^2)). The track is built from that, not the model.
   belief = TABLE_I["box1"]
   world = scaled_object(belief, mu_d=1.25, mass=0.88)
   mu, m = float(world.mu_d), float(world.mass)
   rng = np.random.default_rng(0)
   tracks = []
-  for j in (0.8, 1.1):
+  for j, t_c in ((0.8, 0.0), (1.1, 0.01)):
     impulse = np.array([j * float(belief.mass), 0.0])
     v = impulse[0] / m
     stop = v / (mu * GRAVITY)
     times = _frame_times(stop, rng)
-    t = np.clip(times, 0.0, stop)
-    x = v * t - 0.5 * mu * GRAVITY * t**2
+    t = np.clip(times, t_c, stop)
+    x = np.where(times < t_c, 0.0, v * (t - t_c) - 0.5 * mu * GRAVITY * (t**2 - t_c**2))
     point = np.array([-float(belief.contour[:, 0].max()), 0.0])
-    tracks.append(SlideTrack(point, impulse, times, np.column_stack([x, 0 * x, 0 * x])))
+    tracks.append(SlideTrack(point, impulse, times, np.column_stack([x, 0 * x, 0 * x]), t_c))
   fit = fit_slide_tracks(belief, tracks)
   assert fit.mu_d == pytest.approx(mu, rel=NOISELESS_TOLERANCE)
   assert fit.mass == pytest.approx(m, rel=NOISELESS_TOLERANCE)
@@ -98,9 +100,11 @@ def test_slide_track_turns_world_frames_into_the_start_body_frame():
                            before[1] + s * body[:, 0] + c * body[:, 1],
                            np.mod(before[2] + body[:, 2] + np.pi, 2 * np.pi) - np.pi])
   frames = np.column_stack([[1.0, 1.1, 1.2], world])  # the angle wraps past pi
-  track = slide_track([0.01, 0.0], [0.2, 0.0], frames, before, t_start=1.05)
+  track = slide_track([0.01, 0.0], [0.2, 0.0], frames, before, t_contact=1.05,
+                      contact_delay=0.004)
   np.testing.assert_allclose(track.displacement, body, atol=1e-12)
   np.testing.assert_allclose(track.times, [-0.05, 0.05, 0.15])
+  assert track.contact_delay == 0.004
 
 
 def test_frames_beyond_the_limit_are_dropped_from_the_end():
