@@ -16,9 +16,10 @@ first order: `broyden_update` corrects it from each rehearsed step, and
 `bounded_least_squares` keeps the step inside the cone and the poke's edge.
 
 `rehearse_and_correct` is the episode's loop: rehearse, correct, rehearse the
-correction, and execute the rehearsed poke that landed nearest the plan. In
-MuJoCo the twin is the world's own model, so this is the best case of
-model-predictive aiming: a real arm's twin would differ from it.
+correction, and execute the rehearsed poke that landed nearest the plan. With
+perfect knowledge the twin is the world's own scene, the best case of
+model-predictive aiming; with a belief it is the belief's scene, which
+`twin_calibration` corrects after each poke.
 """
 
 from __future__ import annotations
