@@ -302,8 +302,10 @@ def run_one(job, settings) -> dict:
   seed, impact_model, reachable, extra, draw_extra, mismatch = settings
   rng = np.random.default_rng([seed, e])
   fields = {"closed_loop": mode == "closed", "impact_model": impact_model, **extra}
-  if knowledge == "online":
-    fields["estimates"] = {**fields.get("estimates", {}), "identify": True, "update_belief": True}
+  # The episode identifies a belief online by default; the prior row keeps it fixed.
+  online = knowledge == "online"
+  fields["estimates"] = {**fields.get("estimates", {}), "identify": online,
+                         "update_belief": online}
   config = EpisodeConfig.from_dict(fields)
   prior = TABLE_I[name]
   world = World(prior)

@@ -2,7 +2,8 @@
 
 import pytest
 
-from jaxpoke.sim.config import CameraConfig, EpisodeConfig, PlannerConfig, check_config
+from jaxpoke.sim.config import (CameraConfig, EpisodeConfig, EstimateConfig, PlannerConfig,
+                                check_config)
 
 
 def test_a_config_round_trips_through_a_plain_dict():
@@ -29,6 +30,8 @@ def test_unknown_fields_and_groups_are_named(fields, match):
   (EpisodeConfig(camera=CameraConfig(rest_frames=0)), "camera.rest_frames must be an integer"),
   (EpisodeConfig(planner=PlannerConfig(undershoot=1.5)), "planner.undershoot must be"),
   (EpisodeConfig(tolerance=(0.005, 0.0)), "tolerance must be two numbers > 0"),
+  (EpisodeConfig(estimates=EstimateConfig(identify="yes")),
+   "estimates.identify must be None, True or False"),
 ])
 def test_check_config_names_the_field(config, match):
   with pytest.raises(ValueError, match=match):

@@ -88,8 +88,12 @@ class EstimateConfig:
   slide_gain: float | None = SLIDE_GAIN_PRIOR  # prior slide gain (None: impulses not scaled)
   slide_gain_update: bool = True  # re-estimate the gain after each poke
   contact_loss: bool = False  # add mu_d m g t_bar to each impulse (exclusive with slide_gain)
-  identify: bool = False  # fit mu_d and mass to the camera's slide tracks after each poke
-  update_belief: bool = False  # with identify: planning, impulses and twin use the estimate
+  # Identify mu_d and mass after each poke (through the twin) and report them;
+  # None: when the episode runs with a belief, off with perfect knowledge.
+  identify: bool | None = None
+  # With identify, plan, aim and rehearse with the estimate from the next poke
+  # on; None: as identify.
+  update_belief: bool | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -220,6 +224,10 @@ def check_config(config: EpisodeConfig) -> None:
   for name in ("restart_missed_only", "exclude_infeasible"):
     if not isinstance(getattr(planner, name), (bool, np.bool_)):
       raise ValueError(f"planner.{name} must be True or False, got {getattr(planner, name)!r}")
+  for name in ("identify", "update_belief"):
+    value = getattr(estimates, name)
+    if value is not None and not isinstance(value, (bool, np.bool_)):
+      raise ValueError(f"estimates.{name} must be None, True or False, got {value!r}")
   if rehearsal.correction not in ("pose", "travel"):
     raise ValueError(
       f"rehearsal.correction must be 'pose' or 'travel', got {rehearsal.correction!r}"

@@ -71,10 +71,11 @@ def run_episode(
   world: the World MuJoCo simulates (or a PlanarObject, with panda.xml's
     tool contact); start, goal: (3,) [m, m, rad] world poses of the CoM.
   config: EpisodeConfig (None: the defaults).
-  belief: the PlanarObject the controller plans, aims and rehearses with (its
-    prior; updated online with EstimateConfig.identify). None: the world's
-    own object and scene, perfect knowledge. The controller reads nothing
-    else of the world: its camera, tactile sensor and joints.
+  belief: the PlanarObject the controller plans, aims and rehearses with: its
+    prior, identified and updated after each poke unless EstimateConfig's
+    identify or update_belief says otherwise. None: the world's own object
+    and scene, perfect knowledge. The controller reads nothing else of the
+    world: its camera, tactile sensor and joints.
   progress(stage: str, fraction: float, message: str): optional callback,
     stage in {"setup", "observe", "plan", "motion", "execute", "done"}, fraction of the
     poke budget done in [0, 1].
@@ -113,10 +114,12 @@ def run_episode(
   report("setup", 0.0, "the robot's impulse space and the planner's options")
   replanner = Replanner(obj, goal, config, planner_options(obj, config), notes)
   max_impulse = replanner.max_impulse
-  identify = config.estimates.identify
+  identify = (not perfect) if config.estimates.identify is None else config.estimates.identify
+  update_belief = identify if config.estimates.update_belief is None else (
+    identify and config.estimates.update_belief)
   evidence, estimate = [], None  # each poke's evidence of mu_d and mass; the latest pooling
   if identify:
-    if config.estimates.update_belief and replanner.options["model"] == "fast":
+    if update_belief and replanner.options["model"] == "fast":
       # The prior's table serves every mu_d (read through sigma): no rebuild per update.
       replanner.options["model"] = slide_table_for(obj)
 
@@ -333,7 +336,7 @@ def run_episode(
     planned_travel = float(np.linalg.norm(predicted[:2] - np.asarray(pose_ref, float)[:2]))
     tactile = float(np.linalg.norm(impact.impulse))
     # A belief that takes the identified mu_d explains the travel instead.
-    feeds_belief = identify and config.estimates.update_belief
+    feeds_belief = update_belief
     if (
       config.closed_loop and config.estimates.slide_gain_update and estimates.slide_gains
       and not feeds_belief and impact.contact and planned_travel > 0 and tactile > 0
