@@ -408,11 +408,67 @@ def output_name(modes, tag: str = "") -> str:
   return f"accuracy_table{'_' + modes[0] if len(modes) == 1 else ''}{tag}.json"
 
 
+def mismatch_figure(path: str) -> str:
+  """A PNG beside a mismatch table's JSON: per object and knowledge row, the
+  share within 5 mm / 0.02 rad; and the identified mu_d's and mass's error
+  after each poke (online row). Returns the PNG's path."""
+  import matplotlib
+
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+
+  with open(path) as f:
+    d = json.load(f)
+  rows = {}
+  for key, episodes in d["episodes"].items():
+    name, _, knowledge = key.split("/")
+    rows.setdefault(knowledge, {})[name] = episodes
+  objects = sorted({name for by in rows.values() for name in by})
+  fig, (left, right) = plt.subplots(1, 2, figsize=(12, 4.6))
+  width = 0.8 / max(len(rows), 1)
+  for k, (knowledge, by) in enumerate(rows.items()):
+    share = [np.mean([r["error_m"] <= TARGET[0] and r["error_rad"] <= TARGET[1]
+                      for r in by.get(o, [])]) if by.get(o) else np.nan for o in objects]
+    total = [r for o in objects for r in by.get(o, [])]
+    hit = sum(r["error_m"] <= TARGET[0] and r["error_rad"] <= TARGET[1] for r in total)
+    left.bar(np.arange(len(objects)) + (k - (len(rows) - 1) / 2) * width, share, width,
+             label=f"{knowledge}: {hit} / {len(total)}")
+  left.axhline(0.85, color="k", lw=0.8, ls="--", label="target 85%")
+  left.set_xticks(np.arange(len(objects)), objects)
+  left.set_ylim(0, 1.05)
+  left.set_ylabel("within 5 mm / 0.02 rad")
+  left.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=4, fontsize=8)
+  left.set_title("closed loop, world drawn per episode")
+  online = [r for by in rows.values() for episodes in by.values() for r in episodes
+            if r.get("mu_d_error") and any(v is not None for v in r["mu_d_error"])]
+  for name, offset, colour in (("mu_d_error", -0.15, "tab:blue"), ("mass_error", 0.15, "tab:orange")):
+    after = [[100 * r[name][k] for r in online if len(r.get(name, ())) > k
+              and r[name][k] is not None and np.isfinite(r[name][k])] for k in range(3)]
+    keep = [k for k in range(3) if after[k]]
+    if keep:
+      parts = right.boxplot([after[k] for k in keep], positions=[k + 1 + offset for k in keep],
+                            widths=0.25, showfliers=False, patch_artist=True)
+      for box in parts["boxes"]:
+        box.set_facecolor(colour)
+      right.plot([], [], color=colour, lw=6, label=name.replace("_error", ""))
+  right.set_xticks([1, 2, 3], ["1", "2", "3"])
+  right.set_xlabel("pokes identified from")
+  right.set_ylabel("|identified / world - 1| [%]")
+  right.legend(fontsize=8)
+  right.set_title("online identification")
+  fig.tight_layout()
+  png = os.path.splitext(path)[0] + ".png"
+  fig.savefig(png, dpi=110)
+  plt.close(fig)
+  return png
+
+
 def _write(args, table, raw, partial: bool):
   from provenance import describe, provenance
 
   os.makedirs(args.out, exist_ok=True)
-  with open(os.path.join(args.out, output_name(args.modes, args.tag)), "w") as f:
+  path = os.path.join(args.out, output_name(args.modes, args.tag))
+  with open(path, "w") as f:
     json.dump(
       dict(
         provenance=provenance(),
@@ -427,6 +483,8 @@ def _write(args, table, raw, partial: bool):
       f,
       indent=2,
     )
+  if args.mismatch is not None and not partial:
+    mismatch_figure(path)
 
 
 if __name__ == "__main__":

@@ -305,7 +305,7 @@ def mismatch(d):
         e = [r[name][k - 1] for r in rows
              if len(r[name]) >= k and r[name][k - 1] is not None and math.isfinite(r[name][k - 1])]
         after.append(pct(statistics.median(e)) if e else "")
-      errors.append(" / ".join(after))
+      errors.append(" / ".join(after) if any(after) else "not identified")
     out.append([knowledge, len(rows), f"{hit} ({pct(hit / len(rows))})", paper,
                 num(statistics.mean(r["pokes"] for r in rows)),
                 num(statistics.median(r["wall"] for r in rows), 3),
@@ -365,11 +365,16 @@ SECTIONS = [
   ("accuracy_table_open.json", "Open-loop accuracy (same problems)",
    "The same problems executed open loop: one plan, no feedback.", accuracy),
   ("accuracy_table_closed_mismatch.json", "Closed loop in worlds the controller does not know",
-   "The accuracy table's first 5 problems per object in worlds drawn around each Table I "
-   "object (mu_d x U(0.7, 1.3), mass and inertia x U(0.85, 1.15)); the controller's belief is "
-   "the world's object (perfect), the Table I object with the slide gain adapting (prior), or "
-   "the Table I object with mu_d identified after each poke and fed to the planner and the "
-   "twin (online).", mismatch),
+   "The accuracy table's 120 problems (20 per Table I object), each in a world drawn around "
+   "its object from the episode's seed: mu_d x U(0.7, 1.3), mass and inertia x U(0.85, 1.15), "
+   "the tool contact's time constant x U(0.5, 1.5) of 0.02 s. The controller's belief is the "
+   "world's object and scene (perfect), the Table I object with panda.xml's tool contact held "
+   "fixed, its slide gain adapting (prior), or that belief with mu_d and mass identified "
+   "through the twin after each poke and used from the next (online). Errors of the "
+   "identified values are against the world's.", mismatch),
+  ("accuracy_table_closed_mismatch_seed1.json",
+   "Closed loop in worlds the controller does not know, a second seed",
+   "As above, with seed 1: 5 problems per object and their own worlds.", mismatch),
   ("accuracy_table_closed_box1_timing.json", "Closed-loop timing (Box 1, one episode at a time)",
    "Real-time factor of the control loop and the QP tracker's tick, one episode at a time "
    "(--workers 1) so that the loop has a core to itself.", timing),
