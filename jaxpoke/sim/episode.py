@@ -46,7 +46,8 @@ from jaxpoke.sim.observation import near_tolerance_edge, pooled_pose, pose_error
 from jaxpoke.sim.poke_motion import (IMPULSE_RETRIES, default_poke_height, poke_motion,
                                      predicted_pose, rotation)
 from jaxpoke.sim.records import EpisodeResult, PokeRecord, poke_log
-from jaxpoke.sim.twin_calibration import calibrated_object, poke_evidence, relinearised
+from jaxpoke.sim.twin_calibration import (TOOL_TIME_CONSTANT, Belief, calibrated_belief,
+                                          poke_evidence, relinearised)
 from jaxpoke.sim.rehearsal import ExecutedPoke, rehearse_and_correct, twin_of
 from jaxpoke.sim.replanner import Replanner, first_poke, planner_options
 from jaxpoke.sim.world import World, as_world, check_belief
@@ -92,6 +93,12 @@ def run_episode(
     check_belief(world, belief)
   prior = world.obj if perfect else belief
   obj = prior  # the controller's belief, updated online
+  # The scene it believes: the object and the tool contact's time constant.
+  # Perfect knowledge replays the world's own contact.
+  tool = TOOL_TIME_CONSTANT
+  if perfect and world.tool_solref is not None:
+    tool = float(world.tool_solref[0])
+  prior_scene = scene = Belief(prior, tool)
   start = np.asarray(start, float)
   goal = np.asarray(goal, float)
   if (
@@ -260,7 +267,7 @@ def run_episode(
       if config.rehearsal.count > 0:
         if twin is None:
           # The controller's scene: its belief, with panda.xml's tool contact.
-          twin = twin_of(sim, None if perfect else World(obj))
+          twin = twin_of(sim, None if perfect else World(obj, scene.tool_solref))
 
         def plan_motion(candidate):
           better, _, more = motion_for(candidate, j, pose_ref, (1.0,), loss, gain)
@@ -353,22 +360,24 @@ def run_episode(
           float(camera.noise[0]) * math.sqrt(2.0 / camera.rest_frames),
         ),
       )
-    mu_d_estimate = mu_d_se = mass_estimate = mass_se = math.nan
+    mu_d_estimate = mu_d_se = mass_estimate = mass_se = tool_estimate = math.nan
     if identify and impact.contact:
-      # The belief's twin replays what the arm did: its misses measure mu_d and mass.
-      make_twin = lambda o: twin_of(sim, World(o, world.tool_solref if perfect else None))
-      found = poke_evidence(make_twin, obj, motion, pose_before_obs, observed, impact.impulse,
-                            impact.tool_speed,
+      # The belief's twin replays what the arm did: its misses measure the scene.
+      make_twin = lambda b: twin_of(sim, World(b.obj, b.tool_solref))
+      found = poke_evidence(make_twin, scene, motion, pose_before_obs, observed, impact.impulse,
+                            impact.tool_speed, impact.duration,
                             float(camera.noise[0]) * math.sqrt(2.0 / camera.rest_frames))
       if found is not None:
         evidence.append(found)
-      calibration, evidence = relinearised(make_twin, prior, evidence)
+      calibration, evidence = relinearised(make_twin, prior_scene, evidence)
       estimate = dict(calibration._asdict(), n_pokes=calibration.pokes)
       mu_d_estimate, mu_d_se = calibration.mu_d, calibration.mu_d_se
       mass_estimate, mass_se = calibration.mass, calibration.mass_se
+      tool_estimate = calibration.tool_time_constant
       if feeds_belief:
         # From the next poke on the planner, the impulses and the twin use it.
-        obj = calibrated_object(prior, calibration)
+        scene = calibrated_belief(prior_scene, calibration)
+        obj = scene.obj
         replanner.obj = obj
         twin = None  # rebuilt from the new belief at its next use
     records.append(
@@ -411,6 +420,7 @@ def run_episode(
         mu_d_se=mu_d_se,
         mass_estimate=mass_estimate,
         mass_se=mass_se,
+        tool_time_constant_estimate=tool_estimate,
       )
     )
 

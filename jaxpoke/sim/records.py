@@ -44,7 +44,8 @@ class PokeRecord:
   twin left of the miss, against `error`'s share that it could not see.
   mu_d_estimate, mu_d_se, mass_estimate [kg], mass_se: the identified mu_d
   and mass after this poke and their standard errors (EstimateConfig.identify;
-  NaN when off or without contact).
+  NaN when off or without contact); tool_time_constant_estimate [s]: the
+  identified tool contact's time constant.
   """
 
   index: int
@@ -85,6 +86,7 @@ class PokeRecord:
   mu_d_se: float = math.nan
   mass_estimate: float = math.nan
   mass_se: float = math.nan
+  tool_time_constant_estimate: float = math.nan
 
   def row(self) -> dict:
     """A flat dict for tables (JSON-ready floats)."""
@@ -173,6 +175,7 @@ def poke_log(records, object_id: str, obj, config, e_r: float, estimate,
     knowledge="perfect knowledge" if perfect_knowledge else "belief",
     mu_d_estimate=[[r.mu_d_estimate, r.mu_d_se] for r in records],
     mass_estimate=[[r.mass_estimate, r.mass_se] for r in records],
+    tool_time_constant_estimate=[r.tool_time_constant_estimate for r in records],
     impulse_source="tool-tip contact force, 100 Hz boxcar samples, integrated",
     planned_impulse=[r.planned_impulse.tolist() for r in records],
     predicted_pose=[r.predicted_pose.tolist() for r in records],
