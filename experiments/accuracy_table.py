@@ -103,7 +103,7 @@ def _identified_errors(rows) -> dict:
   """Median |mu_d error| and |mass error| (relative) after the first, second and third poke,
   where identified."""
   out = {}
-  for name in ("mu_d_error", "mass_error"):
+  for name in ("mu_d_error", "mass_error", "tool_time_constant_error"):
     for k in range(3):
       values = [r[name][k] for r in rows if len(r.get(name, ())) > k and np.isfinite(r[name][k])]
       if values:
@@ -327,6 +327,8 @@ def run_one(job, settings) -> dict:
   true_mass = float(world.obj.mass)
   identified = [float(r.mu_d_estimate) for r in res.pokes]
   masses = [float(r.mass_estimate) for r in res.pokes]
+  tools = [float(r.tool_time_constant_estimate) for r in res.pokes]
+  true_tool = float(world.tool_solref[0]) if world.tool_solref is not None else 0.02
   return dict(
     episode=e,
     knowledge="perfect knowledge" if res.perfect_knowledge else knowledge,
@@ -338,6 +340,9 @@ def run_one(job, settings) -> dict:
     mass_identified=masses,
     mass_se=[float(r.mass_se) for r in res.pokes],
     mass_error=[abs(m / true_mass - 1) for m in masses],
+    world_tool_time_constant=true_tool,
+    tool_time_constant_identified=tools,
+    tool_time_constant_error=[abs(t / true_tool - 1) for t in tools],
     start=start.tolist(),
     goal=goal.tolist(),
     draws=draws,
@@ -441,16 +446,19 @@ def mismatch_figure(path: str) -> str:
   left.set_title("closed loop, world drawn per episode")
   online = [r for by in rows.values() for episodes in by.values() for r in episodes
             if r.get("mu_d_error") and any(v is not None for v in r["mu_d_error"])]
-  for name, offset, colour in (("mu_d_error", -0.15, "tab:blue"), ("mass_error", 0.15, "tab:orange")):
+  parts_of = (("mu_d_error", -0.25, "tab:blue"), ("mass_error", 0.0, "tab:orange"),
+              ("tool_time_constant_error", 0.25, "tab:green"))
+  for name, offset, colour in parts_of:
     after = [[100 * r[name][k] for r in online if len(r.get(name, ())) > k
               and r[name][k] is not None and np.isfinite(r[name][k])] for k in range(3)]
     keep = [k for k in range(3) if after[k]]
     if keep:
       parts = right.boxplot([after[k] for k in keep], positions=[k + 1 + offset for k in keep],
-                            widths=0.25, showfliers=False, patch_artist=True)
+                            widths=0.2, showfliers=False, patch_artist=True)
       for box in parts["boxes"]:
         box.set_facecolor(colour)
-      right.plot([], [], color=colour, lw=6, label=name.replace("_error", ""))
+      label = name.replace("_error", "").replace("tool_time_constant", "tool contact")
+      right.plot([], [], color=colour, lw=6, label=label)
   right.set_xticks([1, 2, 3], ["1", "2", "3"])
   right.set_xlabel("pokes identified from")
   right.set_ylabel("|identified / world - 1| [%]")

@@ -299,21 +299,22 @@ def mismatch(d):
     hit = sum(r["error_m"] <= 0.005 and r["error_rad"] <= 0.02 for r in rows)
     paper = sum(r["error_m"] <= 0.05 and r["error_rad"] <= 0.2 for r in rows)
     errors = []
-    for name in ("mu_d_error", "mass_error"):
+    for name in ("mu_d_error", "mass_error", "tool_time_constant_error"):
       after = []
       for k in (1, 2, 3):
         e = [r[name][k - 1] for r in rows
-             if len(r[name]) >= k and r[name][k - 1] is not None and math.isfinite(r[name][k - 1])]
+             if len(r.get(name, ())) >= k and r[name][k - 1] is not None and math.isfinite(r[name][k - 1])]
         after.append(pct(statistics.median(e)) if e else "")
       errors.append(" / ".join(after) if any(after) else "not identified")
     out.append([knowledge, len(rows), f"{hit} ({pct(hit / len(rows))})", paper,
                 num(statistics.mean(r["pokes"] for r in rows)),
                 num(statistics.median(r["wall"] for r in rows), 3),
-                sum(r["violations"] for r in rows), errors[0], errors[1]])
+                sum(r["violations"] for r in rows), *errors])
   return (["belief", "episodes", "within 5 mm / 0.02 rad", "within 0.05 m / 0.2 rad",
            "pokes (mean)", "wall median [s]", "limit violations",
            "mu_d error after 1 / 2 / 3 pokes (median)",
-           "mass error after 1 / 2 / 3 pokes (median)"], out)
+           "mass error after 1 / 2 / 3 pokes (median)",
+           "tool contact time constant error after 1 / 2 / 3 pokes (median)"], out)
 
 
 def compile_time(d):
