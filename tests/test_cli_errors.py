@@ -196,8 +196,7 @@ mu_d = {start = 0.2, stop = 0.5, num = 20}
 vx = {start = 0.1, stop = 1.0, num = 20}
 omega = {start = -3, stop = 3, num = 4000}
 """
-# ~1-2 min of chunks on 2 cores: the interrupt lands long before the end even
-# when a loaded machine starves this test's polling for many seconds.
+# ~1 min of chunks on 2 cores: the interrupt lands long before the end.
 _SWEEP_CHUNKS = 8000
 
 
@@ -205,9 +204,13 @@ def test_ctrl_c_in_a_sweep_says_how_to_resume(env, tmp_path):
   config = tmp_path / "sweep.toml"
   config.write_text(textwrap.dedent(_SWEEP))
   out = str(tmp_path / "out")
+  # A pytest-xdist worker ignores SIGINT, and a child that starts with SIGINT
+  # ignored never gets Python's KeyboardInterrupt handler: give it the
+  # default disposition a terminal's Ctrl-C meets.
   proc = subprocess.Popen([sys.executable, "-m", "jaxpoke.cli", "sweep", str(config), "--out",
                            out], env=env, cwd=ROOT, stdout=subprocess.PIPE,
-                          stderr=subprocess.PIPE, text=True)
+                          stderr=subprocess.PIPE, text=True,
+                          preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
   deadline = time.time() + 120
   while len(glob.glob(os.path.join(out, "data", "chunk-*.parquet"))) < 2:
     assert proc.poll() is None, proc.stderr.read()[-2000:]
