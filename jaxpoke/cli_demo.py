@@ -178,6 +178,7 @@ def run(args) -> int:
           mass_true=result.mass_true,
           mass_prior=result.mass_prior,
           mass_final=finite(result.mass_final),
+          tool_time_constant_final=finite(result.tool_time_constant_final),
           pokes=result.rows,
           final_error_m=float(translation),
           final_error_rad=float(rotation),
@@ -197,8 +198,8 @@ def run(args) -> int:
     )
     return STATUSES[state]
   if result.world:
-    print(f"world: {result.world}; the controller identifies mu_d and mass online and plans "
-          "with them")
+    print(f"world: {result.world}; the controller identifies mu_d, mass and its tool contact "
+          "online and plans with them")
   else:
     print("perfect knowledge: MuJoCo simulates the controller's own object")
   _print_table(args, result)
@@ -213,6 +214,9 @@ def run(args) -> int:
       print(f"{name}: identified {final:.3f}" + (f" +- {se:.3f}" if se else "") + f"{unit}, "
             f"the world's {true:.3f}{unit} ({100 * (final / true - 1):+.1f}%), the belief's "
             f"prior {prior:.3f}{unit}")
+    if math.isfinite(result.tool_time_constant_final):
+      print(f"tool contact: identified time constant {result.tool_time_constant_final * 1e3:.1f} "
+            "ms, the belief's prior 20 ms (the contact's softness, which sets e_r)")
   episode = result.episode
   if episode is not None:
     # Where the wall time went: the 1 kHz loop against the work between pokes

@@ -42,6 +42,7 @@ class DemoResult:
   the world's object; world: one line, the world against the belief ('' with
   perfect knowledge); mu_d_true, mu_d_prior, mu_d_final (and mass_*, [kg]):
   the world's, the belief's before the first poke and after the last;
+  tool_time_constant_final [s]: the identified tool contact's (prior 0.02 s);
   tolerance: ([m], [rad]) of success; episode: the EpisodeResult."""
 
   rows: list
@@ -62,6 +63,7 @@ class DemoResult:
   mass_true: float = math.nan
   mass_prior: float = math.nan
   mass_final: float = math.nan
+  tool_time_constant_final: float = math.nan
   tolerance: tuple = (0.005, 0.02)
   episode: object = dataclasses.field(repr=False, default=None)
 
@@ -293,6 +295,8 @@ def run_demo(
     mass_true=float(world.obj.mass),
     mass_prior=float(belief.mass),
     mass_final=identified[-1].mass_estimate if identified else float(final_belief.mass),
+    tool_time_constant_final=(identified[-1].tool_time_constant_estimate if identified
+                              else math.nan),
     tolerance=tuple(float(v) for v in tolerance),
     episode=result,
   )

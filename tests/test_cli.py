@@ -245,7 +245,8 @@ def _fake_demo(success: bool):
                       log_path="l.csv", video=None, violations=dict(relaxed=3),
                       notes=["poke 2: a note"], perfect_knowledge=False,
                       world="mu_d 0.36 (belief 0.3, +20%)", mu_d_true=0.36, mu_d_prior=0.3,
-                      mu_d_final=0.35, mass_true=0.189, mass_prior=0.21, mass_final=0.19)
+                      mu_d_final=0.35, mass_true=0.189, mass_prior=0.21, mass_final=0.19,
+                      tool_time_constant_final=0.0187)
 
   return fake
 
@@ -268,6 +269,7 @@ def test_demo_table_and_exit_status(capsys, monkeypatch, tmp_path, success):
   assert "mu_d: identified 0.350 +- 0.010, the world's 0.360 (-2.8%), the belief's prior 0.300" \
     in out.out
   assert "mass: identified 0.190 +- 0.004 kg, the world's 0.189 kg (+0.5%)" in out.out
+  assert "tool contact: identified time constant 18.7 ms" in out.out
   assert "relaxed its torque-rate or collision rows on 3 of 20000 ticks" in out.out
   assert ("NOT within" in out.out) != success
 

@@ -178,10 +178,12 @@ def test_online_identification_moves_the_belief_toward_the_world(monkeypatch):
   # tactile impulse and the camera's noise), with a standard error.
   assert abs(first["mu_d_estimate"] - true) < 0.5 * abs(prior - true), first["mu_d_estimate"]
   assert 0 < first["mu_d_se"] < 0.1 * true
-  # The mass is the world's (the belief's here) within a few percent: the
-  # twin's tactile impulse tells it apart from mu_d.
-  assert first["mass_estimate"] == pytest.approx(float(world.obj.mass), rel=0.05)
-  assert 0 < first["mass_se"] < 0.05 * float(world.obj.mass)
+  # The mass is the world's (the belief's here) within 10% after one poke
+  # (three parameters from its three outcomes): the twin's tactile impulse
+  # tells it apart from mu_d, 30% off in this world.
+  assert first["mass_estimate"] == pytest.approx(float(world.obj.mass), rel=0.1)
+  assert 0 < first["mass_se"] < 0.1 * float(world.obj.mass)
+  assert 0.005 < first["tool_time_constant_estimate"] < 0.06
   # The first poke was planned with the prior, the second with the estimate.
   assert executions[0] >= 1 and len(planned_with) > executions[0]
   assert all(mu == pytest.approx(prior) for mu in planned_with[:executions[0]])
