@@ -63,12 +63,12 @@ def test_the_controller_plans_aims_and_rehearses_with_its_belief_alone(monkeypat
     assert all(_leaves_equal(obj, belief) for obj in seen[key]), key
   (sim, twin), = seen["twin"]
   # MuJoCo runs the world; the twin is the controller's scene: its belief,
-  # with panda.xml's tool contact.
+  # with the tool contact it believes (MuJoCo's default 0.02 s, critically damped).
   assert sim.model.body_mass[sim.object_body] == pytest.approx(float(world.obj.mass), rel=1e-6)
   assert sim.model.geom_friction[sim.object_geom, 0] == pytest.approx(float(world.obj.mu_d))
   assert twin.model.body_mass[twin.object_body] == pytest.approx(float(belief.mass), rel=1e-6)
   assert twin.model.geom_friction[twin.object_geom, 0] == pytest.approx(float(belief.mu_d))
-  assert twin.world.tool_solref is None and sim.world.tool_solref == (0.01, 0.5)
+  assert twin.world.tool_solref == (0.02, 1.0) and sim.world.tool_solref == (0.01, 0.5)
 
 
 def test_a_belief_must_be_an_object_of_the_worlds_shape_class():
