@@ -296,7 +296,7 @@ def run_one(job, settings) -> dict:
   workers."""
   from jaxpoke import TABLE_I
   from jaxpoke.sim import EpisodeConfig, run_episode
-  from jaxpoke.sim.world import Mismatch, World, draw_world
+  from jaxpoke.sim.world import DEFAULT_TOOL_TIME_CONSTANT, Mismatch, World, draw_world
 
   name, mode, e, knowledge = job
   seed, impact_model, reachable, extra, draw_extra, mismatch = settings
@@ -328,7 +328,8 @@ def run_one(job, settings) -> dict:
   identified = [float(r.mu_d_estimate) for r in res.pokes]
   masses = [float(r.mass_estimate) for r in res.pokes]
   tools = [float(r.tool_time_constant_estimate) for r in res.pokes]
-  true_tool = float(world.tool_solref[0]) if world.tool_solref is not None else 0.02
+  true_tool = (float(world.tool_solref[0]) if world.tool_solref is not None
+               else DEFAULT_TOOL_TIME_CONSTANT)
   return dict(
     episode=e,
     knowledge="perfect knowledge" if res.perfect_knowledge else knowledge,

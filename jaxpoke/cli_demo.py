@@ -215,8 +215,10 @@ def run(args) -> int:
             f"the world's {true:.3f}{unit} ({100 * (final / true - 1):+.1f}%), the belief's "
             f"prior {prior:.3f}{unit}")
     if math.isfinite(result.tool_time_constant_final):
+      from jaxpoke.sim.world import DEFAULT_TOOL_TIME_CONSTANT  # the scene: loaded by the demo
       print(f"tool contact: identified time constant {result.tool_time_constant_final * 1e3:.1f} "
-            "ms, the belief's prior 20 ms (the contact's softness, which sets e_r)")
+            f"ms, the belief's prior {DEFAULT_TOOL_TIME_CONSTANT * 1e3:g} ms (the contact's "
+            "softness, which sets e_r)")
   episode = result.episode
   if episode is not None:
     # Where the wall time went: the 1 kHz loop against the work between pokes

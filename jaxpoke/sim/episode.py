@@ -93,8 +93,8 @@ def run_episode(
     check_belief(world, belief)
   prior = world.obj if perfect else belief
   obj = prior  # the controller's belief, updated online
-  # The scene it believes: the object and the tool contact's time constant.
-  # Perfect knowledge replays the world's own contact.
+  # The scene it believes: the object and the tool contact's time constant
+  # (with perfect knowledge, the world's where the world sets one).
   tool = TOOL_TIME_CONSTANT
   if perfect and world.tool_solref is not None:
     tool = float(world.tool_solref[0])
@@ -118,6 +118,8 @@ def run_episode(
   key = jax.random.key(config.planner.key_seed)
   tol_t, tol_r = config.tolerance
   camera = config.camera
+  # [m] std of an observed displacement: two rest observations of rest_frames each.
+  displacement_noise = float(camera.noise[0]) * math.sqrt(2.0 / camera.rest_frames)
   report("setup", 0.0, "the robot's impulse space and the planner's options")
   replanner = Replanner(obj, goal, config, planner_options(obj, config), notes)
   max_impulse = replanner.max_impulse
@@ -266,7 +268,7 @@ def run_episode(
                               scale * np.asarray(p.impulses[j], float), float(p.u[j]), 1.0, ())
       if config.rehearsal.count > 0:
         if twin is None:
-          # The controller's scene: its belief, with panda.xml's tool contact.
+          # The controller's scene: its belief, with the tool contact it believes.
           twin = twin_of(sim, None if perfect else World(obj, scene.tool_solref))
 
         def plan_motion(candidate):
@@ -343,10 +345,9 @@ def run_episode(
     planned_travel = float(np.linalg.norm(predicted[:2] - np.asarray(pose_ref, float)[:2]))
     tactile = float(np.linalg.norm(impact.impulse))
     # A belief that takes the identified mu_d explains the travel instead.
-    feeds_belief = update_belief
     if (
       config.closed_loop and config.estimates.slide_gain_update and estimates.slide_gains
-      and not feeds_belief and impact.contact and planned_travel > 0 and tactile > 0
+      and not update_belief and impact.contact and planned_travel > 0 and tactile > 0
     ):
       # This poke's gain: observed over planned travel, for the impulse the
       # tool delivered (travel ~ J^2). The camera's noise weighs short pokes less.
@@ -357,7 +358,7 @@ def run_episode(
           planned_travel,
           tactile,
           float(np.linalg.norm(impulse_body)),
-          float(camera.noise[0]) * math.sqrt(2.0 / camera.rest_frames),
+          displacement_noise,
         ),
       )
     mu_d_estimate = mu_d_se = mass_estimate = mass_se = tool_estimate = math.nan
@@ -365,8 +366,7 @@ def run_episode(
       # The belief's twin replays what the arm did: its misses measure the scene.
       make_twin = lambda b: twin_of(sim, World(b.obj, b.tool_solref))
       found = poke_evidence(make_twin, scene, motion, pose_before_obs, observed, impact.impulse,
-                            impact.tool_speed, impact.duration,
-                            float(camera.noise[0]) * math.sqrt(2.0 / camera.rest_frames))
+                            impact.tool_speed, impact.duration, displacement_noise)
       if found is not None:
         evidence.append(found)
       calibration, evidence = relinearised(make_twin, prior_scene, evidence)
@@ -374,7 +374,7 @@ def run_episode(
       mu_d_estimate, mu_d_se = calibration.mu_d, calibration.mu_d_se
       mass_estimate, mass_se = calibration.mass, calibration.mass_se
       tool_estimate = calibration.tool_time_constant
-      if feeds_belief:
+      if update_belief:
         # From the next poke on the planner, the impulses and the twin use it.
         scene = calibrated_belief(prior_scene, calibration)
         obj = scene.obj

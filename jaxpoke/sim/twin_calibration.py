@@ -35,10 +35,9 @@ from jaxpoke.objects import PlanarObject
 from jaxpoke.robot.dynamics import translational_jacobian
 from jaxpoke.sim.estimates import IMPACT_WINDOW, impact_window
 from jaxpoke.sim.rehearsal import rehearse
+from jaxpoke.sim.world import DEFAULT_TOOL_DAMPING_RATIO as TOOL_DAMPING_RATIO
+from jaxpoke.sim.world import DEFAULT_TOOL_TIME_CONSTANT as TOOL_TIME_CONSTANT
 
-# The scene's tool tip: MuJoCo's default contact time constant, critically damped.
-TOOL_TIME_CONSTANT = 0.02  # [s]
-TOOL_DAMPING_RATIO = 1.0
 # Prior standard deviations in log units: mu_d within ~x1.35, mass within
 # ~15%, the tool contact's time constant within ~x1.5.
 PRIOR_SD = (0.3, 0.15, 0.4)

@@ -105,6 +105,7 @@ class Mismatch:
 
 NO_MISMATCH = Mismatch(mu_d=(1.0, 1.0), mass=(1.0, 1.0), tool_time_constant=(1.0, 1.0))
 DEFAULT_TOOL_TIME_CONSTANT = 0.02  # [s] MuJoCo's default solref, panda.xml's tool tip
+DEFAULT_TOOL_DAMPING_RATIO = 1.0  # critically damped, as MuJoCo's default
 
 
 def draw_world(belief: PlanarObject, mismatch: Mismatch, rng: np.random.Generator) -> World:
@@ -118,7 +119,7 @@ def draw_world(belief: PlanarObject, mismatch: Mismatch, rng: np.random.Generato
   tool_solref = None
   if tool != (1.0, 1.0):
     scale = rng.uniform(*tool)
-    tool_solref = (DEFAULT_TOOL_TIME_CONSTANT * scale, 1.0)
+    tool_solref = (DEFAULT_TOOL_TIME_CONSTANT * scale, DEFAULT_TOOL_DAMPING_RATIO)
   return World(scaled_object(belief, mu_d=mu_scale, mass=mass_scale), tool_solref)
 
 
