@@ -1,11 +1,10 @@
 """MJX scene and rollouts (jaxpoke.sim.mjx_scene, mjx_rollout) against C MuJoCo and momentum.
 
-Kept to two compilations (MJX compiles slowly on CPU: tens of seconds to
-minutes here); JAX's persistent compilation cache under .pytest_cache makes
-reruns faster.
+Kept to two compilations (the free slide's and the strike's, about 2 minutes
+together on the 2-core CPU); JAX's persistent compilation cache under
+.pytest_cache makes reruns faster.
 """
 
-import os
 import pathlib
 
 import jax
@@ -54,14 +53,6 @@ def test_free_slide_matches_c_mujoco():
   assert np.hypot(*want[:2]) > 0.05  # it slid
 
 
-# The strike's jit takes over 15 minutes on the shared 2-core CPU (a plain
-# jit(mjx.step) of the scene about 1 minute) and 33 s on an H200: run it on a
-# GPU or opt in on the CPU.
-needs_fast_compile = pytest.mark.skipif(
-    jax.default_backend() == "cpu" and os.environ.get("JAXPOKE_MJX_STRIKE") != "1",
-    reason="strike compile > 15 min on CPU; set JAXPOKE_MJX_STRIKE=1 or run on a GPU")
-
-
 @pytest.fixture(scope="module")
 def strikes():
   """One straight strike of Box 1's -x face, three environments of different masses."""
@@ -82,7 +73,6 @@ def strikes():
   return params, strike(model, in_axes, qpos, qvel, refs)
 
 
-@needs_fast_compile
 def test_strike_speeds_ordered_by_mass(strikes):
   params, result = strikes
   speed = np.hypot(*np.asarray(result.post_twist)[:, :2].T)
@@ -93,7 +83,6 @@ def test_strike_speeds_ordered_by_mass(strikes):
   assert np.all(travel > 0.005)
 
 
-@needs_fast_compile
 def test_strike_impulse_matches_momentum(strikes):
   """m v after the contact = tip impulse + table impulse (horizontal), both integrated in MJX.
 
@@ -115,7 +104,6 @@ def test_strike_impulse_matches_momentum(strikes):
   assert np.all(np.linalg.norm(tip, axis=-1) <= np.linalg.norm(result.impulse, axis=-1) * 1.001)
 
 
-@needs_fast_compile
 def test_strike_table_friction_within_its_cone(strikes):
   """The table's friction impulse is at most mu_d times its normal impulse (Coulomb)."""
   params, result = strikes

@@ -267,18 +267,23 @@ def make_strike(scene: MjxScene, num_steps: int, kp: float = KP, kd: float = KD,
     carry0 = dict(d=d, theta=theta0, impulse=zero2, touching=jnp.array(False),
                   touched=jnp.array(False), recorded=jnp.array(False), post_twist=zero3,
                   post_pose=zero3, contact_steps=jnp.array(0), tool_speed=jnp.zeros(()),
-                  tip_prev=jnp.zeros(3), impulse_to_post=zero2, table_impulse=zero3,
-                  tip_impulse_z=jnp.zeros(()))
+                  tip_prev=jnp.zeros(3), first=jnp.array(True), impulse_to_post=zero2,
+                  table_impulse=zero3, tip_impulse_z=jnp.zeros(()))
 
     def body(c, ref_k):
       d, force, table = step(model, c["d"], ref_k)
       # site_xpos is from this step's fwd_position: the tip before the step.
       tip_now = d.site_xpos[tip_site]
+      # Before the first step, the tip's previous position is this one (speed 0).
+      # Seeding it from mjx.kinematics before the scan costs minutes: XLA:CPU
+      # fuses that lone tip position's quaternion chain into one kernel whose
+      # machine code took LLVM 6.7 of the strike's 7 minutes of compile.
+      tip_prev = jnp.where(c["first"], tip_now, c["tip_prev"])
       theta = c["theta"] + _wrap(quat_yaw(d.qpos[BOX_QPOS][3:7]) - c["theta"])
       # Squared norms and a floored sqrt: norms of zero vectors have NaN derivatives.
       touching = jnp.sum(force**2) > 1e-18
       begins = touching & ~c["touched"]
-      tip_speed = jnp.sqrt(jnp.sum((tip_now - c["tip_prev"])[:2]**2) + 1e-20) / dt
+      tip_speed = jnp.sqrt(jnp.sum((tip_now - tip_prev)[:2]**2) + 1e-20) / dt
       ends = c["touched"] & ~touching & ~c["recorded"]
       window = c["touched"] | touching
       box = d.qpos[BOX_QPOS]
@@ -291,7 +296,7 @@ def make_strike(scene: MjxScene, num_steps: int, kp: float = KP, kd: float = KD,
           post_pose=jnp.where(ends, pose, c["post_pose"]),
           contact_steps=c["contact_steps"] + touching.astype(jnp.int32),
           tool_speed=jnp.where(begins, tip_speed, c["tool_speed"]),
-          tip_prev=tip_now,
+          tip_prev=tip_now, first=jnp.array(False),
           # From the contact's first step to the step whose velocity post_twist reads.
           impulse_to_post=c["impulse_to_post"] + dt * force[:2] * ~c["recorded"],
           table_impulse=c["table_impulse"] + dt * table * (window & ~c["recorded"]),
@@ -301,9 +306,6 @@ def make_strike(scene: MjxScene, num_steps: int, kp: float = KP, kd: float = KD,
         out = dict(box=pose, tip=tip_now, force=force, tau=d.ctrl)
       return new, out
 
-    # The first step has no previous tip position: seed it from a forward pass.
-    first = mjx.kinematics(model, d)
-    carry0["tip_prev"] = first.site_xpos[tip_site]
     carry, trace = jax.lax.scan(body, carry0, ref, length=num_steps)
     if trace_every:
       trace = jax.tree_util.tree_map(lambda x: x[trace_every - 1::trace_every], trace)
