@@ -163,7 +163,8 @@ def main():
     "--mismatch",
     default=None,
     help="JSON of jaxpoke.sim.world.Mismatch fields ('{}': mu_d x U(0.7, 1.3), mass x "
-    "U(0.85, 1.15)): episode e's world is drawn around the Table I object from seed "
+    "U(0.85, 1.15), tool contact time constant x U(0.5, 1.5), the CoM up to 10 mm from the "
+    "belief's): episode e's world is drawn around the Table I object from seed "
     "(seed, e, 1, crc32(object)), the same world for every --knowledge row; default: the "
     "Table I object itself",
   )
@@ -335,6 +336,8 @@ def run_one(job, settings) -> dict:
     knowledge="perfect knowledge" if res.perfect_knowledge else knowledge,
     world_mu_d_scale=true_mu / float(prior.mu_d),
     world_mass_scale=float(world.obj.mass) / float(prior.mass),
+    world_com_offset_mm=1e3 * float(np.hypot(*(np.asarray(world.obj.com_offset)
+                                                 - np.asarray(prior.com_offset)))),
     mu_d_identified=identified,
     mu_d_se=[float(r.mu_d_se) for r in res.pokes],
     mu_d_error=[abs(m / true_mu - 1) for m in identified],

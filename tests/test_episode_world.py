@@ -9,8 +9,9 @@ import pytest
 from jaxpoke import TABLE_I
 from jaxpoke.sim import EpisodeConfig, EstimateConfig, run_episode
 from jaxpoke.sim import episode, replanner
+from jaxpoke.sim.episode_sim import EpisodeSim
 from jaxpoke.sim.world import (NO_MISMATCH, Mismatch, World, check_belief, describe, draw_world,
-                               scaled_object)
+                               scaled_object, with_com_offset)
 
 _START, _GOAL = (0.5, -0.05, 0.0), (0.62, -0.02, 0.0)
 
@@ -94,6 +95,9 @@ def test_a_belief_must_be_an_object_of_the_worlds_shape_class():
   (dict(mass=(1.0,)), "Mismatch.mass must be"),
   (dict(mu_d="wide"), "Mismatch.mu_d must be"),
   (dict(tool_time_constant=(0.5, math.inf)), "Mismatch.tool_time_constant must be two finite"),
+  (dict(com_offset=-0.01), "Mismatch.com_offset must be a radius 0 <= r <= 0.05 m"),
+  (dict(com_offset=math.nan), "Mismatch.com_offset must be a radius"),
+  (dict(com_offset=(0.0, 0.01)), "Mismatch.com_offset must be a radius"),
 ])
 def test_a_mismatch_range_that_is_not_a_range_is_refused(fields, match):
   with pytest.raises(ValueError, match=match):
@@ -128,9 +132,9 @@ def test_worlds_are_drawn_reproducibly_within_their_ranges():
 
 def test_the_tool_contact_is_drawn_after_mu_d_and_mass():
   belief = TABLE_I["box1"]
-  fixed_tool = Mismatch(tool_time_constant=(1.0, 1.0))
+  fixed_tool = Mismatch(tool_time_constant=(1.0, 1.0), com_offset=0.0)
   worlds = [draw_world(belief, m, np.random.default_rng([3, e])) for e in range(40)
-            for m in (Mismatch(), fixed_tool)]
+            for m in (Mismatch(com_offset=0.0), fixed_tool)]
   # The tool's draw comes last: mu_d and mass are those of a fixed tool.
   for with_tool, without in zip(worlds[::2], worlds[1::2]):
     assert _leaves_equal(with_tool.obj, without.obj) and without.tool_solref is None
@@ -138,6 +142,55 @@ def test_the_tool_contact_is_drawn_after_mu_d_and_mass():
   assert np.all((0.01 <= times) & (times <= 0.03)) and times.min() < 0.013 and times.max() > 0.027
   assert all(w.tool_solref[1] == 1.0 for w in worlds[::2])
   assert "tool contact time constant" in describe(worlds[0], belief)
+
+
+@pytest.mark.parametrize("name", ["box2", "cylinder", "prism"])
+def test_a_world_with_its_com_elsewhere_keeps_shape_mass_and_balance(name):
+  belief = TABLE_I[name]
+  offset = np.array([0.006, -0.004])
+  world = with_com_offset(belief, offset)
+  np.testing.assert_allclose(world.geometric_centre, -offset, atol=1e-7)
+  # The same outline, seen from the new CoM.
+  np.testing.assert_allclose(world.contour, np.asarray(belief.contour) - offset, atol=1e-7)
+  for field in ("mass", "inertia", "mu_d", "mu_s", "com_height", "size"):
+    np.testing.assert_array_equal(getattr(world, field), getattr(belief, field))
+  # The support carries the weight with no moment about the new CoM.
+  moment = np.asarray(world.support_weights) @ np.asarray(world.support_points)
+  np.testing.assert_allclose(moment, 0.0, atol=1e-7)
+  assert abs(float(np.sum(world.support_weights)) - 1.0) < 1e-6
+  assert not np.allclose(world.support_weights, belief.support_weights) or name == "cylinder"
+
+
+def test_the_com_offset_is_drawn_last_within_its_disc():
+  belief = TABLE_I["box1"]
+  worlds = [draw_world(belief, m, np.random.default_rng([5, e])) for e in range(200)
+            for m in (Mismatch(com_offset=0.01), Mismatch(com_offset=0.0))]
+  shifts = np.array([np.asarray(w.obj.com_offset) for w in worlds[::2]])
+  radius = np.hypot(*shifts.T)
+  assert np.all(radius <= 0.01 + 1e-9) and radius.max() > 0.009
+  # Uniform over the disc: half of the draws within r / sqrt(2).
+  assert 0.4 < np.mean(radius < 0.01 / math.sqrt(2)) < 0.6
+  for shifted, plain in zip(worlds[::2], worlds[1::2]):
+    assert float(shifted.obj.mu_d) == float(plain.obj.mu_d)
+    assert shifted.tool_solref == plain.tool_solref
+  assert "mm from the belief's" in describe(worlds[0], belief)
+
+
+def test_the_camera_sees_the_shape_where_the_world_has_its_com_elsewhere():
+  """MuJoCo's own geom position is the point the camera reports."""
+  belief = TABLE_I["box1"]
+  world = World(with_com_offset(belief, (0.008, 0.005)))
+  start = np.array([0.5, -0.05, 0.7])
+  config = EpisodeConfig()
+  sim = EpisodeSim(world, start, config, np.random.default_rng(0), known=belief)
+  np.testing.assert_allclose(sim.object_pose(), start, atol=1e-9)
+  centre = sim.data.geom_xpos[sim.object_geom][:2]
+  np.testing.assert_allclose(centre, start[:2], atol=1e-9)
+  com = sim.data.xpos[sim.object_body][:2]
+  assert abs(np.hypot(*(com - start[:2])) - math.hypot(0.008, 0.005)) < 1e-9
+  # With perfect knowledge the seen point is the world's CoM.
+  known = EpisodeSim(world, start, config, np.random.default_rng(0))
+  np.testing.assert_allclose(known.data.xpos[known.object_body][:2], start[:2], atol=1e-9)
 
 
 def test_online_identification_moves_the_belief_toward_the_world(monkeypatch):

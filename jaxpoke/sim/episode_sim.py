@@ -65,8 +65,14 @@ class EpisodeSim:
     self.world = as_world(world)
     obj = self.world.obj
     self.obj, self.config = obj, config
+    # The camera sees the object's shape and reports the pose of the point the
+    # controller takes for the CoM (known's), which is off the world's CoM by
+    # this body-frame vector where the two CoMs differ.
+    seen = obj if known is None else known
+    self.seen_offset = np.asarray(seen.com_offset, float) - np.asarray(obj.com_offset, float)
+    start = np.asarray(start, float)
     self.model = mujoco.MjModel.from_xml_string(
-      episode_mjcf(obj, start, tool_solref=self.world.tool_solref)
+      episode_mjcf(obj, self._com_pose(start), tool_solref=self.world.tool_solref)
     )
     self.data = mujoco.MjData(self.model)
     m = self.model
@@ -118,8 +124,19 @@ class EpisodeSim:
 
   # -- state -------------------------------------------------------------
   def object_pose(self) -> np.ndarray:
+    """(x, y, theta) of the object's seen point (its CoM with perfect knowledge)."""
     pose = planar_pose(self.data, self.object_qpos, self.theta)
     self.theta = float(pose[2])
+    if np.any(self.seen_offset):
+      pose[:2] += _rotate(pose[2], self.seen_offset)
+    return pose
+
+  def _com_pose(self, seen_pose) -> np.ndarray:
+    """The world CoM's pose where the seen point is at seen_pose."""
+    if not np.any(self.seen_offset):
+      return seen_pose
+    pose = np.array(seen_pose, float)
+    pose[:2] -= _rotate(pose[2], self.seen_offset)
     return pose
 
   def set_friction(self, mu_d: float) -> None:
@@ -226,3 +243,9 @@ class EpisodeSim:
       if len(delivered) >= count:
         return average_pose(delivered[:count]), t_rest
       self.tick(ref)
+
+
+def _rotate(theta: float, vector) -> np.ndarray:
+  """A body-frame planar vector in world axes at heading theta."""
+  c, s = math.cos(theta), math.sin(theta)
+  return np.array([c * vector[0] - s * vector[1], s * vector[0] + c * vector[1]])

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from jaxpoke.objects import PlanarObject
+from jaxpoke.objects import PlanarObject, box, cylinder, prism
 from jaxpoke.sim.scene import DT, tool_solref_ok
 
 
@@ -81,6 +81,16 @@ def _range(value, name: str) -> tuple[float, float]:
   return low, high
 
 
+def _radius(value) -> float:
+  try:
+    radius = float(value)
+  except (TypeError, ValueError):
+    raise ValueError(f"Mismatch.com_offset must be a radius [m], got {value!r}") from None
+  if not (math.isfinite(radius) and 0 <= radius <= 0.05):
+    raise ValueError(f"Mismatch.com_offset must be a radius 0 <= r <= 0.05 m, got {value!r}")
+  return radius
+
+
 @dataclasses.dataclass(frozen=True)
 class Mismatch:
   """Worlds around a belief: each parameter of the belief scaled by a factor
@@ -92,25 +102,34 @@ class Mismatch:
   belief keeps panda.xml's). In this scene the tool's restitution follows
   the contact's softness more than its damping: at 0.3 m/s on Box 1, e_r by
   eq. (33) is 0.59 at 0.0125 s, 0.75 at 0.02 s, and 0.54-0.64 for damping
-  ratios 0.35-2 (a position-controlled arm drives the contact)."""
+  ratios 0.35-2 (a position-controlled arm drives the contact).
+
+  com_offset: [m] the largest distance of the world's CoM from the belief's,
+  drawn uniformly over the disc of that radius (0: the belief's CoM). The
+  camera sees the object's shape, so it reports the pose of the point the
+  belief takes for the CoM; the world's CoM is elsewhere by the draw."""
 
   mu_d: tuple = (0.7, 1.3)
   mass: tuple = (0.85, 1.15)
   tool_time_constant: tuple = (0.5, 1.5)
+  com_offset: float = 0.01
 
   def __post_init__(self):
-    for field in dataclasses.fields(self):
-      _range(getattr(self, field.name), field.name)
+    for name in ("mu_d", "mass", "tool_time_constant"):
+      _range(getattr(self, name), name)
+    _radius(self.com_offset)
 
 
-NO_MISMATCH = Mismatch(mu_d=(1.0, 1.0), mass=(1.0, 1.0), tool_time_constant=(1.0, 1.0))
+NO_MISMATCH = Mismatch(mu_d=(1.0, 1.0), mass=(1.0, 1.0), tool_time_constant=(1.0, 1.0),
+                       com_offset=0.0)
 DEFAULT_TOOL_TIME_CONSTANT = 0.02  # [s] MuJoCo's default solref, panda.xml's tool tip
 DEFAULT_TOOL_DAMPING_RATIO = 1.0  # critically damped, as MuJoCo's default
 
 
 def draw_world(belief: PlanarObject, mismatch: Mismatch, rng: np.random.Generator) -> World:
   """One world of `mismatch` around `belief`; the draw order is fixed (mu_d,
-  mass, tool_time_constant). A tool range of (1, 1) keeps panda.xml's contact."""
+  mass, tool_time_constant, com_offset), and a parameter without spread draws
+  nothing. A tool range of (1, 1) keeps panda.xml's contact."""
   if not isinstance(mismatch, Mismatch):
     raise ValueError(f"mismatch must be a Mismatch, got {type(mismatch).__name__}")
   mu_scale = rng.uniform(*_range(mismatch.mu_d, "mu_d"))
@@ -120,7 +139,38 @@ def draw_world(belief: PlanarObject, mismatch: Mismatch, rng: np.random.Generato
   if tool != (1.0, 1.0):
     scale = rng.uniform(*tool)
     tool_solref = (DEFAULT_TOOL_TIME_CONSTANT * scale, DEFAULT_TOOL_DAMPING_RATIO)
-  return World(scaled_object(belief, mu_d=mu_scale, mass=mass_scale), tool_solref)
+  obj = scaled_object(belief, mu_d=mu_scale, mass=mass_scale)
+  radius = _radius(mismatch.com_offset)
+  if radius > 0:
+    r, angle = radius * math.sqrt(rng.uniform()), rng.uniform(-math.pi, math.pi)
+    shift = r * np.array([math.cos(angle), math.sin(angle)])
+    obj = with_com_offset(obj, np.asarray(belief.com_offset, float) + shift)
+  return World(obj, tool_solref)
+
+
+def with_com_offset(obj: PlanarObject, com_offset) -> PlanarObject:
+  """obj with its CoM at com_offset (2,) [m] from the geometric centre (body
+  axes): the same shape, mass, inertia about the CoM, friction, support kind
+  and load transfer, the contour and support points about the new CoM and the
+  load shares balanced about it."""
+  if obj.support not in ("corners", "uniform", "rim"):
+    raise ValueError(
+      f"with_com_offset rebuilds supports 'corners', 'uniform' and 'rim', not {obj.support!r}"
+    )
+  common = dict(
+    mu_d=float(obj.mu_d), mu_s=float(obj.mu_s), support=obj.support,
+    com_offset=tuple(float(v) for v in com_offset), com_height=float(obj.com_height),
+    inertia=float(obj.inertia), load_transfer=float(obj.load_transfer),
+  )
+  size = np.asarray(obj.size, float)
+  if obj.shape == "box":
+    return box(float(obj.mass), tuple(size), **common)
+  if obj.shape == "cylinder":
+    return cylinder(float(obj.mass), radius=float(obj.radius), height=float(size[2]), **common)
+  if obj.shape == "prism":
+    vertices = np.asarray(obj.contour, float) - np.asarray(obj.geometric_centre, float)
+    return prism(float(obj.mass), vertices, height=float(size[2]), **common)
+  raise ValueError(f"unknown shape {obj.shape!r}; allowed: box, cylinder, prism")
 
 
 def scaled_object(obj: PlanarObject, mu_d: float = 1.0, mass: float = 1.0) -> PlanarObject:
@@ -139,6 +189,9 @@ def describe(world: World, belief: PlanarObject) -> str:
   for name, unit in (("mu_d", ""), ("mass", " kg")):
     w, b = float(getattr(world.obj, name)), float(getattr(belief, name))
     parts.append(f"{name} {w:.3g}{unit} (belief {b:.3g}, {100 * (w / b - 1):+.0f}%)")
+  shift = np.asarray(world.obj.com_offset, float) - np.asarray(belief.com_offset, float)
+  if np.any(shift):
+    parts.append(f"CoM {1e3 * math.hypot(*shift):.3g} mm from the belief's")
   if world.tool_solref is not None:
     parts.append(f"tool contact time constant {1e3 * world.tool_solref[0]:.3g} ms (belief "
                  f"{1e3 * DEFAULT_TOOL_TIME_CONSTANT:.3g} ms)")
