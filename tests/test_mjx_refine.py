@@ -1,13 +1,11 @@
 """MJX poke rollouts, their derivatives, and the MJX refiners (jaxpoke.sim.mjx_refine,
 mjx_gradient) against C MuJoCo on the same scene and against its slopes.
 
-One MJX compilation by default (the rollout's value and Jacobian together,
-about 2 minutes on the 2-core CPU); the refinement tests compile the
-planner and both refiners as well and are opt-in on CPUs
-(JAXPOKE_MJX_STRIKE=1).
+The rollout's value and Jacobian compile together (about 2 minutes on the
+2-core CPU); the refinement tests compile the planner and each refiner as
+well (50 s and 115 s from an empty cache there).
 """
 
-import os
 import pathlib
 
 import jax
@@ -150,15 +148,6 @@ def test_poke_jacobian_matches_the_c_mujoco_slope(rollout_and_jacobian):
   assert error(jacobian) <= JACOBIAN_TOLERANCE
 
 
-# The planner and the refiners compile for about 3 (CEM) and 9 (Gauss-Newton)
-# minutes on the shared 2-core CPU: run on a GPU or opt in.
-needs_fast_compile = pytest.mark.skipif(
-  jax.default_backend() == "cpu" and os.environ.get("JAXPOKE_MJX_STRIKE") != "1",
-  reason="planner + MJX refiners compile ~12 min on CPU; set JAXPOKE_MJX_STRIKE=1 or use a GPU",
-)
-
-
-@needs_fast_compile
 @pytest.mark.parametrize("method", ["cem", "gauss_newton"])
 def test_refined_plan_beats_the_analytic_plan_in_c_mujoco(method):
   from jaxpoke.planning import make_problem, plan

@@ -331,7 +331,8 @@ def _refinement(problem, plan, x0, first, best, history, rested, steps) -> Refin
 
   def one(x, poses, cost):
     _, terms = _mjx_cost(problem, from_bounded(problem, x[None]), mask, poses[None])
-    terms = jax.tree_util.tree_map(lambda a: a[0], terms)
+    # Terms left at their scalar defaults (no execution spread) have no batch axis.
+    terms = jax.tree_util.tree_map(lambda a: a[0] if jnp.ndim(a) else a, terms)
     return _as_plan(problem, plan.tolerance, x, k, poses, cost, terms)
 
   return Refinement(one(*best), one(*first), history, rested, steps)
