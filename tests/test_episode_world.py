@@ -3,6 +3,7 @@
 import math
 
 import jax
+import mujoco
 import numpy as np
 import pytest
 
@@ -10,8 +11,8 @@ from jaxpoke import TABLE_I
 from jaxpoke.sim import EpisodeConfig, EstimateConfig, run_episode
 from jaxpoke.sim import episode, replanner
 from jaxpoke.sim.episode_sim import EpisodeSim
-from jaxpoke.sim.world import (NO_MISMATCH, Mismatch, World, check_belief, describe, draw_world,
-                               scaled_object, with_com_offset)
+from jaxpoke.sim.world import (NO_MISMATCH, SUPPORT_LAYOUTS, Mismatch, World, check_belief,
+                               describe, draw_world, on_support, scaled_object, with_com_offset)
 
 _START, _GOAL = (0.5, -0.05, 0.0), (0.62, -0.02, 0.0)
 
@@ -98,6 +99,8 @@ def test_a_belief_must_be_an_object_of_the_worlds_shape_class():
   (dict(com_offset=-0.01), "Mismatch.com_offset must be a radius 0 <= r <= 0.05 m"),
   (dict(com_offset=math.nan), "Mismatch.com_offset must be a radius"),
   (dict(com_offset=(0.0, 0.01)), "Mismatch.com_offset must be a radius"),
+  (dict(support=()), "Mismatch.support must be a non-empty list of"),
+  (dict(support=("corners", "tripod")), "Mismatch.support must be a non-empty list of"),
 ])
 def test_a_mismatch_range_that_is_not_a_range_is_refused(fields, match):
   with pytest.raises(ValueError, match=match):
@@ -132,9 +135,9 @@ def test_worlds_are_drawn_reproducibly_within_their_ranges():
 
 def test_the_tool_contact_is_drawn_after_mu_d_and_mass():
   belief = TABLE_I["box1"]
-  fixed_tool = Mismatch(tool_time_constant=(1.0, 1.0), com_offset=0.0)
+  fixed_tool = Mismatch(tool_time_constant=(1.0, 1.0), com_offset=0.0, support=("corners",))
   worlds = [draw_world(belief, m, np.random.default_rng([3, e])) for e in range(40)
-            for m in (Mismatch(com_offset=0.0), fixed_tool)]
+            for m in (Mismatch(com_offset=0.0, support=("corners",)), fixed_tool)]
   # The tool's draw comes last: mu_d and mass are those of a fixed tool.
   for with_tool, without in zip(worlds[::2], worlds[1::2]):
     assert _leaves_equal(with_tool.obj, without.obj) and without.tool_solref is None
@@ -174,6 +177,41 @@ def test_the_com_offset_is_drawn_last_within_its_disc():
     assert float(shifted.obj.mu_d) == float(plain.obj.mu_d)
     assert shifted.tool_solref == plain.tool_solref
   assert "mm from the belief's" in describe(worlds[0], belief)
+
+
+@pytest.mark.parametrize("layout", ["six_feet", "grid25"])
+def test_mujoco_carries_a_box_on_feet_with_the_models_load_shares(layout):
+  """At rest, C MuJoCo's normal force on each foot is the share balanced_weights gives."""
+  obj = on_support(with_com_offset(TABLE_I["box3"], (0.01, -0.006)), layout)
+  assert len(obj.support_points) == len(SUPPORT_LAYOUTS[layout])
+  sim = EpisodeSim(World(obj), np.array([0.55, 0.0, 0.3]), EpisodeConfig(),
+                   np.random.default_rng(0))
+  m, d = sim.model, sim.data
+  for _ in range(800):
+    mujoco.mj_step(m, d)
+  force, wrench = {}, np.zeros(6)
+  for i in range(d.ncon):
+    con = d.contact[i]
+    if sim.table_geom in (con.geom1, con.geom2):
+      mujoco.mj_contactForce(m, d, i, wrench)
+      force[m.geom(con.geom1 + con.geom2 - sim.table_geom).name] = wrench[0]
+  feet = np.array([force.pop(f"object_foot{i}") for i in range(len(obj.support_points))])
+  assert "object" not in force  # the table touches the feet alone
+  weight = float(obj.mass) * 9.81
+  np.testing.assert_allclose(feet / weight, obj.support_weights, atol=2e-4)
+  np.testing.assert_allclose(sim._table_force(), [0.0, 0.0, weight], atol=1e-6 * weight)
+
+
+def test_support_layouts_are_drawn_for_boxes_only():
+  draws = [draw_world(TABLE_I[name], Mismatch(), np.random.default_rng([2, e]))
+           for e in range(30) for name in ("box1", "cylinder")]
+  counts = [len(w.obj.support_points) for w in draws[::2]]
+  assert set(counts) == {4, 6, 25}
+  assert all(len(w.obj.support_points) == len(TABLE_I["cylinder"].support_points)
+             for w in draws[1::2])
+  with pytest.raises(ValueError, match="support layouts are for boxes"):
+    on_support(TABLE_I["prism"], "six_feet")
+  check_belief(draws[0], TABLE_I["box1"])  # another support is no other shape class
 
 
 def test_the_camera_sees_the_shape_where_the_world_has_its_com_elsewhere():

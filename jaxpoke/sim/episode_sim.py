@@ -82,6 +82,9 @@ class EpisodeSim:
     self.tool_geom = m.geom("tool_tip_col").id
     self.table_geom = m.geom("table").id
     self.object_geom = m.geom("object").id
+    # The geoms the table carries the object on: the shape's, or its feet.
+    self.object_table_geoms = {g for g in range(m.ngeom) if m.geom_bodyid[g] == self.object_body
+                               and m.geom_contype[g] & m.geom_conaffinity[self.table_geom]}
     self.robot_bodies = set(range(1, self.object_body))
     self.q_min, self.q_max = m.jnt_range[:7, 0].copy(), m.jnt_range[:7, 1].copy()
     self.dq_max, self.tau_max = DQ_MAX, TAU_MAX
@@ -142,7 +145,9 @@ class EpisodeSim:
   def set_friction(self, mu_d: float) -> None:
     """Sets the object-table friction (both geoms, as episode_mjcf writes them)."""
     m = self.model
-    m.geom_friction[self.object_geom, 0] = m.geom_friction[self.table_geom, 0] = float(mu_d)
+    m.geom_friction[self.table_geom, 0] = float(mu_d)
+    for g in self.object_table_geoms | {self.object_geom}:
+      m.geom_friction[g, 0] = float(mu_d)
 
   def object_twist(self) -> np.ndarray:
     v = self.data.qvel[self.object_qvel : self.object_qvel + 6]
@@ -213,11 +218,12 @@ class EpisodeSim:
     total = np.zeros(3)
     for i in range(d.ncon):
       con = d.contact[i]
-      if {con.geom1, con.geom2} != {self.table_geom, self.object_geom}:
+      if self.table_geom not in (con.geom1, con.geom2) or not (
+          {con.geom1, con.geom2} & self.object_table_geoms):
         continue
       mujoco.mj_contactForce(m, d, i, self._wrench)
       force = con.frame.reshape(3, 3).T @ self._wrench[:3]
-      total += force if con.geom2 == self.object_geom else -force
+      total += force if con.geom2 != self.table_geom else -force
     return total
 
   def hold(self, q, duration: float):

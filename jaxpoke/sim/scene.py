@@ -1,7 +1,8 @@
 """The episode's MuJoCo scene: models/panda.xml, the table plane z = 0 and the object.
 
 The object is generated from a `PlanarObject` (`object_body_mjcf`): box geom,
-cylinder geom or the prism's extruded mesh; elliptic cones; the object-table
+cylinder geom or the prism's extruded mesh (on feet where its support is a set
+of points); elliptic cones; the object-table
 contact and friction mu_d as in jaxpoke.sim.free_object; the tool tip against
 the object with friction mu_s (MuJoCo takes the larger of the two geoms'
 coefficients).
@@ -17,6 +18,7 @@ from jaxpoke.robot.model import PANDA_XML
 from jaxpoke.sim.free_object import SOLIMP, SOLREF
 
 DT = 1e-3  # [s] physics and control period
+FOOT_RADIUS = 0.003  # [m] the spheres an object on support points stands on
 
 
 def _vec(values) -> str:
@@ -57,6 +59,16 @@ def object_body_mjcf(obj, pose=(0.55, 0.0, 0.0), name: str = "object") -> tuple[
     ixx = iyy = izz / 2 + mass * height**2 / 12
   else:
     raise ValueError(f"unknown shape {obj.shape!r}; allowed: box, cylinder, prism")
+  if obj.support == "points":
+    # The table touches the object only at its support points: a small sphere
+    # at each, and the shape's geom meets the robot alone (contype 0 matches no
+    # conaffinity of the table; panda.xml's geoms have contype 2).
+    geom = geom.replace(f'<geom name="{name}" ', f'<geom name="{name}" contype="0" conaffinity="2" ', 1)
+    for i, (px, py) in enumerate(np.asarray(obj.support_points, float)):
+      geom += (
+        f'\n      <geom name="{name}_foot{i}" type="sphere" size="{FOOT_RADIUS:.9g}" '
+        f'pos="{_vec((px, py, FOOT_RADIUS - com_height))}" {contact}/>'
+      )
   x, y, theta = (float(v) for v in pose)
   quat = (math.cos(theta / 2), 0.0, 0.0, math.sin(theta / 2))
   body = (

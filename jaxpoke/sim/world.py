@@ -55,11 +55,11 @@ def check_belief(world: World, belief: PlanarObject) -> None:
       f"belief is a {belief.shape} but the world's object is a {world.obj.shape}: the "
       "controller must know the object's shape class"
     )
-  sizes = (np.shape(belief.support_points), np.shape(belief.contour))
-  if sizes != (np.shape(world.obj.support_points), np.shape(world.obj.contour)):
+  # The support may differ (a world on feet, a belief on corners); the outline may not.
+  if np.shape(belief.contour) != np.shape(world.obj.contour):
     raise ValueError(
-      "belief and world differ in their number of support points or contour vertices "
-      f"({sizes} against {(np.shape(world.obj.support_points), np.shape(world.obj.contour))})"
+      "belief and world differ in their number of contour vertices "
+      f"({np.shape(belief.contour)} against {np.shape(world.obj.contour)})"
     )
   bad = [
     name for name in ("mass", "inertia", "mu_d", "mu_s")
@@ -91,6 +91,25 @@ def _radius(value) -> float:
   return radius
 
 
+# What a box can stand on, as fractions of its footprint (L, W) from the
+# geometric centre: its 4 corners (MuJoCo's box-plane contact), 6 feet (2 x 3,
+# inset by a tenth) or 25 points (a 5 x 5 grid of cell centres, a flat bottom).
+SUPPORT_LAYOUTS = {
+  "corners": None,
+  "six_feet": np.array([(x, y) for x in (-0.4, 0.0, 0.4) for y in (-0.4, 0.4)]),
+  "grid25": np.array([(x, y) for x in np.linspace(-0.4, 0.4, 5) for y in np.linspace(-0.4, 0.4, 5)]),
+}
+
+
+def _layouts(value) -> tuple:
+  layouts = (value,) if isinstance(value, str) else tuple(value)
+  if not layouts or any(layout not in SUPPORT_LAYOUTS for layout in layouts):
+    raise ValueError(
+      f"Mismatch.support must be a non-empty list of {sorted(SUPPORT_LAYOUTS)}, got {value!r}"
+    )
+  return layouts
+
+
 @dataclasses.dataclass(frozen=True)
 class Mismatch:
   """Worlds around a belief: each parameter of the belief scaled by a factor
@@ -107,29 +126,35 @@ class Mismatch:
   com_offset: [m] the largest distance of the world's CoM from the belief's,
   drawn uniformly over the disc of that radius (0: the belief's CoM). The
   camera sees the object's shape, so it reports the pose of the point the
-  belief takes for the CoM; the world's CoM is elsewhere by the draw."""
+  belief takes for the CoM; the world's CoM is elsewhere by the draw.
+
+  support: the layouts a box's world stands on, one drawn with equal odds
+  (`SUPPORT_LAYOUTS`; a belief on corners then meets feet it does not know
+  of); cylinders and prisms keep their own."""
 
   mu_d: tuple = (0.7, 1.3)
   mass: tuple = (0.85, 1.15)
   tool_time_constant: tuple = (0.5, 1.5)
   com_offset: float = 0.01
+  support: tuple = ("corners", "six_feet", "grid25")
 
   def __post_init__(self):
     for name in ("mu_d", "mass", "tool_time_constant"):
       _range(getattr(self, name), name)
     _radius(self.com_offset)
+    _layouts(self.support)
 
 
 NO_MISMATCH = Mismatch(mu_d=(1.0, 1.0), mass=(1.0, 1.0), tool_time_constant=(1.0, 1.0),
-                       com_offset=0.0)
+                       com_offset=0.0, support=("corners",))
 DEFAULT_TOOL_TIME_CONSTANT = 0.02  # [s] MuJoCo's default solref, panda.xml's tool tip
 DEFAULT_TOOL_DAMPING_RATIO = 1.0  # critically damped, as MuJoCo's default
 
 
 def draw_world(belief: PlanarObject, mismatch: Mismatch, rng: np.random.Generator) -> World:
   """One world of `mismatch` around `belief`; the draw order is fixed (mu_d,
-  mass, tool_time_constant, com_offset), and a parameter without spread draws
-  nothing. A tool range of (1, 1) keeps panda.xml's contact."""
+  mass, tool_time_constant, com_offset, support), and a parameter without
+  spread draws nothing. A tool range of (1, 1) keeps panda.xml's contact."""
   if not isinstance(mismatch, Mismatch):
     raise ValueError(f"mismatch must be a Mismatch, got {type(mismatch).__name__}")
   mu_scale = rng.uniform(*_range(mismatch.mu_d, "mu_d"))
@@ -145,7 +170,28 @@ def draw_world(belief: PlanarObject, mismatch: Mismatch, rng: np.random.Generato
     r, angle = radius * math.sqrt(rng.uniform()), rng.uniform(-math.pi, math.pi)
     shift = r * np.array([math.cos(angle), math.sin(angle)])
     obj = with_com_offset(obj, np.asarray(belief.com_offset, float) + shift)
+  layouts = _layouts(mismatch.support)
+  if belief.shape == "box" and len(layouts) > 1:
+    layout = layouts[int(rng.integers(len(layouts)))]
+    if layout != "corners":
+      obj = on_support(obj, layout)
   return World(obj, tool_solref)
+
+
+def on_support(obj: PlanarObject, layout: str) -> PlanarObject:
+  """The box obj standing on one of `SUPPORT_LAYOUTS` (its load shares balanced
+  about its CoM); the scene gives such a box a foot at each support point."""
+  if obj.shape != "box":
+    raise ValueError(f"support layouts are for boxes, got a {obj.shape}")
+  fractions = SUPPORT_LAYOUTS[_layouts((layout,))[0]]
+  if fractions is None:
+    return with_com_offset(obj.replace(support="corners"), obj.com_offset)
+  size = np.asarray(obj.size, float)
+  points = fractions * size[:2] + np.asarray(obj.geometric_centre, float)
+  return box(float(obj.mass), tuple(size), mu_d=float(obj.mu_d), mu_s=float(obj.mu_s),
+             support=points, com_offset=tuple(float(v) for v in obj.com_offset),
+             com_height=float(obj.com_height), inertia=float(obj.inertia),
+             load_transfer=float(obj.load_transfer))
 
 
 def with_com_offset(obj: PlanarObject, com_offset) -> PlanarObject:
@@ -189,6 +235,10 @@ def describe(world: World, belief: PlanarObject) -> str:
   for name, unit in (("mu_d", ""), ("mass", " kg")):
     w, b = float(getattr(world.obj, name)), float(getattr(belief, name))
     parts.append(f"{name} {w:.3g}{unit} (belief {b:.3g}, {100 * (w / b - 1):+.0f}%)")
+  if world.obj.support != belief.support or np.shape(world.obj.support_points) != np.shape(
+      belief.support_points):
+    parts.append(f"on {len(world.obj.support_points)} support points (belief "
+                 f"{len(belief.support_points)})")
   shift = np.asarray(world.obj.com_offset, float) - np.asarray(belief.com_offset, float)
   if np.any(shift):
     parts.append(f"CoM {1e3 * math.hypot(*shift):.3g} mm from the belief's")
