@@ -323,6 +323,12 @@ ENTRIES = {
   "identify": (f"jaxpoke.identify(box1, log of {IDENTIFY_POKES} pokes) (loaded from .npz)", None),
   "identify_batch": (f"jaxpoke.identify_batch({BATCH_LOGS} x box1, {BATCH_LOGS} logs of "
                      f"{BATCH_POKES} pokes)", None),
+  "mjx_strike": ("the MJX Panda strike of tests/test_mjx.py: Box 1 at 3 masses, 330 steps "
+                 "of 2 ms", "jit_strike"),
+  "mjx_refine_cem": ("mjx_refiner(12 samples, 4 elites, 2 iterations).refine of a plan "
+                     "(tests/test_mjx_refine.py; the plan is made in the set-up)", None),
+  "mjx_refine_gn": ("mjx_gauss_newton(2 iterations).refine of a plan "
+                    "(tests/test_mjx_refine.py; the plan is made in the set-up)", None),
   "cli_plan": ("`jaxpoke plan --goal ... --json` (the command, to its exit)", None),
   "cli_plan_robot": ("`jaxpoke plan --robot --goal ... --json` (the command, to its exit)", None),
   "cli_identify": ("`jaxpoke identify examples/box1_demo/poke_log.csv --object box1 --json` "
@@ -353,8 +359,11 @@ NOTES = dict(
   compile="per phase: trace_s, lower_s, xla_compile_s summed over programs (jax.monitoring); "
           "programs: XLA compilations or cache loads",
 )
-# The default run: all but the robot command, which repeats plan_robot_r8 behind the CLI.
-DEFAULT_ENTRIES = tuple(n for n in ENTRIES if n != "cli_plan_robot")
+MJX_ENTRIES = ("mjx_strike", "mjx_refine_cem", "mjx_refine_gn")
+# The default run: all but the robot command, which repeats plan_robot_r8 behind the CLI,
+# and the MJX programs (`--entries mjx_strike,mjx_refine_cem,mjx_refine_gn --name
+# bench_compile_mjx`: minutes each).
+DEFAULT_ENTRIES = tuple(n for n in ENTRIES if n != "cli_plan_robot" and n not in MJX_ENTRIES)
 QUICK_ENTRIES = ("trivial", "slide_energy", "plan_cem", "plan")
 PLANS = ("plan", "plan_cem", "plan_robot_r1", "plan_robot_r8", "demo_planners", "plan_batch")
 
@@ -408,7 +417,62 @@ def _setup(name: str, data_dir: str):
   if name == "identify_batch":
     logs = [jaxpoke.load_log(os.path.join(data_dir, f"batch_{i}.npz")) for i in range(BATCH_LOGS)]
     return details, [("call", lambda: jaxpoke.identify_batch([obj] * len(logs), logs))]
+  if name == "mjx_strike":
+    return details, [("call", _mjx_strike())]
+  if name in ("mjx_refine_cem", "mjx_refine_gn"):
+    return details, [("call", _mjx_refine(name.rsplit("_", 1)[1], details))]
   raise ValueError(f"unknown entry {name!r}")
+
+
+def _mjx_strike():
+  """The strike call of tests/test_mjx.py (its poke configuration from poking_ik)."""
+  import jax
+  import jax.numpy as jnp
+  import numpy as np
+
+  from jaxpoke import TABLE_I
+  from jaxpoke.robot import poking_ik
+  from jaxpoke.sim import mjx_rollout, mjx_scene
+
+  scene = mjx_scene.load_scene()
+  box = TABLE_I["box1"]
+  ik = poking_ik((0.4165, 0.0, 0.082), (1.0, 0.0), impulse=0.12, object_mass=0.21,
+                 restitution=0.11)[0]
+  objects = [box.replace(mass=jnp.asarray(m)) for m in (0.2, 0.8, 2.0)]
+  model, in_axes = mjx_scene.batch_model(scene, mjx_scene.box_params(objects))
+  dt = float(scene.mj_model.opt.timestep)
+  ref = mjx_rollout.strike_reference(ik.q, ik.joint_velocity, 1.0, np.zeros(7), dt,
+                                     before=0.06, after=0.6)
+  n = len(objects)
+  refs = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n, *x.shape)), ref)
+  qpos = jnp.concatenate([jnp.broadcast_to(ref.q[0], (n, 7)), mjx_scene.box_qpos(
+    jnp.array([[0.55, 0.0, 0.0]] * n), float(box.size[2]))], -1)
+  qvel = jnp.zeros((n, 13)).at[:, :7].set(ref.dq[0])
+  strike = mjx_rollout.make_strike(scene, ref.q.shape[0])
+  return lambda: strike(model, in_axes, qpos, qvel, refs)
+
+
+def _mjx_refine(method: str, details: dict):
+  """A refiner's refine of tests/test_mjx_refine.py's plan (planned here, in the set-up)."""
+  import jax
+  import mujoco
+  import numpy as np
+  from mujoco import mjx
+
+  from jaxpoke import TABLE_I
+  from jaxpoke.planning import make_problem, plan
+  from jaxpoke.sim import mjx_refine, mjx_scene
+
+  box = TABLE_I["box1"]
+  start, goal = np.array([0.45, 0.05, 0.4]), np.array([0.62, -0.02, 0.9])
+  t = time.perf_counter()
+  analytic = plan(box, start, goal, key=jax.random.key(0))
+  details["analytic_plan_s"] = time.perf_counter() - t
+  mj_model = mujoco.MjModel.from_xml_string(mjx_scene.free_object_mjcf(box))
+  refiner = (mjx_refine.mjx_refiner(mj_model, num_samples=12, num_elites=4, iterations=2)
+             if method == "cem" else mjx_refine.mjx_gauss_newton(mj_model, iterations=2))
+  model, problem = mjx.put_model(mj_model), make_problem(box, start, goal)
+  return lambda: refiner.refine(model, problem, analytic, jax.random.key(1))
 
 
 def _block(out):
@@ -698,6 +762,12 @@ def targets(rows: dict) -> list:
     add("demo compile share, cold", share, 20.0, "s",
         "the demo's two planners: their first calls less their second (the solves); "
         f"planner_options (the impulse space) took {cold.get('planner_options_s', 0):.1f} s more")
+  colds = [rows[n].get("cold") or {} for n in MJX_ENTRIES if n in rows]
+  if len(colds) == len(MJX_ENTRIES) and all("second_call_s" in c for c in colds):
+    add("MJX strike and refiners' compile, cold", sum(
+        c["first_call_s"] - c["second_call_s"] for c in colds), 120.0, "s",
+        "first calls less second calls (trace, compile and the run's first-call overhead) of "
+        + ", ".join(MJX_ENTRIES) + " with empty caches")
   for name in ("plan", "plan_robot_r1"):
     if name in rows and rows[name].get("kernels"):
       k = rows[name]["kernels"]
@@ -781,6 +851,8 @@ def main():
   p = argparse.ArgumentParser(description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
   p.add_argument("--out", default="experiments/results")
+  p.add_argument("--name", default="bench_compile",
+                 help="the output's file name without _gpu.json / .json / .png")
   p.add_argument("--entries", default=None,
                  help=f"comma-separated entries among {', '.join(ENTRIES)} (default: all but "
                  "cli_plan_robot; trivial always runs)")
@@ -866,10 +938,10 @@ def main():
                   if "backend" in (r.get(label) or {})), None)
   out["machine"]["backend"] = backend
   suffix = "_gpu" if backend == "gpu" else ""
-  path = os.path.join(args.out, f"bench_compile{suffix}.json")
+  path = os.path.join(args.out, f"{args.name}{suffix}.json")
   with open(path, "w") as f:
     json.dump(out, f, indent=1, default=float)
-  report(out, os.path.join(args.out, f"bench_compile{suffix}.png"))
+  report(out, os.path.join(args.out, f"{args.name}{suffix}.png"))
   print(f"wrote {path}")
 
 

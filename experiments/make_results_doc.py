@@ -418,6 +418,10 @@ SECTIONS = [
    "compilation cache and with a warm one, its second call, and the sequential kernels of its "
    "compiled program (the GPU latency proxy), against the targets; CPU, a loaded machine (the "
    "load averages are in the file).", compile_time),
+  ("bench_compile_mjx.json", "MJX programs: time to first result (CPU)",
+   "The MJX programs the tests compile (the Panda strike, the CEM and Gauss-Newton "
+   "refiners), each in a fresh process with an empty compilation cache and with a warm one, as "
+   "above; the refiners' analytic plan is made in the set-up.", compile_time),
   ("bench_robot.json", "Robot: poke feasibility", "Time of one poke's feasibility check "
    "(IK, limits, Ruckig trajectory).", robot),
   ("bench_contour_distances.json", "Contour distances",
