@@ -338,6 +338,7 @@ def run_one(job, settings) -> dict:
     world_mass_scale=float(world.obj.mass) / float(prior.mass),
     world_com_offset_mm=1e3 * float(np.hypot(*(np.asarray(world.obj.com_offset)
                                                  - np.asarray(prior.com_offset)))),
+    world_support_points=len(world.obj.support_points),
     mu_d_identified=identified,
     mu_d_se=[float(r.mu_d_se) for r in res.pokes],
     mu_d_error=[abs(m / true_mu - 1) for m in identified],
