@@ -276,8 +276,9 @@ def make_strike(scene: MjxScene, num_steps: int, kp: float = KP, kd: float = KD,
       tip_now = d.site_xpos[tip_site]
       # Before the first step, the tip's previous position is this one (speed 0).
       # Seeding it from mjx.kinematics before the scan costs minutes: XLA:CPU
-      # fuses that lone tip position's quaternion chain into one kernel whose
-      # machine code took LLVM 6.7 of the strike's 7 minutes of compile.
+      # fuses that lone tip position's quaternion chain into one kernel (20 MB
+      # of LLVM IR), and its register allocation made the compile 6.7 minutes
+      # instead of 23 s.
       tip_prev = jnp.where(c["first"], tip_now, c["tip_prev"])
       theta = c["theta"] + _wrap(quat_yaw(d.qpos[BOX_QPOS][3:7]) - c["theta"])
       # Squared norms and a floored sqrt: norms of zero vectors have NaN derivatives.
