@@ -368,11 +368,13 @@ SECTIONS = [
   ("accuracy_table_closed_mismatch.json", "Closed loop in worlds the controller does not know",
    "The accuracy table's 120 problems (20 per Table I object), each in a world drawn around "
    "its object from the episode's seed: mu_d x U(0.7, 1.3), mass and inertia x U(0.85, 1.15), "
-   "the tool contact's time constant x U(0.5, 1.5) of 0.02 s. The controller's belief is the "
-   "world's object and scene (perfect), the Table I object with panda.xml's tool contact held "
-   "fixed, its slide gain adapting (prior), or that belief with mu_d and mass identified "
-   "through the twin after each poke and used from the next (online). Errors of the "
-   "identified values are against the world's.", mismatch),
+   "the tool contact's time constant x U(0.5, 1.5) of 0.02 s, the CoM up to 10 mm from the "
+   "belief's (uniform over the disc) and, for a box, its corners, 6 feet or a 5 x 5 grid as "
+   "its support. The controller's belief is the world's object and scene (perfect), the "
+   "Table I object with a 0.02 s tool contact held fixed, its slide gain adapting (prior), or "
+   "that belief with mu_d, mass and the tool contact identified through the twin after each "
+   "poke and used from the next (online); the CoM and the support are not identified. Errors "
+   "of the identified values are against the world's.", mismatch),
   ("accuracy_table_closed_mismatch_seed1.json",
    "Closed loop in worlds the controller does not know, a second seed",
    "As above, with seed 1: 5 problems per object and their own worlds.", mismatch),
