@@ -18,6 +18,7 @@ import numpy as np
 from jaxpoke.control import Obstacle, QPTracker, Reference, object_geometry
 from jaxpoke.robot.model import DQ_MAX, Q_HOME, TAU_MAX, load_panda
 from jaxpoke.sim.config import EpisodeConfig
+from jaxpoke.sim.poke_motion import rotation
 from jaxpoke.sim.scene import DT, episode_mjcf
 from jaxpoke.sim.sensors import PoseCamera, TactileSensor, average_pose, planar_pose
 from jaxpoke.sim.world import World, as_world
@@ -70,6 +71,7 @@ class EpisodeSim:
     # this body-frame vector where the two CoMs differ.
     seen = obj if known is None else known
     self.seen_offset = np.asarray(seen.com_offset, float) - np.asarray(obj.com_offset, float)
+    self._sees_offset = bool(np.any(self.seen_offset))  # object_pose runs every tick
     start = np.asarray(start, float)
     self.model = mujoco.MjModel.from_xml_string(
       episode_mjcf(obj, self._com_pose(start), tool_solref=self.world.tool_solref)
@@ -130,24 +132,17 @@ class EpisodeSim:
     """(x, y, theta) of the object's seen point (its CoM with perfect knowledge)."""
     pose = planar_pose(self.data, self.object_qpos, self.theta)
     self.theta = float(pose[2])
-    if np.any(self.seen_offset):
-      pose[:2] += _rotate(pose[2], self.seen_offset)
+    if self._sees_offset:
+      pose[:2] += rotation(pose[2]) @ self.seen_offset
     return pose
 
   def _com_pose(self, seen_pose) -> np.ndarray:
     """The world CoM's pose where the seen point is at seen_pose."""
-    if not np.any(self.seen_offset):
+    if not self._sees_offset:
       return seen_pose
     pose = np.array(seen_pose, float)
-    pose[:2] -= _rotate(pose[2], self.seen_offset)
+    pose[:2] -= rotation(pose[2]) @ self.seen_offset
     return pose
-
-  def set_friction(self, mu_d: float) -> None:
-    """Sets the object-table friction (both geoms, as episode_mjcf writes them)."""
-    m = self.model
-    m.geom_friction[self.table_geom, 0] = float(mu_d)
-    for g in self.object_table_geoms | {self.object_geom}:
-      m.geom_friction[g, 0] = float(mu_d)
 
   def object_twist(self) -> np.ndarray:
     v = self.data.qvel[self.object_qvel : self.object_qvel + 6]
@@ -249,9 +244,3 @@ class EpisodeSim:
       if len(delivered) >= count:
         return average_pose(delivered[:count]), t_rest
       self.tick(ref)
-
-
-def _rotate(theta: float, vector) -> np.ndarray:
-  """A body-frame planar vector in world axes at heading theta."""
-  c, s = math.cos(theta), math.sin(theta)
-  return np.array([c * vector[0] - s * vector[1], s * vector[0] + c * vector[1]])

@@ -183,15 +183,13 @@ def on_support(obj: PlanarObject, layout: str) -> PlanarObject:
   about its CoM); the scene gives such a box a foot at each support point."""
   if obj.shape != "box":
     raise ValueError(f"support layouts are for boxes, got a {obj.shape}")
-  fractions = SUPPORT_LAYOUTS[_layouts((layout,))[0]]
+  if layout not in SUPPORT_LAYOUTS:
+    raise ValueError(f"layout must be one of {sorted(SUPPORT_LAYOUTS)}, got {layout!r}")
+  fractions = SUPPORT_LAYOUTS[layout]
   if fractions is None:
-    return with_com_offset(obj.replace(support="corners"), obj.com_offset)
-  size = np.asarray(obj.size, float)
-  points = fractions * size[:2] + np.asarray(obj.geometric_centre, float)
-  return box(float(obj.mass), tuple(size), mu_d=float(obj.mu_d), mu_s=float(obj.mu_s),
-             support=points, com_offset=tuple(float(v) for v in obj.com_offset),
-             com_height=float(obj.com_height), inertia=float(obj.inertia),
-             load_transfer=float(obj.load_transfer))
+    return _rebuilt(obj, obj.com_offset, "corners")
+  points = fractions * np.asarray(obj.size, float)[:2] + np.asarray(obj.geometric_centre, float)
+  return _rebuilt(obj, obj.com_offset, points)
 
 
 def with_com_offset(obj: PlanarObject, com_offset) -> PlanarObject:
@@ -203,8 +201,15 @@ def with_com_offset(obj: PlanarObject, com_offset) -> PlanarObject:
     raise ValueError(
       f"with_com_offset rebuilds supports 'corners', 'uniform' and 'rim', not {obj.support!r}"
     )
+  return _rebuilt(obj, com_offset, obj.support)
+
+
+def _rebuilt(obj: PlanarObject, com_offset, support) -> PlanarObject:
+  """obj made again by its factory with this CoM offset and support (a kind, or
+  body-frame points about the new CoM); mass, inertia, friction and load
+  transfer kept."""
   common = dict(
-    mu_d=float(obj.mu_d), mu_s=float(obj.mu_s), support=obj.support,
+    mu_d=float(obj.mu_d), mu_s=float(obj.mu_s), support=support,
     com_offset=tuple(float(v) for v in com_offset), com_height=float(obj.com_height),
     inertia=float(obj.inertia), load_transfer=float(obj.load_transfer),
   )
@@ -235,8 +240,7 @@ def describe(world: World, belief: PlanarObject) -> str:
   for name, unit in (("mu_d", ""), ("mass", " kg")):
     w, b = float(getattr(world.obj, name)), float(getattr(belief, name))
     parts.append(f"{name} {w:.3g}{unit} (belief {b:.3g}, {100 * (w / b - 1):+.0f}%)")
-  if world.obj.support != belief.support or np.shape(world.obj.support_points) != np.shape(
-      belief.support_points):
+  if world.obj.support != belief.support:
     parts.append(f"on {len(world.obj.support_points)} support points (belief "
                  f"{len(belief.support_points)})")
   shift = np.asarray(world.obj.com_offset, float) - np.asarray(belief.com_offset, float)
