@@ -100,10 +100,10 @@ def summarise(rows):
 
 
 def _identified_errors(rows) -> dict:
-  """Median |mu_d error| and |mass error| (relative) after the first, second and third poke,
-  where identified."""
+  """Median |mu_d error|, |mass error|, |tool time constant error| (relative)
+  and the CoM's error [mm] after the first, second and third poke, where identified."""
   out = {}
-  for name in ("mu_d_error", "mass_error", "tool_time_constant_error"):
+  for name in ("mu_d_error", "mass_error", "tool_time_constant_error", "com_shift_error_mm"):
     for k in range(3):
       values = [r[name][k] for r in rows if len(r.get(name, ())) > k and np.isfinite(r[name][k])]
       if values:
@@ -164,7 +164,7 @@ def main():
     default=None,
     help="JSON of jaxpoke.sim.world.Mismatch fields ('{}': mu_d x U(0.7, 1.3), mass x "
     "U(0.85, 1.15), tool contact time constant x U(0.5, 1.5), the CoM up to 10 mm from the "
-    "belief's): episode e's world is drawn around the Table I object from seed "
+    "belief's, a box on its corners, 6 feet or a 5 x 5 grid): episode e's world is drawn around the Table I object from seed "
     "(seed, e, 1, crc32(object)), the same world for every --knowledge row; default: the "
     "Table I object itself",
   )
@@ -175,7 +175,8 @@ def main():
     choices=["perfect", "prior", "online"],
     help="what the controller knows of the world: perfect (its belief is the world's object), "
     "prior (the Table I object, fixed; the slide gain adapts), online (the Table I object, "
-    "mu_d identified after each poke and used); prior and online need --mismatch",
+    "mu_d, mass, tool contact, support spread and CoM identified before each poke and "
+    "used); prior and online need --mismatch",
   )
   parser.add_argument(
     "--only",
@@ -329,6 +330,7 @@ def run_one(job, settings) -> dict:
   identified = [float(r.mu_d_estimate) for r in res.pokes]
   masses = [float(r.mass_estimate) for r in res.pokes]
   tools = [float(r.tool_time_constant_estimate) for r in res.pokes]
+  shift = np.asarray(world.obj.com_offset, float) - np.asarray(prior.com_offset, float)
   true_tool = (float(world.tool_solref[0]) if world.tool_solref is not None
                else DEFAULT_TOOL_TIME_CONSTANT)
   return dict(
@@ -348,6 +350,10 @@ def run_one(job, settings) -> dict:
     world_tool_time_constant=true_tool,
     tool_time_constant_identified=tools,
     tool_time_constant_error=[abs(t / true_tool - 1) for t in tools],
+    support_spread_identified=[float(r.support_spread_estimate) for r in res.pokes],
+    com_shift_identified_mm=[[1e3 * float(c) for c in r.com_shift_estimate] for r in res.pokes],
+    com_shift_error_mm=[1e3 * float(np.hypot(*(np.asarray(r.com_shift_estimate, float) - shift)))
+                        for r in res.pokes],
     start=start.tolist(),
     goal=goal.tolist(),
     draws=draws,

@@ -9,8 +9,9 @@ import pytest
 
 from jaxpoke import TABLE_I
 from jaxpoke.sim import EpisodeConfig, EstimateConfig, run_episode
-from jaxpoke.sim import episode, replanner
+from jaxpoke.sim import episode, replanner, twin_calibration
 from jaxpoke.sim.episode_sim import EpisodeSim
+from jaxpoke.sim.twin_calibration import to_belief_frame
 from jaxpoke.sim.world import (NO_MISMATCH, SUPPORT_LAYOUTS, Mismatch, World, check_belief,
                                describe, draw_world, on_support, scaled_object, with_com_offset)
 
@@ -19,6 +20,21 @@ _START, _GOAL = (0.5, -0.05, 0.0), (0.62, -0.02, 0.0)
 
 class _Stop(Exception):
   """Raised from the progress callback once the first poke is about to be executed."""
+
+
+def _spy_calibrations(monkeypatch) -> list:
+  """The Calibration of every poke the episode settles its belief from."""
+  settled = []
+  plain = twin_calibration.OnlineCalibration.settle
+
+  def settle(self, *args, **kwargs):
+    out = plain(self, *args, **kwargs)
+    if out is not None:
+      settled.append(out[1])
+    return out
+
+  monkeypatch.setattr(twin_calibration.OnlineCalibration, "settle", settle)
+  return settled
 
 
 def _leaves_equal(a, b) -> bool:
@@ -252,30 +268,73 @@ def test_online_identification_moves_the_belief_toward_the_world(monkeypatch):
 
   config = EpisodeConfig(poke_budget=2,
                          estimates=EstimateConfig(identify=True, update_belief=True))
-  result = {}
-  plain_record = episode.PokeRecord
-
-  def record(*args, **kwargs):
-    result.setdefault("records", []).append(kwargs)
-    return plain_record(*args, **kwargs)
-
-  monkeypatch.setattr(episode, "PokeRecord", record)
+  settled = _spy_calibrations(monkeypatch)
   with pytest.raises(_Stop):
     run_episode(world, (0.45, -0.1, 0.0), (0.65, 0.05, 0.6), config, belief=belief,
                 progress=progress)
-  (first,) = result["records"]
+  (first,) = settled
   true, prior = float(world.obj.mu_d), float(belief.mu_d)
-  # One poke halves the prior's error at least (30%: a MuJoCo slide, its
-  # tactile impulse and the camera's noise), with a standard error.
-  assert abs(first["mu_d_estimate"] - true) < 0.5 * abs(prior - true), first["mu_d_estimate"]
-  assert 0 < first["mu_d_se"] < 0.1 * true
-  # The mass is the world's (the belief's here) within 10% after one poke
-  # (three parameters from its three outcomes): the twin's tactile impulse
-  # tells it apart from mu_d, 30% off in this world.
-  assert first["mass_estimate"] == pytest.approx(float(world.obj.mass), rel=0.1)
-  assert 0 < first["mass_se"] < 0.1 * float(world.obj.mass)
-  assert 0.005 < first["tool_time_constant_estimate"] < 0.06
+  # One poke takes most of the prior's error away (30%: a MuJoCo slide, its
+  # tactile impulse and the camera's noise; the support's spread, free too,
+  # trades with mu_d until a second poke), within two standard errors.
+  assert abs(first.mu_d - true) < 0.6 * abs(prior - true), first.mu_d
+  assert 0 < first.mu_d_se < 0.15 * true
+  assert abs(first.mu_d - true) < 2 * first.mu_d_se
+  # The mass is the world's (the belief's here) within 10% after one poke:
+  # the twin's tactile impulse tells it apart from mu_d, 30% off in this world.
+  assert first.mass == pytest.approx(float(world.obj.mass), rel=0.1)
+  assert 0 < first.mass_se < 0.1 * float(world.obj.mass)
+  assert 0.005 < first.tool_time_constant < 0.06
   # The first poke was planned with the prior, the second with the estimate.
   assert executions[0] >= 1 and len(planned_with) > executions[0]
   assert all(mu == pytest.approx(prior) for mu in planned_with[:executions[0]])
-  assert all(mu == pytest.approx(first["mu_d_estimate"]) for mu in planned_with[executions[0]:])
+  assert all(mu == pytest.approx(first.mu_d) for mu in planned_with[executions[0]:])
+
+
+def test_online_identification_finds_a_support_nearer_the_middle_and_plans_its_com(monkeypatch):
+  """A box on a flat bottom (25 points) with its CoM 8 mm off: after one poke
+  the belief stands on a support drawn in, and the next plan starts from and
+  aims at the poses of the belief's CoM (test_twin_calibration checks where
+  the twin puts it)."""
+  belief = TABLE_I["box1"]
+  shift = np.array([0.0, 0.008])
+  world = World(on_support(with_com_offset(belief, shift), "grid25"))
+  calls = []
+  plain = replanner.plan_pokes
+
+  def plan_spy(obj, start, goal, *args, **kwargs):
+    calls.append((obj, np.asarray(start, float), np.asarray(goal, float)))
+    return plain(obj, start, goal, *args, **kwargs)
+
+  monkeypatch.setattr(replanner, "plan_pokes", plan_spy)
+  executions = []
+
+  def progress(stage, fraction, message):
+    if stage == "execute":
+      executions.append(len(calls))
+      if len(executions) == 2:
+        raise _Stop
+
+  records = []
+  plain_record = episode.PokeRecord
+  monkeypatch.setattr(episode, "PokeRecord",
+                      lambda *a, **k: records.append(k) or plain_record(*a, **k))
+  settled = _spy_calibrations(monkeypatch)
+  goal = np.array([0.62, 0.08, 0.6])
+  with pytest.raises(_Stop):
+    run_episode(world, (0.48, -0.06, 0.0), goal, EpisodeConfig(poke_budget=2),
+                belief=belief, progress=progress)
+  (first,), (one,) = records, settled
+  # Corners carry a box at spread 1; a 5 x 5 grid at about 0.6 (the planar
+  # model's best fit on Table I's boxes is 0.55-0.6).
+  assert 0.45 < one.support_spread < 0.9, one.support_spread
+  estimated = np.asarray(one.com_shift)
+  assert np.any(estimated != 0)
+  # The second plan: the belief's object, from and to its CoM's poses.
+  obj, start, aimed_at = calls[executions[0]]
+  assert obj.support == "points"
+  np.testing.assert_allclose(np.asarray(obj.com_offset) - np.asarray(belief.com_offset),
+                             estimated, atol=1e-6)
+  np.testing.assert_allclose(aimed_at, to_belief_frame(goal, estimated), atol=1e-9)
+  np.testing.assert_allclose(start, to_belief_frame(first["observed_pose"], estimated),
+                             atol=1e-9)

@@ -317,3 +317,52 @@ def test_observe_averages_the_frames_it_is_asked_for():
   true = sim.object_pose()
   assert np.all(np.abs(long - true) < 4 * np.array([0.002, 0.002, 0.01]) / np.sqrt(60))
   assert np.all(np.abs(short - true) < 4 * np.array([0.002, 0.002, 0.01]) / np.sqrt(4))
+
+
+def test_a_coasting_replay_rests_where_the_tracked_arm_leaves_the_object(monkeypatch):
+  """Holding the twin's arm still once its tool has left the object changes
+  the rest pose by micrometres and skips most of the tracker's ticks."""
+  from jaxpoke.contour import contour_point
+  from jaxpoke.robot import JointState, plan_poke_motion
+  from jaxpoke.robot.model import Q_HOME, TOOL_TIP_RADIUS
+  from jaxpoke.sim import rehearsal
+  from jaxpoke.sim.poke_motion import TRANSIT_CLEARANCE, default_poke_height
+
+  obj = TABLE_I["box1"]
+  pose = np.array([0.55, 0.0, 0.0])
+  point, normal = (np.asarray(v, float) for v in contour_point(obj, 0.6, 0.01))
+  target = np.array([*(pose[:2] + point + TOOL_TIP_RADIUS * normal), default_poke_height(obj)])
+  e_r, mass = 0.6, float(obj.mass)
+  motion = plan_poke_motion(
+    JointState(Q_HOME), (0.4, 0.0), target, (*-normal, 0.0), 0.3 * (1 + e_r) * mass, mass,
+    e_r, 0.2, transit_height=float(obj.size[2]) + TRANSIT_CLEARANCE,
+  )
+  twin = twin_of(EpisodeSim(obj, pose, EpisodeConfig(), np.random.default_rng(0)))
+  ticks = []  # the joints' (q, dq) and the last command at each of the tracker's ticks
+  tracker = twin.tracker
+  plain_command = tracker.command
+  monkeypatch.setattr(tracker, "command", lambda q, dq, *a: ticks.append(
+    (q.copy(), dq.copy(), tracker.prev_ddq.copy(), np.array(tracker.prev_tau, float)))
+    or plain_command(q, dq, *a))
+  tracked, touched = rehearsal.rehearse(twin, motion, pose)
+  contact = twin.contact_times[0]
+  tracked_ticks = list(ticks)
+  ticks.clear()
+  coasted, touched_too = rehearsal.rehearse(twin, motion, pose,
+                                            coast_after=rehearsal.COAST_AFTER)
+  assert touched and touched_too
+  assert np.linalg.norm(tracked[:2] - pose[:2]) > 0.02  # it slid
+  np.testing.assert_allclose(coasted, tracked, atol=2e-5)
+  assert len(ticks) <= len(tracked_ticks) - 50  # the brake and the slide's ticks
+  # Started from the arm's state and the tracker's last command 50 ticks
+  # before contact, as a replay starts from the joints' measurements: the
+  # same rest pose, a tenth of the ticks.
+  k0 = rehearsal.run_up_start(motion)
+  i = int(round(contact / 1e-3)) - 50
+  ticks.clear()
+  late, _ = rehearsal.rehearse(twin, motion, pose, coast_after=rehearsal.COAST_AFTER,
+                               robot_start=(k0 + i, *tracked_ticks[i]))
+  np.testing.assert_allclose(late, tracked, atol=1e-4)
+  assert len(ticks) < 0.2 * len(tracked_ticks)
+  with pytest.raises(ValueError, match="before the run-up"):
+    rehearsal.rehearse(twin, motion, pose, robot_start=(k0 - 1, *tracked_ticks[0][:2]))

@@ -94,6 +94,8 @@ class EstimateConfig:
   # With identify, plan, aim and rehearse with the estimate from the next poke
   # on; None: as identify.
   update_belief: bool | None = None
+  # With identify, the support's spread (boxes) and the CoM's place too.
+  identify_structure: bool = True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -228,6 +230,9 @@ def check_config(config: EpisodeConfig) -> None:
     value = getattr(estimates, name)
     if value is not None and not isinstance(value, (bool, np.bool_)):
       raise ValueError(f"estimates.{name} must be None, True or False, got {value!r}")
+  if not isinstance(estimates.identify_structure, (bool, np.bool_)):
+    raise ValueError("estimates.identify_structure must be True or False, got "
+                     f"{estimates.identify_structure!r}")
   if rehearsal.correction not in ("pose", "travel"):
     raise ValueError(
       f"rehearsal.correction must be 'pose' or 'travel', got {rehearsal.correction!r}"

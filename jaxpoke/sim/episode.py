@@ -24,6 +24,7 @@ observation, replanner, poke_motion, rehearsal, execution, estimates, records.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from typing import Callable
@@ -46,8 +47,8 @@ from jaxpoke.sim.observation import near_tolerance_edge, pooled_pose, pose_error
 from jaxpoke.sim.poke_motion import (IMPULSE_RETRIES, default_poke_height, poke_motion,
                                      predicted_pose, rotation)
 from jaxpoke.sim.records import EpisodeResult, PokeRecord, poke_log
-from jaxpoke.sim.twin_calibration import (TOOL_TIME_CONSTANT, Belief, calibrated_belief,
-                                          poke_evidence, relinearised)
+from jaxpoke.sim.twin_calibration import (TOOL_TIME_CONSTANT, Belief, OnlineCalibration,
+                                          replay_start, to_belief_frame, to_seen_frame)
 from jaxpoke.sim.rehearsal import ExecutedPoke, rehearse_and_correct, twin_of
 from jaxpoke.sim.replanner import Replanner, first_poke, planner_options
 from jaxpoke.sim.world import World, as_world, check_belief
@@ -98,7 +99,7 @@ def run_episode(
   tool = TOOL_TIME_CONSTANT
   if perfect and world.tool_solref is not None:
     tool = float(world.tool_solref[0])
-  prior_scene = scene = Belief(prior, tool)
+  prior_scene = scene = Belief(prior, tool, structure=config.estimates.identify_structure)
   start = np.asarray(start, float)
   goal = np.asarray(goal, float)
   if (
@@ -118,16 +119,22 @@ def run_episode(
   key = jax.random.key(config.planner.key_seed)
   tol_t, tol_r = config.tolerance
   camera = config.camera
-  # [m] std of an observed displacement: two rest observations of rest_frames each.
+  # [m], [rad] std of an observed displacement and turn: two rest observations
+  # of rest_frames each.
   displacement_noise = float(camera.noise[0]) * math.sqrt(2.0 / camera.rest_frames)
+  turn_noise = float(camera.noise[1]) * math.sqrt(2.0 / camera.rest_frames)
   report("setup", 0.0, "the robot's impulse space and the planner's options")
   replanner = Replanner(obj, goal, config, planner_options(obj, config), notes)
   max_impulse = replanner.max_impulse
   identify = (not perfect) if config.estimates.identify is None else config.estimates.identify
   update_belief = identify if config.estimates.update_belief is None else (
     identify and config.estimates.update_belief)
-  evidence, estimate = [], None  # each poke's evidence of mu_d and mass; the latest pooling
+  estimate = None  # the latest calibration, as a dict
+  online = None
   if identify:
+    # The belief's twin replays what the arm did: its misses measure the scene.
+    online = OnlineCalibration(
+      prior_scene, lambda b: twin_of(sim, World(b.obj, b.tool_solref)))
     if update_belief and replanner.options["model"] == "fast":
       # The prior's table serves every mu_d (read through sigma): no rebuild per update.
       replanner.options["model"] = slide_table_for(obj)
@@ -159,7 +166,32 @@ def run_episode(
 
   plans, plan_times, records = [], [], []
   twin = None  # the scene's copy for rehearsals (RehearsalConfig.count), made once
+
+  def settle_belief(rounds: int = 2):
+    """Calibrates the belief from the latest poke (if one waits) and every
+    poke before it; from then on the planner, the impulses and the twin use
+    it where update_belief."""
+    nonlocal estimate, scene, obj, twin
+    settled = online.settle(rounds, update_belief) if online is not None else None
+    if settled is None:
+      return
+    index, calibration = settled
+    estimate = dict(calibration._asdict(), n_pokes=calibration.pokes)
+    records[index] = dataclasses.replace(
+      records[index], mu_d_estimate=calibration.mu_d, mu_d_se=calibration.mu_d_se,
+      mass_estimate=calibration.mass, mass_se=calibration.mass_se,
+      tool_time_constant_estimate=calibration.tool_time_constant,
+      support_spread_estimate=calibration.support_spread,
+      com_shift_estimate=calibration.com_shift)
+    if update_belief:
+      scene = online.belief
+      obj = scene.obj
+      replanner.obj = obj
+      replanner.goal = to_belief_frame(goal, scene.com_shift)
+      twin = None  # rebuilt from the new belief at its next use
+
   first_plan = None
+  first_plan_shift = scene.com_shift  # the belief CoM's shift the first plan's poses are of
   # A poke the robot cannot make after its replans costs an attempt, not a
   # poke of the budget: the next attempt plans again with new keys.
   attempts = config.poke_budget + (INFEASIBLE_ATTEMPTS if config.closed_loop else 0)
@@ -180,25 +212,30 @@ def run_episode(
       if err[0] <= tol_t and err[1] <= tol_r:
         break
 
-    # 2. Plan.
+    # 2. Plan, in the belief's CoM poses (the camera's point where the
+    # belief's CoM has not moved from the prior's), with the belief the
+    # pokes so far calibrate.
+    settle_belief()
+    shift = scene.com_shift
+    start_b = to_belief_frame(observed, shift)
     report("plan", fraction, f"planning poke {n}")
     t_plan = time.perf_counter()
     if config.closed_loop or first_plan is None:
       if plans:
         replanner.count_recompiles_from_now()
-      p = replanner.plan(observed, replanner.regions[0][0], max_impulse,
+      p = replanner.plan(start_b, replanner.regions[0][0], max_impulse,
                          jax.random.fold_in(key, i), len(records))
       plans.append(p)
       plan_times.append(time.perf_counter() - t_plan)
       if first_plan is None:
         first_plan = p
     if config.closed_loop:
-      p, j, pose_ref = plans[-1], 0, observed
+      p, j, pose_ref = plans[-1], 0, start_b
       for attempt in range(config.planner.replans):
         if first_poke(p) is not None:
           break
         # No poke found from here: other CEM samples (new keys) often find one.
-        p = replanner.plan(observed, replanner.regions[0][0], max_impulse,
+        p = replanner.plan(start_b, replanner.regions[0][0], max_impulse,
                            jax.random.fold_in(key, 500 + 1000 * attempt + i), len(records))
         plans.append(p)
         plan_times.append(time.perf_counter() - t_plan)
@@ -216,7 +253,7 @@ def run_episode(
       p, j = first_plan, i
       if j >= int(p.k):
         break
-      pose_ref = np.asarray(p.poses[j], float)
+      pose_ref = to_belief_frame(to_seen_frame(p.poses[j], first_plan_shift), shift)
 
     # 3. A motion the arm can make: at the planned impulse first (a scaled-down
     # poke leaves the object short of the plan, so replanning comes first).
@@ -236,7 +273,7 @@ def run_episode(
       t_plan = time.perf_counter()
       # The first replan keeps the region (a new key), later ones narrow it.
       workspace, factor = replanner.regions[min(attempt, len(replanner.regions) - 1)]
-      p = replanner.plan(observed, workspace, factor * max_impulse,
+      p = replanner.plan(start_b, workspace, factor * max_impulse,
                          jax.random.fold_in(key, 1000 * (attempt + 1) + i), len(records))
       plans.append(p)
       candidates.append(p)
@@ -361,25 +398,11 @@ def run_episode(
           displacement_noise,
         ),
       )
-    mu_d_estimate = mu_d_se = mass_estimate = mass_se = tool_estimate = math.nan
-    if identify and impact.contact:
-      # The belief's twin replays what the arm did: its misses measure the scene.
-      make_twin = lambda b: twin_of(sim, World(b.obj, b.tool_solref))
-      found = poke_evidence(make_twin, scene, motion, pose_before_obs, observed, impact.impulse,
-                            impact.tool_speed, impact.duration, displacement_noise)
-      if found is not None:
-        evidence.append(found)
-      calibration, evidence = relinearised(make_twin, prior_scene, evidence)
-      estimate = dict(calibration._asdict(), n_pokes=calibration.pokes)
-      mu_d_estimate, mu_d_se = calibration.mu_d, calibration.mu_d_se
-      mass_estimate, mass_se = calibration.mass, calibration.mass_se
-      tool_estimate = calibration.tool_time_constant
-      if update_belief:
-        # From the next poke on the planner, the impulses and the twin use it.
-        scene = calibrated_belief(prior_scene, calibration)
-        obj = scene.obj
-        replanner.obj = obj
-        twin = None  # rebuilt from the new belief at its next use
+    if online is not None and impact.contact:
+      # Calibrated before the next plan (settle_belief): none after the last.
+      online.add(len(records), motion, pose_before_obs, observed.copy(), impact.impulse,
+                 impact.tool_speed, impact.duration, displacement_noise, turn_noise,
+                 replay_start(motion, execution, impact.t_impact))
     records.append(
       PokeRecord(
         index=len(records),
@@ -388,7 +411,7 @@ def run_episode(
         reconstructed_impulse=to_body(impact.impulse),
         momentum_change=to_body(impact.momentum_change),
         table_impulse=to_body(impact.table_impulse),
-        predicted_pose=predicted,
+        predicted_pose=to_seen_frame(predicted, shift),
         observed_pose=observed.copy(),
         true_pose=true_pose,
         pose_before=pose_before_obs,
@@ -416,14 +439,12 @@ def run_episode(
         rehearsed_travel=executed.rehearsed_travel,
         rehearsal_miss=executed.rehearsal_miss,
         contact_delay=contact_delay if impact.contact else math.nan,
-        mu_d_estimate=mu_d_estimate,
-        mu_d_se=mu_d_se,
-        mass_estimate=mass_estimate,
-        mass_se=mass_se,
-        tool_time_constant_estimate=tool_estimate,
       )
     )
 
+  # The last poke's evidence for the report: one replay per parameter, no
+  # relinearising (nothing is planned with it).
+  settle_belief(rounds=0)
   final_pose = sim.object_pose()
   final_error = pose_error(final_pose, goal, config.symmetry)
   success = bool(final_error[0] <= tol_t and final_error[1] <= tol_r)

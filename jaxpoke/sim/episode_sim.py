@@ -221,6 +221,22 @@ class EpisodeSim:
       total += force if con.geom2 != self.table_geom else -force
     return total
 
+  def coast(self, max_wait: float = MAX_SLIDE_TIME) -> None:
+    """Steps the object until it rests (REST_HOLD) with the arm held still
+    where it is, without the tracker: for a twin once its tool has left the
+    object, whose slide the arm no longer touches (no sensors, no checks)."""
+    d, m = self.data, self.model
+    q = d.qpos[:7].copy()
+    dt = m.opt.timestep
+    calm, t0 = 0.0, d.time
+    while calm < REST_HOLD and d.time - t0 < max_wait:
+      d.qpos[:7], d.qvel[:7] = q, 0.0
+      mujoco.mj_step(m, d)
+      self.object_pose()  # follows theta through the turn
+      calm = calm + dt if self.object_resting() else 0.0
+    d.qpos[:7], d.qvel[:7] = q, 0.0
+    mujoco.mj_forward(m, d)
+
   def hold(self, q, duration: float):
     ref = Reference(np.asarray(q, float), np.zeros(7), np.zeros(7))
     for _ in range(int(round(duration / self.model.opt.timestep))):

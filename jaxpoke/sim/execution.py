@@ -38,12 +38,15 @@ class Execution(NamedTuple):
   """A tracked motion: t_start [s] its first tick; impact_error [m] |tool tip -
   planned| at the planned impact time (NaN if not reached); states: tick ->
   (q (7,), dq (7,), object velocity (2,) [m/s], time [s]) around the impact;
-  abort: why the motion was stopped ("" if it ran to its end)."""
+  abort: why the motion was stopped ("" if it ran to its end); commands: tick
+  -> the tracker's last commanded (ddq (7,), tau (7,)) before it, for the
+  ticks of `states` (a replay that starts there starts the tracker there)."""
 
   t_start: float
   impact_error: float
   states: dict
   abort: str
+  commands: dict = {}
 
 
 class ImpactMeasurement(NamedTuple):
@@ -78,7 +81,7 @@ def execute_motion(sim: EpisodeSim, motion) -> Execution:
   sim.reset_contacts()
   k_impact = int(round(motion.impact_time / DT))
   impact_error = math.nan
-  states = {}
+  states, commands = {}, {}
   abort = ""
   for k in range(len(traj.t)):
     ref = Reference(traj.q[k], traj.dq[k], traj.ddq[k])
@@ -107,12 +110,13 @@ def execute_motion(sim: EpisodeSim, motion) -> Execution:
         sim.data.qvel[sim.object_qvel : sim.object_qvel + 2].copy(),
         sim.data.time,
       )
+      commands[k] = (sim.tracker.prev_ddq.copy(), np.array(sim.tracker.prev_tau, float))
     sim.tick(ref, TOOL_EXEMPT if exempt_mask[k] else frozenset())
     if k + 1 == k_impact:  # state after this tick is at the planned impact time
       impact_error = float(
         np.linalg.norm(sim.data.site("tool_tip").xpos - motion.waypoints["poke"])
       )
-  return Execution(t_start, impact_error, states, abort)
+  return Execution(t_start, impact_error, states, abort, commands)
 
 
 def measure_impact(sim: EpisodeSim, motion, execution: Execution, tool_direction, mass: float,

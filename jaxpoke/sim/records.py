@@ -45,7 +45,9 @@ class PokeRecord:
   mu_d_estimate, mu_d_se, mass_estimate [kg], mass_se: the identified mu_d
   and mass after this poke and their standard errors (EstimateConfig.identify;
   NaN when off or without contact); tool_time_constant_estimate [s]: the
-  identified tool contact's time constant.
+  identified tool contact's time constant; support_spread_estimate and
+  com_shift_estimate (2,) [m]: the identified support spread and the CoM's
+  shift from the camera's point (EstimateConfig.identify_structure).
   """
 
   index: int
@@ -87,6 +89,8 @@ class PokeRecord:
   mass_estimate: float = math.nan
   mass_se: float = math.nan
   tool_time_constant_estimate: float = math.nan
+  support_spread_estimate: float = math.nan
+  com_shift_estimate: tuple = (math.nan, math.nan)
 
   def row(self) -> dict:
     """A flat dict for tables (JSON-ready floats)."""
@@ -176,6 +180,8 @@ def poke_log(records, object_id: str, obj, config, e_r: float, estimate,
     mu_d_estimate=[[r.mu_d_estimate, r.mu_d_se] for r in records],
     mass_estimate=[[r.mass_estimate, r.mass_se] for r in records],
     tool_time_constant_estimate=[r.tool_time_constant_estimate for r in records],
+    support_spread_estimate=[r.support_spread_estimate for r in records],
+    com_shift_estimate=[list(r.com_shift_estimate) for r in records],
     impulse_source="tool-tip contact force, 100 Hz boxcar samples, integrated",
     planned_impulse=[r.planned_impulse.tolist() for r in records],
     predicted_pose=[r.predicted_pose.tolist() for r in records],

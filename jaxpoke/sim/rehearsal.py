@@ -59,6 +59,11 @@ MAX_ANGLE_STEP = 0.15
 # one ([m], [rad]; "pose": a repeated poke scatters by about 1.5% of its travel).
 REHEARSAL_SETTLED = 0.01
 REHEARSAL_TOLERANCE = (0.001, 0.004)
+# [s] a twin's tool this long off the object has left it: a replay may hold
+# the arm still from then on and let the object slide alone (the tracker's QP
+# is most of a tick's cost); the rest poses agree with the tracked arm's to a
+# few micrometres, up to 1 mm where the braking tool would touch it again.
+COAST_AFTER = 0.03
 # A correction the arm cannot make (joint range, speed) is tried again at
 # these fractions of its step before it is given up.
 REHEARSAL_STEP_FRACTIONS = (1.0, 0.5, 0.25)
@@ -106,18 +111,43 @@ def run_up_start(motion) -> int:
 
 
 def rehearse(twin, motion, pose, max_wait: float = 4.0,
-             before_contact: list | None = None) -> tuple[np.ndarray, bool]:
+             before_contact: list | None = None,
+             coast_after: float | None = None,
+             robot_start: tuple | None = None) -> tuple[np.ndarray, bool]:
   """Plays motion's run-up, impact and brake in the twin from the object at pose (3,).
 
   The robot starts at rest where the run-up starts (the launch waypoint),
-  as in the episode. Returns (the object's rest pose (3,), whether the tool
-  touched it). before_contact: a list that gets the joints' (q, dq) of the
-  last tick before the tool touched."""
+  as in the episode, or at robot_start = (trajectory index k, q (7,), dq
+  (7,)[, the tracker's last ddq (7,) and tau (7,)]), a state the arm was
+  measured in on its way there (the tracker's torque rate limit makes a
+  tracker started from rest lag a moving arm). Returns (the
+  object's rest pose (3,), whether the tool touched it). before_contact: a
+  list that gets the joints' (q, dq) of the last tick before the tool
+  touched. coast_after [s]: once the tool has been off the object this long,
+  the arm is held still and the object slides to rest alone
+  (`EpisodeSim.coast`); None: the tracker runs to the end."""
   traj = motion.trajectory
   labels = [s.label for s in motion.segments]
   k0 = run_up_start(motion)
-  reset_twin(twin, traj.q[k0], pose)
+  if robot_start is None:
+    reset_twin(twin, traj.q[k0], pose)
+  else:
+    k0, q, dq, *last = robot_start
+    if not k0 >= run_up_start(motion):
+      raise ValueError(f"robot_start's index {k0} is before the run-up ({run_up_start(motion)})")
+    reset_twin(twin, q, pose)
+    twin.data.qvel[:7] = dq
+    mujoco.mj_forward(twin.model, twin.data)
+    if last:
+      twin.tracker.prev_ddq, twin.tracker.prev_tau = (np.array(v, float) for v in last)
+
+  def left() -> bool:
+    times = twin.contact_times
+    return coast_after is not None and bool(times) and twin.data.time - times[-1] > coast_after
+
   for k in range(k0, len(traj.t)):
+    if left():
+      break
     exempt = TOOL_EXEMPT if labels[traj.segment[k]] in POKE_WINDOW_SEGMENTS else frozenset()
     if before_contact is not None and not twin.contact_times:
       before_contact[:] = [c.copy() for c in twin.robot_state()]
@@ -126,6 +156,9 @@ def rehearse(twin, motion, pose, max_wait: float = 4.0,
   dt = twin.model.opt.timestep
   calm, t0 = 0.0, twin.data.time
   while calm < REST_HOLD and twin.data.time - t0 < max_wait:
+    if left():
+      twin.coast(max_wait - (twin.data.time - t0))
+      break
     twin.tick(hold)
     calm = calm + dt if twin.object_resting() else 0.0
   return twin.object_pose(), bool(twin.contact_times)

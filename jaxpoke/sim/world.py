@@ -192,6 +192,21 @@ def on_support(obj: PlanarObject, layout: str) -> PlanarObject:
   return _rebuilt(obj, obj.com_offset, points)
 
 
+def with_support_spread(obj: PlanarObject, spread: float) -> PlanarObject:
+  """obj with its support points spread by `spread` about the geometric centre
+  (< 1: drawn in, as feet or a flat bottom carry a box nearer its middle than
+  its corners do) and their load shares balanced about the CoM; the scene
+  stands such an object on a foot at each point. 1: obj itself."""
+  spread = float(spread)
+  if not (math.isfinite(spread) and spread > 0):
+    raise ValueError(f"the support spread must be a finite number > 0, got {spread!r}")
+  if spread == 1.0:
+    return obj
+  centre = np.asarray(obj.geometric_centre, float)
+  points = spread * (np.asarray(obj.support_points, float) - centre) + centre
+  return _rebuilt(obj, obj.com_offset, points)
+
+
 def with_com_offset(obj: PlanarObject, com_offset) -> PlanarObject:
   """obj with its CoM at com_offset (2,) [m] from the geometric centre (body
   axes): the same shape, mass, inertia about the CoM, friction, support kind
