@@ -198,8 +198,8 @@ def run(args) -> int:
     )
     return STATUSES[state]
   if result.world:
-    print(f"world: {result.world}; the controller identifies mu_d, mass and its tool contact "
-          "online and plans with them")
+    print(f"world: {result.world}; the controller identifies mu_d, mass, its tool contact, the "
+          "support and the CoM online and plans with them")
   else:
     print("perfect knowledge: MuJoCo simulates the controller's own object")
   _print_table(args, result)
@@ -219,6 +219,12 @@ def run(args) -> int:
       print(f"tool contact: identified time constant {result.tool_time_constant_final * 1e3:.1f} "
             f"ms, the belief's prior {DEFAULT_TOOL_TIME_CONSTANT * 1e3:g} ms (the contact's "
             "softness, which sets e_r)")
+    if math.isfinite(result.support_spread_final):
+      print(f"support: identified spread {result.support_spread_final:.2f} of the belief's "
+            "support points about the centre (1: as believed)")
+    if math.isfinite(result.com_shift_final[0]):
+      found, true = (1e3 * math.hypot(*v) for v in (result.com_shift_final, result.com_shift_true))
+      print(f"CoM: identified {found:.1f} mm from the camera's point, the world's {true:.1f} mm")
   episode = result.episode
   if episode is not None:
     # Where the wall time went: the 1 kHz loop against the work between pokes

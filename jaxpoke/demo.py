@@ -43,7 +43,9 @@ class DemoResult:
   perfect knowledge); mu_d_true, mu_d_prior, mu_d_final (and mass_*, [kg]):
   the world's, the belief's before the first poke and after the last;
   tool_time_constant_final [s]: the identified tool contact's (prior 0.02 s);
-  tolerance: ([m], [rad]) of success; episode: the EpisodeResult."""
+  support_spread_final: the identified support spread (1: the belief's own
+  support); com_shift_final (2,) [m]: the identified CoM's shift from the
+  camera's point, com_shift_true the world's; tolerance: ([m], [rad]) of success; episode: the EpisodeResult."""
 
   rows: list
   final_error: tuple
@@ -64,6 +66,9 @@ class DemoResult:
   mass_prior: float = math.nan
   mass_final: float = math.nan
   tool_time_constant_final: float = math.nan
+  support_spread_final: float = math.nan
+  com_shift_final: tuple = (math.nan, math.nan)
+  com_shift_true: tuple = (0.0, 0.0)
   tolerance: tuple = (0.005, 0.02)
   episode: object = dataclasses.field(repr=False, default=None)
 
@@ -297,6 +302,11 @@ def run_demo(
     mass_final=identified[-1].mass_estimate if identified else float(final_belief.mass),
     tool_time_constant_final=(identified[-1].tool_time_constant_estimate if identified
                               else math.nan),
+    support_spread_final=(identified[-1].support_spread_estimate if identified else math.nan),
+    com_shift_final=(tuple(identified[-1].com_shift_estimate) if identified
+                     else (math.nan, math.nan)),
+    com_shift_true=tuple(float(v) for v in np.asarray(world.obj.com_offset)
+                         - np.asarray(belief.com_offset)),
     tolerance=tuple(float(v) for v in tolerance),
     episode=result,
   )

@@ -246,7 +246,8 @@ def _fake_demo(success: bool):
                       notes=["poke 2: a note"], perfect_knowledge=False,
                       world="mu_d 0.36 (belief 0.3, +20%)", mu_d_true=0.36, mu_d_prior=0.3,
                       mu_d_final=0.35, mass_true=0.189, mass_prior=0.21, mass_final=0.19,
-                      tool_time_constant_final=0.0187)
+                      tool_time_constant_final=0.0187, support_spread_final=0.62,
+                      com_shift_final=(0.003, 0.004), com_shift_true=(0.0, 0.006))
 
   return fake
 
@@ -270,6 +271,8 @@ def test_demo_table_and_exit_status(capsys, monkeypatch, tmp_path, success):
     in out.out
   assert "mass: identified 0.190 +- 0.004 kg, the world's 0.189 kg (+0.5%)" in out.out
   assert "tool contact: identified time constant 18.7 ms" in out.out
+  assert "support: identified spread 0.62" in out.out
+  assert "CoM: identified 5.0 mm from the camera's point, the world's 6.0 mm" in out.out
   assert "relaxed its torque-rate or collision rows on 3 of 20000 ticks" in out.out
   assert ("NOT within" in out.out) != success
 

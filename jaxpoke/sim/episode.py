@@ -15,8 +15,8 @@ Per poke, `run_episode`:
    waits for the object to rest;
 6. measures the impact (`measure_impact`) and updates the controller's
    estimates: e_r, the slide gain, the contact window and, when asked, the
-   belief's mu_d and mass, from the twin's replay of every poke so far
-   (`twin_calibration`).
+   belief (mu_d, mass, tool contact, support spread, CoM), from the twin's
+   replay of every poke so far, before the next plan (`twin_calibration`).
 
 The stages live in their own modules: scene, episode_sim, config,
 observation, replanner, poke_motion, rehearsal, execution, estimates, records.

@@ -116,7 +116,9 @@ class PokeRecord:
 
 @dataclasses.dataclass
 class EpisodeResult:
-  """pokes: list[PokeRecord]; plans: the Plan of every planning call;
+  """pokes: list[PokeRecord]; plans: the Plan of every planning call (poses of
+  the belief's CoM as it was then: the camera's point until a calibration
+  moves it);
   start/goal (3,); initial_observed (3,); final_pose (3,) MuJoCo; final_error
   (translation [m], rotation [rad]) of the true final pose; success: within
   tolerance; violations: Violations; qp_timings: (T, 3) [s] (model, build,
