@@ -299,12 +299,13 @@ def mismatch(d):
     hit = sum(r["error_m"] <= 0.005 and r["error_rad"] <= 0.02 for r in rows)
     paper = sum(r["error_m"] <= 0.05 and r["error_rad"] <= 0.2 for r in rows)
     errors = []
-    for name in ("mu_d_error", "mass_error", "tool_time_constant_error"):
+    for name in ("mu_d_error", "mass_error", "tool_time_constant_error", "com_shift_error_mm"):
       after = []
       for k in (1, 2, 3):
         e = [r[name][k - 1] for r in rows
              if len(r.get(name, ())) >= k and r[name][k - 1] is not None and math.isfinite(r[name][k - 1])]
-        after.append(pct(statistics.median(e)) if e else "")
+        shown = (lambda v: num(v, 2)) if name.endswith("_mm") else pct
+        after.append(shown(statistics.median(e)) if e else "")
       errors.append(" / ".join(after) if any(after) else "not identified")
     out.append([knowledge, len(rows), f"{hit} ({pct(hit / len(rows))})", paper,
                 num(statistics.mean(r["pokes"] for r in rows)),
@@ -314,7 +315,8 @@ def mismatch(d):
            "pokes (mean)", "wall median [s]", "limit violations",
            "mu_d error after 1 / 2 / 3 pokes (median)",
            "mass error after 1 / 2 / 3 pokes (median)",
-           "tool contact time constant error after 1 / 2 / 3 pokes (median)"], out)
+           "tool contact time constant error after 1 / 2 / 3 pokes (median)",
+           "CoM error [mm] after 1 / 2 / 3 pokes (median)"], out)
 
 
 def compile_time(d):
@@ -372,9 +374,9 @@ SECTIONS = [
    "belief's (uniform over the disc) and, for a box, its corners, 6 feet or a 5 x 5 grid as "
    "its support. The controller's belief is the world's object and scene (perfect), the "
    "Table I object with a 0.02 s tool contact held fixed, its slide gain adapting (prior), or "
-   "that belief with mu_d, mass and the tool contact identified through the twin after each "
-   "poke and used from the next (online); the CoM and the support are not identified. Errors "
-   "of the identified values are against the world's.", mismatch),
+   "that belief with mu_d, mass, the tool contact, the support's spread (boxes) and the CoM "
+   "identified through the twin from each poke and used from the next (online). Errors of the "
+   "identified values are against the world's.", mismatch),
   ("accuracy_table_closed_mismatch_seed1.json",
    "Closed loop in worlds the controller does not know, a second seed",
    "As above, with seed 1: 5 problems per object and their own worlds.", mismatch),
