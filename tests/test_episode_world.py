@@ -13,7 +13,8 @@ from jaxpoke.sim import episode, replanner, twin_calibration
 from jaxpoke.sim.episode_sim import EpisodeSim
 from jaxpoke.sim.twin_calibration import to_belief_frame
 from jaxpoke.sim.world import (NO_MISMATCH, SUPPORT_LAYOUTS, Mismatch, World, check_belief,
-                               describe, draw_world, on_support, scaled_object, with_com_offset)
+                               describe, draw_world, on_support, scaled_object, with_com_offset,
+                               with_support_spread)
 
 _START, _GOAL = (0.5, -0.05, 0.0), (0.62, -0.02, 0.0)
 
@@ -35,6 +36,33 @@ def _spy_calibrations(monkeypatch) -> list:
 
   monkeypatch.setattr(twin_calibration.OnlineCalibration, "settle", settle)
   return settled
+
+
+def _spy_plans(monkeypatch) -> list:
+  """(obj, start, goal) of every planning call the episode makes."""
+  calls = []
+  plain = replanner.plan_pokes
+
+  def plan_spy(obj, start, goal, *args, **kwargs):
+    calls.append((obj, np.asarray(start, float), np.asarray(goal, float)))
+    return plain(obj, start, goal, *args, **kwargs)
+
+  monkeypatch.setattr(replanner, "plan_pokes", plan_spy)
+  return calls
+
+
+def _stop_before_second_poke(calls: list):
+  """A progress callback that stops the episode as its second poke is about
+  to execute, and the list of how many plans were made before each execution."""
+  executions = []
+
+  def progress(stage, fraction, message):
+    if stage == "execute":
+      executions.append(len(calls))
+      if len(executions) == 2:
+        raise _Stop
+
+  return progress, executions
 
 
 def _leaves_equal(a, b) -> bool:
@@ -131,6 +159,9 @@ def test_a_world_the_scene_cannot_build_is_refused():
     World("box1")
   with pytest.raises(ValueError, match="the mass scale must be a finite number > 0"):
     scaled_object(TABLE_I["box1"], mass=0.0)
+  for spread in (math.nan, -0.5, 0.0):
+    with pytest.raises(ValueError, match="the support spread must be a finite number > 0"):
+      with_support_spread(TABLE_I["box1"], spread)
 
 
 def test_worlds_are_drawn_reproducibly_within_their_ranges():
@@ -250,22 +281,8 @@ def test_the_camera_sees_the_shape_where_the_world_has_its_com_elsewhere():
 def test_online_identification_moves_the_belief_toward_the_world(monkeypatch):
   belief = TABLE_I["box1"]
   world = World(scaled_object(belief, mu_d=1.3))
-  planned_with = []
-  plain = replanner.plan_pokes
-
-  def plan_spy(obj, *args, **kwargs):
-    planned_with.append(float(obj.mu_d))
-    return plain(obj, *args, **kwargs)
-
-  monkeypatch.setattr(replanner, "plan_pokes", plan_spy)
-  executions = []
-
-  def progress(stage, fraction, message):
-    if stage == "execute":
-      executions.append(len(planned_with))
-      if len(executions) == 2:
-        raise _Stop
-
+  calls = _spy_plans(monkeypatch)
+  progress, executions = _stop_before_second_poke(calls)
   config = EpisodeConfig(poke_budget=2,
                          estimates=EstimateConfig(identify=True, update_belief=True))
   settled = _spy_calibrations(monkeypatch)
@@ -273,6 +290,7 @@ def test_online_identification_moves_the_belief_toward_the_world(monkeypatch):
     run_episode(world, (0.45, -0.1, 0.0), (0.65, 0.05, 0.6), config, belief=belief,
                 progress=progress)
   (first,) = settled
+  planned_with = [float(obj.mu_d) for obj, _, _ in calls]
   true, prior = float(world.obj.mu_d), float(belief.mu_d)
   # One poke takes most of the prior's error away (30%: a MuJoCo slide, its
   # tactile impulse and the camera's noise; the support's spread, free too,
@@ -299,22 +317,8 @@ def test_online_identification_finds_a_support_nearer_the_middle_and_plans_its_c
   belief = TABLE_I["box1"]
   shift = np.array([0.0, 0.008])
   world = World(on_support(with_com_offset(belief, shift), "grid25"))
-  calls = []
-  plain = replanner.plan_pokes
-
-  def plan_spy(obj, start, goal, *args, **kwargs):
-    calls.append((obj, np.asarray(start, float), np.asarray(goal, float)))
-    return plain(obj, start, goal, *args, **kwargs)
-
-  monkeypatch.setattr(replanner, "plan_pokes", plan_spy)
-  executions = []
-
-  def progress(stage, fraction, message):
-    if stage == "execute":
-      executions.append(len(calls))
-      if len(executions) == 2:
-        raise _Stop
-
+  calls = _spy_plans(monkeypatch)
+  progress, executions = _stop_before_second_poke(calls)
   records = []
   plain_record = episode.PokeRecord
   monkeypatch.setattr(episode, "PokeRecord",

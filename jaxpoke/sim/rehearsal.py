@@ -132,9 +132,10 @@ def rehearse(twin, motion, pose, max_wait: float = 4.0,
   if robot_start is None:
     reset_twin(twin, traj.q[k0], pose)
   else:
-    k0, q, dq, *last = robot_start
-    if not k0 >= run_up_start(motion):
-      raise ValueError(f"robot_start's index {k0} is before the run-up ({run_up_start(motion)})")
+    k, q, dq, *last = robot_start
+    if not k >= k0:
+      raise ValueError(f"robot_start's index {k} is before the run-up ({k0})")
+    k0 = k
     reset_twin(twin, q, pose)
     twin.data.qvel[:7] = dq
     mujoco.mj_forward(twin.model, twin.data)

@@ -252,10 +252,10 @@ def replay_start(motion, execution, t_contact: float) -> tuple | None:
   ticks before it touched the object (or before the planned impact, if
   earlier), where a replay can start it instead of at the launch (the run-up
   is most of a replay's ticks); None where execution kept no such state."""
-  dt = DT
-  k_contact = int(round((t_contact - execution.t_start) / dt)) if math.isfinite(t_contact) else None
-  k_impact = int(round(motion.impact_time / dt))
-  k = min(k_impact, k_contact if k_contact is not None else k_impact) - REPLAY_LEAD
+  k = int(round(motion.impact_time / DT))
+  if math.isfinite(t_contact):
+    k = min(k, int(round((t_contact - execution.t_start) / DT)))
+  k -= REPLAY_LEAD
   if k not in execution.states or k < run_up_start(motion):
     return None
   q, dq = execution.states[k][:2]
