@@ -319,6 +319,15 @@ def mismatch(d):
            "CoM error [mm] after 1 / 2 / 3 pokes (median)"], out)
 
 
+def support_spread(d):
+  rows = [[key, num(r["best_spread"]), num(r["miss_median_m"] * 1e3, 2),
+           num(r["miss_p90_m"] * 1e3, 2), num(r["corners_miss_median_m"] * 1e3, 3),
+           num(r["corners_miss_p90_m"] * 1e3, 3), num(r["slide_size_median_m"] * 1e3, 3)]
+          for key, r in d["results"].items()]
+  return (["box / support", "best spread", "miss median [mm]", "miss p90 [mm]",
+           "corners' miss median [mm]", "corners' miss p90 [mm]", "slide median [mm]"], rows)
+
+
 def compile_time(d):
   rows = []
   for name, e in d["entries"].items():
@@ -380,6 +389,11 @@ SECTIONS = [
   ("accuracy_table_closed_mismatch_seed1.json",
    "Closed loop in worlds the controller does not know, a second seed",
    "As above, with seed 1: 5 problems per object and their own worlds.", mismatch),
+  ("support_spread_fit.json", "One support spread for another support layout",
+   "The coupled model's slides of random twists on each box's 6-foot and 25-point supports "
+   "against the same slides on its corners drawn in about the geometric centre (the twin "
+   "calibration's support spread), at the best spread of a grid, and on the corners; miss = "
+   "sqrt(dxy^2 + (gyration * dtheta)^2) of the rest pose.", support_spread),
   ("accuracy_table_closed_box1_timing.json", "Closed-loop timing (Box 1, one episode at a time)",
    "Real-time factor of the control loop and the QP tracker's tick, one episode at a time "
    "(--workers 1) so that the loop has a core to itself.", timing),
