@@ -181,6 +181,35 @@ def test_relinearising_removes_the_bias_of_a_far_linearisation(monkeypatch):
   assert np.max(np.abs(evidence[0].at - here)[:4]) <= 0.02
 
 
+def test_the_duration_row_ignores_the_ticks_a_spread_or_com_step_moves(monkeypatch):
+  # The tactile duration is counted in 1 ms ticks: a stand-in twin whose
+  # duration jumps a whole tick at the spread's and the CoM's steps (and
+  # moves smoothly with the mass and the tool contact) gives a duration row
+  # with the mass and tool columns only.
+  prior = tc.Belief(TABLE_I["box1"])
+  obj = prior.obj
+  gyration = math.sqrt(float(obj.inertia) / float(obj.mass))
+  x0 = prior.log_parameters()
+  start = np.array([0.5, 0.0, 0.4])
+
+  def replay(twin, motion, start_b, robot_start=None):
+    d = twin.log_parameters() - x0
+    y = SENSITIVITIES @ d + np.array([-1.7, -2.0, -3.5, 0.3, 0.2])
+    ticks = 30 + np.any(np.abs(d[3:]) > 0)  # one tick more at a structure step
+    duration = ticks * 1e-3 * math.exp(0.3 * d[1] + 0.6 * d[2])
+    rest = tc.to_belief_frame(_rest_for(y, start, gyration), twin.com_shift)
+    return tc.Replay(rest, np.array([math.exp(y[0]), 0.0]), 1.0, duration, True)
+
+  monkeypatch.setattr(tc, "replay", replay)
+  world = replay(prior, None, start)
+  evidence = tc.poke_evidence(lambda b: b, prior, None, start,
+                              tc.to_seen_frame(world.rest, prior.com_shift), world.impulse,
+                              1.0, world.duration, 1e-4, 1e-4)
+  np.testing.assert_allclose(evidence.jacobian[2, 1:3], [0.3, 0.6], rtol=1e-6)
+  np.testing.assert_array_equal(evidence.jacobian[2, 3:], 0.0)
+  np.testing.assert_allclose(evidence.jacobian[3, 4:], SENSITIVITIES[3, 4:], rtol=1e-6)
+
+
 def test_a_poke_that_measures_nothing_gives_no_evidence(monkeypatch):
   prior = tc.Belief(TABLE_I["box1"])
   monkeypatch.setattr(tc, "replay", lambda twin, motion, start, robot_start=None: tc.Replay(

@@ -87,6 +87,11 @@ IMPULSE_WINDOW_PAD = 2  # ticks before the window the tactile sum starts, as mea
 # planned impact).
 REPLAY_LEAD = 50
 NUM_OUTCOMES = 5  # log |J| / V, log size / V^2, log duration, rotation share, heading
+# The parameters whose replays cannot move the contact's duration measurably:
+# a spread or CoM step shifts it by well under one 1 ms tick (a duration of
+# 30 ticks), so its difference is 0 or a whole tick (log 31/30 over 3 mm:
+# 11 /m, either sign), quantisation and not a sensitivity.
+DURATION_BLIND = np.array([False, False, False, True, True, True])
 
 
 class Belief(NamedTuple):
@@ -334,6 +339,7 @@ def poke_evidence(make_twin, belief: Belief, motion, start, world_rest, world_im
   for (k, step), y in zip(columns, outcomes[1:]):
     if step != 0:  # a step clipped to nothing at a range's end measures nothing
       jacobian[:, k] = (y - outcomes[0]) / step
+  jacobian[2, DURATION_BLIND] = 0.0
   size = math.exp(world[1]) * world_tool_speed**2
   gyration = math.sqrt(float(reference.inertia) / float(reference.mass))
   distance = size * math.cos(world[3])
