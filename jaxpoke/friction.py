@@ -26,6 +26,7 @@ import numpy as np
 
 from jaxpoke._checks import require_finite
 from jaxpoke.cache import cache_dir, read_arrays, write_arrays
+from jaxpoke.compiler import jit
 from jaxpoke.objects import GRAVITY, PlanarObject, check_object
 
 # Coupled integrator, run in logarithmic time: each step advances a fixed
@@ -351,36 +352,38 @@ def build_slide_table(obj: PlanarObject, n_lat: int = 33, n_lon: int = 64,
   if n_lon % 2:
     raise ValueError("n_lon must be even (pole reflection pairs opposite meridians)")
   dtype = obj.mass.dtype
-  k = gyration_radius(obj)
-  lat = jnp.linspace(-jnp.pi / 2, jnp.pi / 2, n_lat, dtype=dtype)
-  lon = -jnp.pi + 2 * jnp.pi * jnp.arange(n_lon, dtype=dtype) / n_lon
-  b, p = jnp.meshgrid(lat, lon, indexing="ij")
-  unit_twists = jnp.stack([jnp.cos(b) * jnp.cos(p), jnp.cos(b) * jnp.sin(p), jnp.sin(b) / k],
-                          -1).reshape(-1, 3)
-  log_sigma = jnp.linspace(np.log(sigma_range[0]), np.log(sigma_range[1]), n_sigma, dtype=dtype)
-
-  @jax.jit
-  def level(o, ls):
-    mu = 1.0 / (jnp.exp(ls) * GRAVITY * k)
-    # Each level runs at the mu_d its sigma needs, but the load transfer is
-    # kept at the object's own mu_d (its gain is load_transfer * h * mu_d):
-    # the table is exact at obj.mu_d and close to it nearby.
-    rest = slide_coupled(o.replace(mu_d=mu, load_transfer=o.load_transfer * o.mu_d / mu),
-                         unit_twists, step, span)
-    return rest * (mu * GRAVITY) * jnp.array([1.0, 1.0, 1.0], dtype) * jnp.stack(
-        [jnp.ones_like(k), jnp.ones_like(k), k])
-
-  levels = [level(obj, ls) for ls in log_sigma]
-  values, cells = _tabulate(levels, (n_lat, n_lon, n_sigma), refine, jnp.dtype(cell_dtype))
-  return SlideTable(values=values, cells=cells, gyration=k,
-                    log_sigma=jnp.stack([log_sigma[0], log_sigma[-1]]))
+  concrete = not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(obj))
+  # The grid on the host: as eager jnp ops it compiled a program per op (~1 s).
+  k = (np.sqrt(np.asarray(obj.inertia) / np.asarray(obj.mass)).astype(dtype) if concrete
+       else gyration_radius(obj))
+  lat = np.linspace(-np.pi / 2, np.pi / 2, n_lat)
+  lon = -np.pi + 2 * np.pi * np.arange(n_lon) / n_lon
+  b, p = np.meshgrid(lat, lon, indexing="ij")
+  directions = np.stack([np.cos(b) * np.cos(p), np.cos(b) * np.sin(p), np.sin(b)],
+                        -1).reshape(-1, 3).astype(dtype)
+  log_sigma = np.linspace(np.log(sigma_range[0]), np.log(sigma_range[1]), n_sigma).astype(dtype)
+  values, cells = _tabulate(obj, k, directions, log_sigma, (n_lat, n_lon, n_sigma), refine,
+                            jnp.dtype(cell_dtype), step, span)
+  return SlideTable(values=values, cells=cells, gyration=jnp.asarray(k),
+                    log_sigma=jnp.asarray(log_sigma[[0, -1]]))
 
 
-@functools.partial(jax.jit, static_argnums=(1, 2, 3))
-def _tabulate(levels, shape, refine: int, cell_dtype):
-  """The integrated levels as values (n_lat, n_lon, n_sigma, 3) and their cells:
-  one compiled program (run eagerly, these steps compiled a program each, ~3 s)."""
-  values = jnp.stack(levels, 1).reshape(shape + (3,))  # (n_lat n_lon, n_sigma, 3) before
+@jit(static_argnums=(4, 5, 6, 7, 8))
+def _tabulate(obj, k, directions, log_sigma, shape, refine: int, cell_dtype, step, span):
+  """G on the (b, p, log sigma) grid, values (n_lat, n_lon, n_sigma, 3), and its cells.
+
+  Every level is slid at obj's own mu_d, at the twist size its sigma needs
+  (rho^2 = sigma mu_d g k): Coulomb friction scales a slide's length with
+  rho^2 and its time with rho, so this is the slide at sigma, and the load
+  transfer is obj.mu_d's by construction. All levels are one batch of
+  coupled slides in one compiled program (a program per level ran ~5x slower)."""
+  rho2 = jnp.exp(log_sigma) * obj.mu_d * GRAVITY * k  # (n_sigma,)
+  one = jnp.ones_like(k)
+  unit = directions * jnp.stack([one, one, 1 / k])  # rho = 1
+  twists = unit[None] * jnp.sqrt(rho2)[:, None, None]  # (n_sigma, n_lat n_lon, 3)
+  rest = slide_coupled(obj, twists.reshape(-1, 3), step, span).reshape(twists.shape)
+  g = rest * (obj.mu_d * GRAVITY / rho2)[:, None, None] * jnp.stack([one, one, k])
+  values = jnp.moveaxis(g, 0, 1).reshape(shape + (3,))
   return values, _corner_cells(_refine(values, refine)).astype(cell_dtype)
 
 
@@ -539,9 +542,9 @@ def _table_file_key(key: tuple) -> str:
   return digest.hexdigest()[:24]
 
 
-_slide_energy_jit = jax.jit(slide_energy)
-_slide_coupled_jit = jax.jit(slide_coupled, static_argnames=("step", "span"))
-_slide_fast_jit = jax.jit(slide_fast)
+_slide_energy_jit = jit(slide_energy)
+_slide_coupled_jit = jit(slide_coupled, static_argnames=("step", "span"))
+_slide_fast_jit = jit(slide_fast)
 
 
 def slide(obj: PlanarObject, twist: jax.Array, model: Model = "coupled") -> jax.Array:

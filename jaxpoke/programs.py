@@ -17,8 +17,9 @@ executable built for one CPU can crash on another: shared home directories
 on clusters). Anything else compiles afresh and is stored beside the
 others. It is loaded onto the devices it was compiled for.
 
-Called with traced arguments (inside a user's `jit`, `vmap` or `grad`), a
-`Program` is the plain jitted function. $JAXPOKE_PROGRAM_CACHE=0 turns the
+Programs compile with `jaxpoke.compiler.compiler_options()`. Called with
+traced arguments (inside a user's `jit`, `vmap` or `grad`), a `Program` is
+the plain jitted function. $JAXPOKE_PROGRAM_CACHE=0 turns the
 disk off (programs are then compiled once per process, as by `jax.jit`).
 The files are pickles (the executable and its argument trees): keep the
 cache directory as private as the rest of your home directory.
@@ -43,6 +44,7 @@ import numpy as np
 from jax.experimental import serialize_executable
 
 from jaxpoke.cache import cache_dir
+from jaxpoke.compiler import compiler_options
 
 log = logging.getLogger(__name__)
 
@@ -105,7 +107,8 @@ def _environment() -> dict[str, str]:
       backend=f"{jax.default_backend()} {backend.platform_version}",
       devices=" ".join(sorted({d.device_kind for d in jax.devices()})),
       xla_flags=os.environ.get("XLA_FLAGS", ""),
-      options=repr([(o, getattr(jax.config, o, None)) for o in _CONFIG_OPTIONS]))
+      options=repr([(o, getattr(jax.config, o, None)) for o in _CONFIG_OPTIONS]),
+      compiler_options=repr(compiler_options()))
     if jax.default_backend() == "cpu":
       _ENVIRONMENT["cpu"] = _cpu_flags()
   return _ENVIRONMENT
@@ -178,7 +181,7 @@ class Program:
 
   def _load_or_compile(self, signature: str, args):
     if not program_cache_enabled():
-      return self.jitted.lower(*args).compile()
+      return self.jitted.lower(*args).compile(compiler_options())
     path = self._path(signature)
     if path.exists():
       start = time.perf_counter()
@@ -199,7 +202,7 @@ class Program:
         log.warning("compiled program %s unreadable (%s: %s); compiling it again", path,
                     type(error).__name__, error)
     start, hits = time.perf_counter(), _JAX_CACHE_HITS["n"]
-    executable = self.jitted.lower(*args).compile()
+    executable = self.jitted.lower(*args).compile(compiler_options())
     log.debug("compiled program %s in %.2f s", self.name, time.perf_counter() - start)
     if _JAX_CACHE_HITS["n"] != hits:
       # Loaded from JAX's own persistent cache: such an executable serialises
@@ -208,7 +211,7 @@ class Program:
       log.debug("program %s came from JAX's compilation cache; compiling one to store",
                 self.name)
       executable = self._named_jit(f"{_source_hash()[:12]}_{os.urandom(4).hex()}").lower(
-        *args).compile()
+        *args).compile(compiler_options())
     _store(path, executable)
     return executable
 
