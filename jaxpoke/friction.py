@@ -26,7 +26,6 @@ import numpy as np
 
 from jaxpoke._checks import require_finite
 from jaxpoke.cache import cache_dir, read_arrays, write_arrays
-from jaxpoke.compiler import jit
 from jaxpoke.objects import GRAVITY, PlanarObject, check_object
 
 # Coupled integrator, run in logarithmic time: each step advances a fixed
@@ -368,7 +367,7 @@ def build_slide_table(obj: PlanarObject, n_lat: int = 33, n_lon: int = 64,
                     log_sigma=jnp.asarray(log_sigma[[0, -1]]))
 
 
-@jit(static_argnums=(4, 5, 6, 7, 8))
+@functools.partial(jax.jit, static_argnums=(4, 5, 6, 7, 8))
 def _tabulate(obj, k, directions, log_sigma, shape, refine: int, cell_dtype, step, span):
   """G on the (b, p, log sigma) grid, values (n_lat, n_lon, n_sigma, 3), and its cells.
 
@@ -542,9 +541,9 @@ def _table_file_key(key: tuple) -> str:
   return digest.hexdigest()[:24]
 
 
-_slide_energy_jit = jit(slide_energy)
-_slide_coupled_jit = jit(slide_coupled, static_argnames=("step", "span"))
-_slide_fast_jit = jit(slide_fast)
+_slide_energy_jit = jax.jit(slide_energy)
+_slide_coupled_jit = jax.jit(slide_coupled, static_argnames=("step", "span"))
+_slide_fast_jit = jax.jit(slide_fast)
 
 
 def slide(obj: PlanarObject, twist: jax.Array, model: Model = "coupled") -> jax.Array:

@@ -17,8 +17,8 @@ executable built for one CPU can crash on another: shared home directories
 on clusters). Anything else compiles afresh and is stored beside the
 others. It is loaded onto the devices it was compiled for.
 
-Programs compile with `jaxpoke.compiler.compiler_options()`. Called with
-traced arguments (inside a user's `jit`, `vmap` or `grad`), a `Program` is
+A latency-bound program compiles with `jaxpoke.compiler.latency_options()`,
+the others with XLA's defaults. Called with traced arguments (inside a user's `jit`, `vmap` or `grad`), a `Program` is
 the plain jitted function. $JAXPOKE_PROGRAM_CACHE=0 turns the
 disk off (programs are then compiled once per process, as by `jax.jit`).
 The files are pickles (the executable and its argument trees): keep the
@@ -44,7 +44,7 @@ import numpy as np
 from jax.experimental import serialize_executable
 
 from jaxpoke.cache import cache_dir
-from jaxpoke.compiler import compiler_options
+from jaxpoke.compiler import latency_options
 
 log = logging.getLogger(__name__)
 
@@ -107,8 +107,7 @@ def _environment() -> dict[str, str]:
       backend=f"{jax.default_backend()} {backend.platform_version}",
       devices=" ".join(sorted({d.device_kind for d in jax.devices()})),
       xla_flags=os.environ.get("XLA_FLAGS", ""),
-      options=repr([(o, getattr(jax.config, o, None)) for o in _CONFIG_OPTIONS]),
-      compiler_options=repr(compiler_options()))
+      options=repr([(o, getattr(jax.config, o, None)) for o in _CONFIG_OPTIONS]))
     if jax.default_backend() == "cpu":
       _ENVIRONMENT["cpu"] = _cpu_flags()
   return _ENVIRONMENT
@@ -125,11 +124,14 @@ class Program:
   name: a readable file-name prefix (letters, digits, '-', '_').
   options: the static options `fn` was built with (its closure), as a string
     that changes whenever the program would.
+  latency: whether its first result matters more than its throughput (one
+    plan, one fit): it then compiles with `latency_options()`.
   """
 
-  def __init__(self, name: str, fn: Callable, options: str = ""):
+  def __init__(self, name: str, fn: Callable, options: str = "", latency: bool = False):
     self.name = name
     self.options = options
+    self.latency = latency
     self._fn = fn
     self._executables: dict[Any, Any] = {}
 
@@ -171,17 +173,21 @@ class Program:
       self._executables[key] = self._load_or_compile(_signature(treedef, leaves), args)
     return self._executables[key]
 
+  def _compiler_options(self):
+    return latency_options() if self.latency else None
+
   def lower(self, *args):
     """The jitted function's `lower` (for inspection and benchmarks)."""
     return self.jitted.lower(*args)
 
   def _path(self, signature: str) -> Path:
-    key = repr((self.name, self.options, signature, sorted(_environment().items())))
+    key = repr((self.name, self.options, signature, sorted(_environment().items()),
+                self._compiler_options()))
     return program_dir() / f"{self.name}-{hashlib.sha256(key.encode()).hexdigest()[:24]}.xla"
 
   def _load_or_compile(self, signature: str, args):
     if not program_cache_enabled():
-      return self.jitted.lower(*args).compile(compiler_options())
+      return self.jitted.lower(*args).compile(self._compiler_options())
     path = self._path(signature)
     if path.exists():
       start = time.perf_counter()
@@ -202,7 +208,7 @@ class Program:
         log.warning("compiled program %s unreadable (%s: %s); compiling it again", path,
                     type(error).__name__, error)
     start, hits = time.perf_counter(), _JAX_CACHE_HITS["n"]
-    executable = self.jitted.lower(*args).compile(compiler_options())
+    executable = self.jitted.lower(*args).compile(self._compiler_options())
     log.debug("compiled program %s in %.2f s", self.name, time.perf_counter() - start)
     if _JAX_CACHE_HITS["n"] != hits:
       # Loaded from JAX's own persistent cache: such an executable serialises
@@ -211,7 +217,7 @@ class Program:
       log.debug("program %s came from JAX's compilation cache; compiling one to store",
                 self.name)
       executable = self._named_jit(f"{_source_hash()[:12]}_{os.urandom(4).hex()}").lower(
-        *args).compile(compiler_options())
+        *args).compile(self._compiler_options())
     _store(path, executable)
     return executable
 

@@ -7,7 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from jaxpoke import TABLE_I
+from jaxpoke import TABLE_I, planning
 from jaxpoke.sim import EpisodeConfig, EstimateConfig, run_episode
 from jaxpoke.sim import episode, replanner, twin_calibration
 from jaxpoke.sim.episode_sim import EpisodeSim
@@ -318,6 +318,16 @@ def test_online_identification_finds_a_support_nearer_the_middle_and_plans_its_c
   shift = np.array([0.0, 0.008])
   world = World(on_support(with_com_offset(belief, shift), "grid25"))
   calls = _spy_plans(monkeypatch)
+  traces = []  # (restarts, the planner's traces) of each call
+  spied = replanner.plan_pokes
+
+  def counted(*args, **kwargs):
+    before = planning.trace_count()
+    out = spied(*args, **kwargs)
+    traces.append((kwargs.get("restarts"), planning.trace_count() - before))
+    return out
+
+  monkeypatch.setattr(replanner, "plan_pokes", counted)
   progress, executions = _stop_before_second_poke(calls)
   records = []
   plain_record = episode.PokeRecord
@@ -334,9 +344,12 @@ def test_online_identification_finds_a_support_nearer_the_middle_and_plans_its_c
   assert 0.45 < one.support_spread < 0.9, one.support_spread
   estimated = np.asarray(one.com_shift)
   assert np.any(estimated != 0)
-  # The second plan: the belief's object, from and to its CoM's poses.
+  # The second plan: the belief's object, from and to its CoM's poses. Its
+  # support is the prior's slide table's (the planner reads none of it), so
+  # the planner compiles nothing more for the belief's points.
   obj, start, aimed_at = calls[executions[0]]
-  assert obj.support == "points"
+  assert obj.support == belief.support
+  assert traces[executions[0]] == (traces[0][0], 0)
   np.testing.assert_allclose(np.asarray(obj.com_offset) - np.asarray(belief.com_offset),
                              estimated, atol=1e-6)
   np.testing.assert_allclose(aimed_at, to_belief_frame(goal, estimated), atol=1e-9)

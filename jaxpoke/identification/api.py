@@ -141,8 +141,9 @@ def _stack(items: Sequence[PlanarObject]) -> PlanarObject:
 
 
 @functools.lru_cache(maxsize=32)
-def _batch_fn(config: FitConfig, chunk: int):
-  """jit(lax.map over blocks of `chunk` objects of vmap(fit_theta))."""
+def _batch_fn(config: FitConfig, chunk: int, single: bool = False):
+  """jit(lax.map over blocks of `chunk` objects of vmap(fit_theta)); a single
+  object's fit is waited for (jaxpoke.compiler), a batch's is a throughput."""
 
   def one(args):
     obj, data, theta0, free = args
@@ -152,7 +153,7 @@ def _batch_fn(config: FitConfig, chunk: int):
     # Blocks one after another keep a block's slides in cache on a CPU.
     return jax.lax.map(one, (objs, data, theta0, free), batch_size=chunk)
 
-  return Program("identify", run, repr((config, chunk)))
+  return Program("identify", run, repr((config, chunk)), latency=single)
 
 
 def _e_r_low(fit, e_r, bounds: Bounds) -> float:
@@ -199,7 +200,7 @@ def _run(stacked, singles, rows_list, free, combined, problems, object_ids, fit,
   # Converted on the host: an eager jnp conversion compiles a program per shape.
   data = jax.tree.map(lambda x: np.asarray(x, dtype if x.dtype.kind == "f" else x.dtype), data)
   args = (stacked, data, np.asarray(theta0, dtype), np.asarray(free))
-  compiled = _batch_fn(config, int(chunk)).compiled(*args)
+  compiled = _batch_fn(config, int(chunk), len(rows_list) == 1).compiled(*args)
   t2 = time.perf_counter()
   result = jax.block_until_ready(compiled(*args))
   t3 = time.perf_counter()

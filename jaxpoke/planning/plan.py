@@ -185,7 +185,9 @@ def _compiled(method: str, budget: tuple, batched: bool, chunk: int | None, rest
     out = jax.lax.map(body, chunked)
     return jax.tree.map(lambda a: a.reshape((n,) + a.shape[2:]), out)
 
-  return Program(f"plan-{method}", run, repr((budget, batched, chunk, restarts)))
+  # One plan is waited for, a batch is a throughput (jaxpoke.compiler).
+  return Program(f"plan-{method}", run, repr((budget, batched, chunk, restarts)),
+                 latency=not batched)
 
 
 def _problem_axes(problem: Problem):

@@ -34,7 +34,6 @@ import numpy as np
 
 from jaxpoke.contour import contour_point
 from jaxpoke.control import tracking_planning_limits
-from jaxpoke.friction import slide_table_for
 from jaxpoke.logs import LogError
 from jaxpoke.sim.config import EpisodeConfig
 from jaxpoke.sim.episode_sim import EpisodeSim
@@ -137,7 +136,7 @@ def run_episode(
       prior_scene, lambda b: twin_of(sim, World(b.obj, b.tool_solref)))
     if update_belief and replanner.options["model"] == "fast":
       # The prior's table serves every mu_d (read through sigma): no rebuild per update.
-      replanner.options["model"] = slide_table_for(obj)
+      replanner.use_table(obj)
 
   report("observe", 0.0, "observing the object")
   q_now, _ = sim.robot_state()

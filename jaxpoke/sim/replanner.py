@@ -16,6 +16,7 @@ import math
 import jax
 import numpy as np
 
+from jaxpoke.friction import SlideTable, slide_table_for
 from jaxpoke.planning import default_max_impulse, trace_count
 from jaxpoke.planning import plan as plan_pokes
 from jaxpoke.robot.workspace_map import cached_impulse_space
@@ -136,9 +137,27 @@ class Replanner:
   regions: (workspace, max-impulse factor) of each replan in turn.
   """
 
+  @property
+  def planning_obj(self):
+    """The object the planner is handed: `obj`, but where the model is a
+    SlideTable the support is the table's object's. The table stands for the
+    support, so the planner reads none of it; a belief's support of another
+    kind would only compile the planner again."""
+    table = self.table_obj
+    if table is None or not isinstance(self.options.get("model"), SlideTable):
+      return self.obj
+    return self.obj.replace(support=table.support, support_points=table.support_points,
+                            support_weights=table.support_weights)
+
+  def use_table(self, obj) -> None:
+    """Plans with `obj`'s slide table from now on, whatever the belief's support."""
+    self.options["model"] = slide_table_for(obj)
+    self.table_obj = obj
+
   def __init__(self, obj, goal, config: EpisodeConfig, options: dict, notes: list):
     self.obj, self.goal, self.config, self.notes = obj, goal, config, notes
     self.options = dict(options)
+    self.table_obj = None  # whose slide table options["model"] is (`use_table`)
     self.max_impulse = self.options.pop("max_impulse")
     self.options.pop("workspace")  # per call: replans may narrow the region
     self.full_space = self.options.get("impulse_space")
@@ -221,7 +240,7 @@ class Replanner:
         return jax.tree.map(
           np.asarray,
           plan_pokes(
-            self.obj,
+            self.planning_obj,
             pose,
             self.goal,
             key=plan_key,
