@@ -296,12 +296,15 @@ def test_online_identification_moves_the_belief_toward_the_world(monkeypatch):
   # tactile impulse and the camera's noise; the support's spread, free too,
   # trades with mu_d until a second poke), within two standard errors.
   assert abs(first.mu_d - true) < 0.6 * abs(prior - true), first.mu_d
-  assert 0 < first.mu_d_se < 0.15 * true
+  # One poke takes off well over a third of the prior's sd (log units).
+  prior_sd = twin_calibration.PRIOR_SD
+  assert 0 < first.mu_d_se < 0.6 * prior_sd[0] * true
   assert abs(first.mu_d - true) < 2 * first.mu_d_se
   # The mass is the world's (the belief's here) within 10% after one poke:
   # the twin's tactile impulse tells it apart from mu_d, 30% off in this world.
+  # Its sd shrinks less: the CoM, free too, trades with it in the impulse.
   assert first.mass == pytest.approx(float(world.obj.mass), rel=0.1)
-  assert 0 < first.mass_se < 0.1 * float(world.obj.mass)
+  assert 0 < first.mass_se < 0.8 * prior_sd[1] * float(world.obj.mass)
   assert 0.005 < first.tool_time_constant < 0.06
   # The first poke was planned with the prior, the second with the estimate.
   assert executions[0] >= 1 and len(planned_with) > executions[0]
