@@ -2,8 +2,8 @@
 
 On a CPU, XLA's MLIR fusion emitters (its default) take about twice the CPU
 time of its LLVM IR emitters to compile a single plan's program, which then
-runs as fast; batched plans and coupled slides run 20-35% slower with the
-LLVM IR emitters (experiments/bench_compile.py, bench_planning.py). A script
+runs as fast; batched plans and coupled slides run 20-40% slower with the
+LLVM IR emitters (experiments/ablations/latency_options_everywhere/). A script
 that plans once, or a closed loop that plans a few times, waits for the
 compile; a sweep waits for the throughput. So `plan` and a single object's
 `identify` compile with `latency_options()`, and `plan_batch`, batched fits,

@@ -18,9 +18,10 @@ on clusters). Anything else compiles afresh and is stored beside the
 others. It is loaded onto the devices it was compiled for.
 
 A latency-bound program compiles with `jaxpoke.compiler.latency_options()`,
-the others with XLA's defaults. Called with traced arguments (inside a user's `jit`, `vmap` or `grad`), a `Program` is
-the plain jitted function. $JAXPOKE_PROGRAM_CACHE=0 turns the
-disk off (programs are then compiled once per process, as by `jax.jit`).
+the others with XLA's defaults. Called with traced arguments (inside a
+user's `jit`, `vmap` or `grad`), a `Program` is the plain jitted function.
+$JAXPOKE_PROGRAM_CACHE=0 turns the disk off (programs are then compiled
+once per process, as by `jax.jit`).
 The files are pickles (the executable and its argument trees): keep the
 cache directory as private as the rest of your home directory.
 """

@@ -16,7 +16,7 @@ import math
 import jax
 import numpy as np
 
-from jaxpoke.friction import SlideTable, slide_table_for
+from jaxpoke.friction import slide_table_for
 from jaxpoke.planning import default_max_impulse, trace_count
 from jaxpoke.planning import plan as plan_pokes
 from jaxpoke.robot.workspace_map import cached_impulse_space
@@ -137,23 +137,6 @@ class Replanner:
   regions: (workspace, max-impulse factor) of each replan in turn.
   """
 
-  @property
-  def planning_obj(self):
-    """The object the planner is handed: `obj`, but where the model is a
-    SlideTable the support is the table's object's. The table stands for the
-    support, so the planner reads none of it; a belief's support of another
-    kind would only compile the planner again."""
-    table = self.table_obj
-    if table is None or not isinstance(self.options.get("model"), SlideTable):
-      return self.obj
-    return self.obj.replace(support=table.support, support_points=table.support_points,
-                            support_weights=table.support_weights)
-
-  def use_table(self, obj) -> None:
-    """Plans with `obj`'s slide table from now on, whatever the belief's support."""
-    self.options["model"] = slide_table_for(obj)
-    self.table_obj = obj
-
   def __init__(self, obj, goal, config: EpisodeConfig, options: dict, notes: list):
     self.obj, self.goal, self.config, self.notes = obj, goal, config, notes
     self.options = dict(options)
@@ -172,6 +155,23 @@ class Replanner:
     else:
       self.regions = [(poking_workspace(*workspace), 1.0)]
       self.regions += [(poking_workspace(*row[:3]), row[3]) for row in REPLAN_SCHEDULE[1:]]
+
+  @property
+  def planning_obj(self):
+    """The object the planner is handed: `obj`, with the support of the
+    object whose slide table it plans with (`use_table`). The table stands
+    for the support, so the planner reads none of it; a belief's support of
+    another kind would only compile the planner again."""
+    table = self.table_obj
+    if table is None:
+      return self.obj
+    return self.obj.replace(support=table.support, support_points=table.support_points,
+                            support_weights=table.support_weights)
+
+  def use_table(self, obj) -> None:
+    """Plans with `obj`'s slide table from now on, whatever the belief's support."""
+    self.options["model"] = slide_table_for(obj)
+    self.table_obj = obj
 
   def miss(self, p) -> float:
     """The plan's predicted miss in tolerances (1: at the tolerance's edge)."""
