@@ -346,6 +346,7 @@ def run_one(job, settings) -> dict:
     mu_d_error=[abs(m / true_mu - 1) for m in identified],
     mass_identified=masses,
     mass_se=[float(r.mass_se) for r in res.pokes],
+    slide_size_sd=[float(r.slide_size_sd) for r in res.pokes],
     mass_error=[abs(m / true_mass - 1) for m in masses],
     world_tool_time_constant=true_tool,
     tool_time_constant_identified=tools,

@@ -60,6 +60,9 @@ class PlannerConfig:
   execution_spread: tuple | None = None  # (translation, rotation) miss priced on the last poke
   reserve_correction: bool = False  # keep a plan with one poke fewer when it reaches
   undershoot: float = 1.0  # share of the travel aimed for by a poke that completes its plan
+  # That poke aimed this many sds of the belief's slide size short (online
+  # identification only; None: off).
+  uncertainty_aim: float | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -191,6 +194,12 @@ def check_config(config: EpisodeConfig) -> None:
     raise ValueError(
       f"planner.undershoot must be a fraction of the planned travel in (0, 1], got "
       f"{planner.undershoot!r}"
+    )
+  z = planner.uncertainty_aim
+  if z is not None and not (isinstance(z, (int, float)) and not isinstance(z, bool)
+                            and math.isfinite(z) and 0 <= z <= 3):
+    raise ValueError(
+      f"planner.uncertainty_aim must be None or a number of sds in [0, 3], got {z!r}"
     )
   count = rehearsal.count
   if isinstance(count, bool) or not isinstance(count, int) or not 0 <= count <= MAX_REHEARSALS:

@@ -46,8 +46,9 @@ from jaxpoke.sim.observation import near_tolerance_edge, pooled_pose, pose_error
 from jaxpoke.sim.poke_motion import (IMPULSE_RETRIES, default_poke_height, poke_motion,
                                      predicted_pose, rotation)
 from jaxpoke.sim.records import EpisodeResult, PokeRecord, poke_log
-from jaxpoke.sim.twin_calibration import (TOOL_TIME_CONSTANT, Belief, OnlineCalibration,
-                                          replay_start, to_belief_frame, to_seen_frame)
+from jaxpoke.sim.twin_calibration import (PRIOR_SD, TOOL_TIME_CONSTANT, Belief,
+                                          OnlineCalibration, replay_start, to_belief_frame,
+                                          to_seen_frame)
 from jaxpoke.sim.rehearsal import ExecutedPoke, rehearse_and_correct, twin_of
 from jaxpoke.sim.replanner import Replanner, first_poke, planner_options
 from jaxpoke.sim.world import World, as_world, check_belief
@@ -181,13 +182,24 @@ def run_episode(
       mass_estimate=calibration.mass, mass_se=calibration.mass_se,
       tool_time_constant_estimate=calibration.tool_time_constant,
       support_spread_estimate=calibration.support_spread,
-      com_shift_estimate=calibration.com_shift)
+      com_shift_estimate=calibration.com_shift, slide_size_sd=calibration.size_sd)
     if update_belief:
       scene = online.belief
       obj = scene.obj
       replanner.obj = obj
       replanner.goal = to_belief_frame(goal, scene.com_shift)
       twin = None  # rebuilt from the new belief at its next use
+
+  def belief_size_sd() -> float:
+    """sd (log units) of the next slide's size that the belief leaves: NaN
+    where the belief is not identified online; before the first poke the
+    prior's mu_d's (a slide's size goes as 1 / mu_d)."""
+    if online is None or not update_belief:
+      return math.nan
+    calibration = online.calibration
+    if calibration is None or not math.isfinite(calibration.size_sd):
+      return PRIOR_SD[0]
+    return calibration.size_sd
 
   first_plan = None
   first_plan_shift = scene.com_shift  # the belief CoM's shift the first plan's poses are of
@@ -261,7 +273,8 @@ def run_episode(
     loss = contact_loss(estimates, config.estimates, obj)
     gain_used = slide_gain(estimates)
     gain = 1.0 / math.sqrt(gain_used)
-    aimed = replanner.aim(p, j, len(records))
+    size_sd = belief_size_sd()
+    aimed = replanner.aim(p, j, len(records), size_sd)
     motion, scale, reasons = motion_for(p, j, pose_ref, (aimed,), loss, gain)
     candidates, first_j, first_aimed = [p], j, aimed
     failed = (p, j)
@@ -281,7 +294,7 @@ def run_episode(
       if jp is None:
         continue
       failed = (p, jp)
-      aimed = replanner.aim(p, jp, len(records))
+      aimed = replanner.aim(p, jp, len(records), size_sd)
       motion, scale, more = motion_for(p, jp, pose_ref, (aimed,), loss, gain)
       reasons += more
       if motion is not None:
@@ -324,7 +337,7 @@ def run_episode(
     if scale != aimed:
       notes.append(f"poke {n}: impulse scaled by {scale / aimed:.2g} to be feasible")
     if aimed != 1.0:
-      notes.append(f"poke {n}: aimed at {config.planner.undershoot:g} of its planned travel")
+      notes.append(f"poke {n}: aimed at {aimed * aimed:.2g} of its planned travel")
     point_body = np.asarray(p.points[j], float)
     impulse_body = scale * np.asarray(p.impulses[j], float)
     # What the arm was sent to do: the plan's poke, or the rehearsals' correction of it.

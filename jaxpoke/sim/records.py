@@ -47,7 +47,9 @@ class PokeRecord:
   NaN when off or without contact); tool_time_constant_estimate [s]: the
   identified tool contact's time constant; support_spread_estimate and
   com_shift_estimate (2,) [m]: the identified support spread and the CoM's
-  shift from the camera's point (EstimateConfig.identify_structure).
+  shift from the camera's point (EstimateConfig.identify_structure);
+  slide_size_sd: the sd (log units) of a slide's size that this estimate
+  leaves (twin_calibration.slide_size_sd).
   """
 
   index: int
@@ -91,6 +93,7 @@ class PokeRecord:
   tool_time_constant_estimate: float = math.nan
   support_spread_estimate: float = math.nan
   com_shift_estimate: tuple = (math.nan, math.nan)
+  slide_size_sd: float = math.nan
 
   def row(self) -> dict:
     """A flat dict for tables (JSON-ready floats)."""

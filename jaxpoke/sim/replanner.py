@@ -30,6 +30,12 @@ IMPULSE_SPACE_ERODE = None
 # [m] constraint violation a room plan may keep (0.1 mm outside W, or 0.1% of
 # the space's peak tool speed beyond it): its poke sits on the widened bounds.
 ROOM_VIOLATION_SLACK = 1e-4
+# sd (log units) of a poke's travel along its path about the plan's, where
+# the controller knows the world: the arm's execution and the camera
+# (experiments/results/accuracy_table_closed_mismatch.json, perfect row,
+# pokes of 20 mm or more: 0.038-0.050 by poke). PlannerConfig.uncertainty_aim
+# adds it to the belief's.
+EXECUTION_SIZE_SD = 0.045
 # The hybrid planner's budget in episodes (PlannerConfig.budget).
 EPISODE_BUDGET = (
   ("num_samples", 512),
@@ -178,15 +184,24 @@ class Replanner:
     tol_t, tol_r = self.config.tolerance
     return max(float(p.translation_error) / tol_t, float(p.rotation_error) / tol_r)
 
-  def aim(self, p, j, pokes_done: int) -> float:
-    """The impulse scale of poke j: undershoot (PlannerConfig.undershoot) when
-    it completes its plan and the budget still holds a poke to finish the approach."""
-    config = self.config
-    if not (config.closed_loop and config.planner.undershoot < 1):
+  def aim(self, p, j, pokes_done: int, size_sd: float = math.nan) -> float:
+    """The impulse scale of poke j when it completes its plan and the budget
+    still holds a poke to finish the approach: the square root (a slide's
+    size goes as J^2) of the travel share PlannerConfig.undershoot, or of
+    exp(-uncertainty_aim * size_sd) where that is shorter; size_sd: the sd
+    (log units) of the slide's size that the belief leaves (NaN: none), to
+    which the execution's own (EXECUTION_SIZE_SD) adds. 1 otherwise. Short of the goal, a poke in the same direction can finish;
+    beyond it, the arm would have to poke from the other side."""
+    config, planner = self.config, self.config.planner
+    share = float(planner.undershoot)
+    if planner.uncertainty_aim is not None and math.isfinite(size_sd):
+      sd = math.hypot(float(size_sd), EXECUTION_SIZE_SD)
+      share = min(share, math.exp(-float(planner.uncertainty_aim) * sd))
+    if not (config.closed_loop and share < 1):
       return 1.0
     completes = first_poke_after(p, j) is None
     if completes and config.poke_budget - pokes_done >= 2:
-      return math.sqrt(float(config.planner.undershoot))
+      return math.sqrt(share)
     return 1.0
 
   def restore_space(self, pokes_done: int) -> None:

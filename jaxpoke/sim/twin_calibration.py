@@ -159,7 +159,9 @@ class PokeEvidence(NamedTuple):
 class Calibration(NamedTuple):
   """The estimate: mu_d, mass [kg], the tool contact's time constant [s],
   the support's spread and the CoM's shift (2,) [m] from the seen point,
-  their standard errors (NaN for what is not identified), pokes used."""
+  their standard errors (NaN for what is not identified), pokes used, and
+  size_sd: the sd (log units) of a poke's slide size at a given tool speed
+  that the estimate's errors leave (`slide_size_sd`; NaN without a poke)."""
 
   mu_d: float
   mu_d_se: float
@@ -172,6 +174,7 @@ class Calibration(NamedTuple):
   support_spread_se: float = math.nan
   com_shift: tuple = (0.0, 0.0)
   com_shift_se: tuple = (math.nan, math.nan)
+  size_sd: float = math.nan
 
   def parameters(self) -> np.ndarray:
     """(NUM_PARAMETERS,) the estimate in PARAMETERS' units."""
@@ -180,13 +183,23 @@ class Calibration(NamedTuple):
                      float(self.com_shift[0]), float(self.com_shift[1])])
 
 
-def _calibration(x, se, pokes: int) -> Calibration:
+def _calibration(x, se, pokes: int, size_sd: float = math.nan) -> Calibration:
   """A Calibration from parameters x and their standard errors se (PARAMETERS' units)."""
   mu, mass, tool, spread = np.exp(x[:4])
   return Calibration(float(mu), float(mu * se[0]), float(mass), float(mass * se[1]),
                      float(tool), float(tool * se[2]), int(pokes), float(spread),
                      float(spread * se[3]), (float(x[4]), float(x[5])),
-                     (float(se[4]), float(se[5])))
+                     (float(se[4]), float(se[5])), float(size_sd))
+
+
+def slide_size_sd(evidence: PokeEvidence, covariance, free) -> float:
+  """sd (log units) of a slide's size at a given tool speed that parameters
+  with `covariance` (over the `free` ones) leave: the poke's sensitivities
+  (the outcome `log size / V^2`'s row of its jacobian) through the
+  covariance. The latest poke's sensitivities stand for the next one's: a
+  Coulomb slide's size goes as 1 / mu_d wherever it is poked."""
+  g = np.asarray(evidence.jacobian, float)[1, free]
+  return float(math.sqrt(max(float(g @ np.asarray(covariance, float) @ g), 0.0)))
 
 
 def to_belief_frame(pose, shift) -> np.ndarray:
@@ -421,7 +434,8 @@ def calibrate(prior: Belief, evidence: Sequence[PokeEvidence],
   x, se = x0.copy(), np.full(NUM_PARAMETERS, math.nan)
   x[free] += dx
   se[free] = np.sqrt(np.diag(cov))
-  return _calibration(_bounded(prior.prior_object, x), se, len(evidence))
+  size_sd = slide_size_sd(evidence[-1], cov, free) if evidence else math.nan
+  return _calibration(_bounded(prior.prior_object, x), se, len(evidence), size_sd)
 
 
 def relinearised(make_twin, prior: Belief, evidence: Sequence[PokeEvidence],
@@ -441,7 +455,8 @@ def relinearised(make_twin, prior: Belief, evidence: Sequence[PokeEvidence],
 
   def bounded(calibration):
     x = centre + np.clip(calibration.parameters() - centre, -max_step, max_step)
-    return _calibration(x, _standard_errors(calibration), calibration.pokes)
+    return _calibration(x, _standard_errors(calibration), calibration.pokes,
+                        calibration.size_sd)
 
   calibration = bounded(calibrate(prior, evidence, prior_sd))
   for _ in range(rounds):
