@@ -1,5 +1,7 @@
 """One short closed-loop episode in MuJoCo: impulse reconstruction, log, limits."""
 
+import math
+
 import jax.numpy as jnp
 import pytest
 import numpy as np
@@ -176,6 +178,32 @@ def test_undershoot_outside_zero_to_one_is_refused():
                                                                impulse_space=False)))
   assert planner_options(box, EpisodeConfig(planner=PlannerConfig(undershoot=0.85,
                                                                    impulse_space=False)))
+
+
+def test_a_completing_poke_is_aimed_short_by_the_beliefs_uncertainty():
+  from types import SimpleNamespace
+
+  from jaxpoke.sim.replanner import EXECUTION_SIZE_SD, Replanner
+
+  box = TABLE_I["box1"]
+  completes = SimpleNamespace(k=2, impulses=np.array([[0.1, 0.0], [0.0, 0.0]]))
+  continues = SimpleNamespace(k=2, impulses=np.array([[0.1, 0.0], [0.05, 0.0]]))
+
+  def replanner(**planner):
+    config = EpisodeConfig(planner=PlannerConfig(impulse_space=False, **planner))
+    return Replanner(box, np.zeros(3), config, planner_options(box, config), [])
+
+  aiming = replanner(uncertainty_aim=1.5)
+  sd = math.hypot(0.1, EXECUTION_SIZE_SD)
+  # Travel goes as J^2: the impulse is the square root of the travel's share.
+  assert aiming.aim(completes, 0, 0, 0.1) == pytest.approx(math.exp(-1.5 * sd / 2))
+  assert aiming.aim(continues, 0, 0, 0.1) == 1.0  # the plan's next poke follows
+  assert aiming.aim(completes, 0, 3, 0.1) == 1.0  # the budget's last poke: nothing finishes
+  assert aiming.aim(completes, 0, 0, math.nan) == 1.0  # no belief's uncertainty (perfect)
+  # A fixed undershoot that is shorter wins; off, nothing is aimed short.
+  both = replanner(uncertainty_aim=1.0, undershoot=0.5)
+  assert both.aim(completes, 0, 0, 0.01) == pytest.approx(math.sqrt(0.5))
+  assert replanner().aim(completes, 0, 0, 0.1) == 1.0
 
 
 def test_first_poke_after_skips_zero_impulses():

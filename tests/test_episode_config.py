@@ -29,6 +29,10 @@ def test_unknown_fields_and_groups_are_named(fields, match):
 @pytest.mark.parametrize("config, match", [
   (EpisodeConfig(camera=CameraConfig(rest_frames=0)), "camera.rest_frames must be an integer"),
   (EpisodeConfig(planner=PlannerConfig(undershoot=1.5)), "planner.undershoot must be"),
+  (EpisodeConfig(planner=PlannerConfig(uncertainty_aim=-1.0)), "planner.uncertainty_aim must"),
+  (EpisodeConfig(planner=PlannerConfig(uncertainty_aim=float("nan"))),
+   "planner.uncertainty_aim must"),
+  (EpisodeConfig(planner=PlannerConfig(uncertainty_aim=True)), "planner.uncertainty_aim must"),
   (EpisodeConfig(tolerance=(0.005, 0.0)), "tolerance must be two numbers > 0"),
   (EpisodeConfig(estimates=EstimateConfig(identify="yes")),
    "estimates.identify must be None, True or False"),

@@ -128,6 +128,28 @@ def test_standard_errors_follow_the_evidence_sd():
   assert one.tool_time_constant_se / one.tool_time_constant == pytest.approx(0.02, rel=1e-3)
 
 
+def test_the_slide_size_sd_is_what_the_evidence_leaves_of_the_size():
+  # One poke with as many outcomes as parameters, no prior pull: the
+  # parameters are known only through the mix the outcomes measure, each
+  # to its sd, so the size's sd is the measurement's own (0.02), though
+  # mu_d alone is known worse (0.029).
+  prior = tc.Belief(TABLE_I["box1"], structure=False)
+  x0 = prior.log_parameters()
+  mix = SENSITIVITIES[:3, :3]
+  f = lambda x: mix @ x[:3]
+  cal = tc.calibrate(prior, [_evidence(f, x0 + [0.2, -0.1, 0.3, 0, 0, 0], x0, prior.free())],
+                     prior_sd=FLAT)
+  assert cal.size_sd == pytest.approx(0.02, rel=1e-3)
+  assert cal.mu_d_se / cal.mu_d > 1.3 * cal.size_sd
+  # Without a poke there is no slide to speak of.
+  assert math.isnan(tc.calibrate(prior, []).size_sd)
+  # The closed form: g C g for the size row g and a covariance C.
+  e = _evidence(f, x0, x0, prior.free())
+  cov = np.diag([0.01, 0.04, 0.09])
+  g = mix[1]
+  assert tc.slide_size_sd(e, cov, prior.free()) == pytest.approx(math.sqrt(g @ cov @ g))
+
+
 def _rest_for(y, start, gyration):
   """The rest pose (seen frame) whose outcomes (tool speed 1) are y's size,
   rotation share and heading."""
