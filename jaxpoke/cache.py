@@ -12,7 +12,8 @@ persistent cache at `cache_dir() / "jax"` so that a second call loads them:
 
 `read_arrays` / `write_arrays` keep computed tables (slide tables, IK
 tables) under the same root: written atomically, so parallel processes never
-read half a file, and skipped where the root is read-only. Everything under
+read half a file, and skipped where the root is read-only; `keep_newest`
+bounds a folder of them to its most recently used files. Everything under
 the root is safe to delete.
 """
 
@@ -92,6 +93,31 @@ def write_arrays(path: Path, arrays: dict[str, np.ndarray]) -> bool:
   except OSError:
     partial.unlink(missing_ok=True)
     return False
+
+
+def keep_newest(folder: Path, pattern: str, count: int) -> int:
+  """Deletes all but the `count` most recently used files matching `pattern`
+  in `folder` (used: written, or marked by `mark_used`); returns how many went."""
+  try:
+    files = sorted(folder.glob(pattern), key=lambda p: p.stat().st_mtime, reverse=True)
+  except OSError:  # a file deleted by another process while listing: next time
+    return 0
+  gone = 0
+  for path in files[count:]:
+    try:
+      path.unlink()
+      gone += 1
+    except OSError:
+      pass
+  return gone
+
+
+def mark_used(path: Path) -> None:
+  """Marks a stored file as just used, for `keep_newest` (where the root is writable)."""
+  try:
+    os.utime(path)
+  except OSError:
+    pass
 
 
 # What jaxpoke writes under the root (`jax` only where it holds JAX's cache).

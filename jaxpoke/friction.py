@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxpoke._checks import require_finite
-from jaxpoke.cache import cache_dir, read_arrays, write_arrays
+from jaxpoke.cache import cache_dir, keep_newest, mark_used, read_arrays, write_arrays
 from jaxpoke.objects import GRAVITY, PlanarObject, check_object
 
 # Coupled integrator, run in logarithmic time: each step advances a fixed
@@ -516,18 +516,23 @@ def slide_table_for(obj: PlanarObject) -> SlideTable:
     stored = read_arrays(path)
     if stored is not None and set(stored) == set(_TABLE_FIELDS):
       _TABLES[key] = SlideTable(**{f: jnp.asarray(stored[f]) for f in _TABLE_FIELDS})
+      mark_used(path)
     else:
       _TABLES[key] = build_slide_table(obj)
-      write_arrays(path, {f: np.asarray(getattr(_TABLES[key], f)) for f in _TABLE_FIELDS})
+      if write_arrays(path, {f: np.asarray(getattr(_TABLES[key], f)) for f in _TABLE_FIELDS}):
+        keep_newest(path.parent, "slide_table_*.npz", MAX_STORED_TABLES)
   return _TABLES[key]
 
 
 _TABLE_FIELDS = ("values", "cells", "gyration", "log_sigma")
+# Tables kept on disk, the most recently used (8 MB each): a sweep over
+# objects would otherwise store one per object drawn.
+MAX_STORED_TABLES = 64
 
 
 def slide_table_dir():
   """Where `slide_table_for` keeps its tables: `jaxpoke.cache.cache_dir()` /
-  "slide_tables" (about 8 MB each). Safe to delete."""
+  "slide_tables" (about 8 MB each, the MAX_STORED_TABLES most recently used). Safe to delete."""
   return cache_dir() / "slide_tables"
 
 
