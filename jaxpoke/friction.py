@@ -352,6 +352,8 @@ def build_slide_table(obj: PlanarObject, n_lat: int = 33, n_lon: int = 64,
     raise ValueError("n_lon must be even (pole reflection pairs opposite meridians)")
   dtype = obj.mass.dtype
   concrete = not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(obj))
+  if concrete:
+    check_object(obj)  # a NaN or negative mass would tabulate NaN throughout
   # The grid on the host: as eager jnp ops it compiled a program per op (~1 s).
   k = (np.sqrt(np.asarray(obj.inertia) / np.asarray(obj.mass)).astype(dtype) if concrete
        else gyration_radius(obj))

@@ -1,4 +1,4 @@
-"""jaxpoke.cache's bound on stored tables, and slide_table_for keeping to it."""
+"""jaxpoke.cache's bound on stored tables, slide_table_for keeping to it, and the tables it refuses."""
 
 import os
 
@@ -46,3 +46,9 @@ def test_stored_slide_tables_are_bounded(monkeypatch, tmp_path):
     friction.slide_table_for(obj)
   assert built == pytest.approx([0.3, 0.35, 0.4, 0.3])
   assert float(friction.slide_table_for(objects[0]).gyration) == pytest.approx(0.05)
+
+
+def test_a_table_of_an_impossible_object_is_refused():
+  box = TABLE_I["box1"]
+  with pytest.raises(ValueError, match="mass must be a finite positive scalar"):
+    friction.build_slide_table(box.replace(mass=jnp.asarray(-0.2, box.mass.dtype)))
