@@ -53,3 +53,23 @@ def test_pokes_left_does_not_recompile():
 def test_pokes_left_out_of_range_is_refused(bad):
   with pytest.raises(ValueError, match="pokes_left must be an integer in 1..max_pokes"):
     plan(OBJ, START, GOAL, pokes_left=bad)
+
+
+def test_min_pokes_takes_the_best_plan_of_exactly_that_many():
+  # Near goal: the free plan takes one poke; asked for at least three, the
+  # plan is the same solve's best 3-poke candidate, never cheaper, no recompile.
+  key = jax.random.key(5)
+  near = (0.52, -0.03, 0.2)
+  free = plan(OBJ, START, near, key=key, pokes_left=3)
+  before = trace_count()
+  three = plan(OBJ, START, near, key=key, pokes_left=3, min_pokes=3)
+  assert trace_count() == before
+  assert int(free.k) < 3 and int(three.k) == 3
+  assert float(three.cost) >= float(free.cost) - 1e-7
+  assert np.all(np.linalg.norm(np.asarray(three.impulses)[:3], axis=1) > 0)
+
+
+@pytest.mark.parametrize("bad", [0, 4, 1.5, True])
+def test_min_pokes_out_of_range_is_refused(bad):
+  with pytest.raises(ValueError, match="min_pokes must be an integer in 1..pokes_left = 3"):
+    plan(OBJ, START, GOAL, pokes_left=3, min_pokes=bad)

@@ -154,25 +154,27 @@ def _solve_restarts(solver, problem, key, restarts: int):
 def _compiled(method: str, budget: tuple, batched: bool, chunk: int | None, restarts: int = 1):
   solver = _FACTORIES[method](**dict(budget))
 
-  def one(problem, key, tolerance, pokes_left):
+  def one(problem, key, tolerance, pokes):
+    pokes_left, min_pokes = pokes[0], pokes[1]
     if problem.last_poke_index is not None:
       # The margin and least travel belong to the budget's last poke (traced: no recompiling).
       problem = problem.replace(last_poke_index=(pokes_left - 1).astype(jnp.int32))
     x_per_k, cost_per_k = _solve_restarts(solver, problem, key, restarts)
     # Traced, so a shrinking poke budget in a closed loop does not recompile:
     # the solver still solves every k <= K, only the choice of k is limited.
-    allowed = jnp.arange(1, problem.max_pokes + 1) <= pokes_left
+    ks = jnp.arange(1, problem.max_pokes + 1)
+    allowed = (ks <= pokes_left) & (ks >= min_pokes)
     return _plan_from(problem, choose_k(x_per_k, jnp.where(allowed, cost_per_k, jnp.inf)),
                       tolerance)
 
-  def run(problem, key, tolerance, pokes_left):
+  def run(problem, key, tolerance, pokes):
     _TRACES["count"] += 1  # runs at trace time only
     if not batched:
-      return one(problem, key, tolerance, pokes_left)
+      return one(problem, key, tolerance, pokes)
     batch = jax.vmap(one, in_axes=(_problem_axes(problem), 0, None, None))
     n = problem.start.shape[0]
     if chunk is None or n <= chunk:
-      return batch(problem, key, tolerance, pokes_left)
+      return batch(problem, key, tolerance, pokes)
     # Cache-sized chunks one after another (n is a multiple of chunk).
     def split(a):
       return a.reshape((n // chunk, chunk) + a.shape[1:])
@@ -180,7 +182,7 @@ def _compiled(method: str, budget: tuple, batched: bool, chunk: int | None, rest
 
     def body(args):
       start, goal, k = args
-      return batch(problem.replace(start=start, goal=goal), k, tolerance, pokes_left)
+      return batch(problem.replace(start=start, goal=goal), k, tolerance, pokes)
 
     out = jax.lax.map(body, chunked)
     return jax.tree.map(lambda a: a.reshape((n,) + a.shape[2:]), out)
@@ -219,14 +221,19 @@ def _restarts(restarts) -> int:
   return int(restarts)
 
 
-def _pokes_left(pokes_left, max_pokes) -> np.ndarray:
-  if pokes_left is None:
-    return np.int32(max_pokes)
-  if isinstance(pokes_left, bool) or not isinstance(pokes_left, (int, np.integer)) or not (
-      1 <= int(pokes_left) <= int(max_pokes)):
+def _pokes(pokes_left, min_pokes, max_pokes) -> np.ndarray:
+  """(2,) int32 (most, least) pokes a plan may take."""
+  most = max_pokes if pokes_left is None else pokes_left
+  if isinstance(most, bool) or not isinstance(most, (int, np.integer)) or not (
+      1 <= int(most) <= int(max_pokes)):
     raise ValueError(f"pokes_left must be an integer in 1..max_pokes = {max_pokes}, "
                      f"got {pokes_left!r}")
-  return np.int32(pokes_left)
+  least = 1 if min_pokes is None else min_pokes
+  if isinstance(least, bool) or not isinstance(least, (int, np.integer)) or not (
+      1 <= int(least) <= int(most)):
+    raise ValueError(f"min_pokes must be an integer in 1..pokes_left = {int(most)}, "
+                     f"got {min_pokes!r}")
+  return np.array([most, least], np.int32)
 
 
 @functools.lru_cache(maxsize=1)
@@ -245,7 +252,8 @@ def plan(obj: PlanarObject, start, goal, max_pokes: int = 4, method: str = "hybr
          model: Any = "fast", weights=Weights(), key: jax.Array | None = None,
          workspace: Any = "default", table_bounds=None, symmetry: int = 1,
          max_impulse=None, tolerance=DEFAULT_TOLERANCE, budget: dict | None = None,
-         pokes_left: int | None = None, restarts: int = 1, **problem_options) -> Plan:
+         pokes_left: int | None = None, restarts: int = 1, min_pokes: int | None = None,
+         **problem_options) -> Plan:
   """Plans the fewest pokes that slide `obj` from `start` to `goal`.
 
   Args:
@@ -270,6 +278,9 @@ def plan(obj: PlanarObject, start, goal, max_pokes: int = 4, method: str = "hybr
     pokes_left: the plan takes at most this many pokes, 1..max_pokes (None:
       max_pokes); a closed loop passes its remaining poke budget. Changing it
       does not recompile.
+    min_pokes: the plan takes at least this many pokes, 1..pokes_left (None:
+      1); a closed loop that wants a last poke after the approach passes
+      pokes_left. Changing it does not recompile.
     restarts: independent searches from `restart_keys(key, restarts)` (one
       compiled program, vmapped); each k keeps its cheapest, so the plan
       costs at most the plain one's (up to float round-off: the vmapped
@@ -298,11 +309,11 @@ def plan(obj: PlanarObject, start, goal, max_pokes: int = 4, method: str = "hybr
     # round instead of several narrow ones (GPU_BUDGET).
     budget = GPU_BUDGET
   budget, key, tol = _check(method, budget, key, tolerance)
-  left = _pokes_left(pokes_left, max_pokes)
+  pokes = _pokes(pokes_left, min_pokes, max_pokes)
   restarts = _restarts(restarts)
   problem = make_problem(obj, start, goal, max_pokes, model, weights, workspace, table_bounds,
                          symmetry, max_impulse, **problem_options)
-  return _compiled(method, budget, False, None, restarts)(problem, key, tol, left)
+  return _compiled(method, budget, False, None, restarts)(problem, key, tol, pokes)
 
 
 def plan_batch(obj: PlanarObject, starts, goals, max_pokes: int = 4, method: str = "hybrid",
@@ -310,7 +321,7 @@ def plan_batch(obj: PlanarObject, starts, goals, max_pokes: int = 4, method: str
                workspace: Any = "default", table_bounds=None, symmetry: int = 1,
                max_impulse=None, tolerance=DEFAULT_TOLERANCE, budget: dict | None = None,
                chunk: int | None = "auto", pokes_left: int | None = None,
-               restarts: int = 1, **problem_options) -> Plan:
+               restarts: int = 1, min_pokes: int | None = None, **problem_options) -> Plan:
   """`plan` for B problems of one object: starts, goals (B, 3) -> Plan with leading B.
 
   Problem b uses `jax.random.fold_in(key, b)` (and its `restart_keys`). On a
@@ -338,5 +349,5 @@ def plan_batch(obj: PlanarObject, starts, goals, max_pokes: int = 4, method: str
                          symmetry, max_impulse, validate=False, **problem_options)
   keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n + pad))
   out = _compiled(method, budget, True, chunk, restarts)(problem, keys, tol,
-                                                         _pokes_left(pokes_left, max_pokes))
+                                                         _pokes(pokes_left, min_pokes, max_pokes))
   return jax.tree.map(lambda a: a[:n], out) if pad else out

@@ -63,6 +63,10 @@ class PlannerConfig:
   # That poke aimed this many sds of the belief's slide size short (online
   # identification only; None: off).
   uncertainty_aim: float | None = None
+  # [m] With two or more pokes left and a belief identified online, a plan
+  # that completes with a poke the belief cannot place within the tolerance
+  # is planned again with one more poke, of at least this travel (None: off).
+  approach: float | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -200,6 +204,12 @@ def check_config(config: EpisodeConfig) -> None:
                             and math.isfinite(z) and 0 <= z <= 3):
     raise ValueError(
       f"planner.uncertainty_aim must be None or a number of sds in [0, 3], got {z!r}"
+    )
+  a = planner.approach
+  if a is not None and not (isinstance(a, (int, float)) and not isinstance(a, bool)
+                            and math.isfinite(a) and 0 < a <= 0.2):
+    raise ValueError(
+      f"planner.approach must be None or the last poke's least travel in (0, 0.2] m, got {a!r}"
     )
   count = rehearsal.count
   if isinstance(count, bool) or not isinstance(count, int) or not 0 <= count <= MAX_REHEARSALS:

@@ -227,6 +227,7 @@ def run_episode(
     # belief's CoM has not moved from the prior's), with the belief the
     # pokes so far calibrate.
     settle_belief()
+    replanner.size_sd = belief_size_sd()
     shift = scene.com_shift
     start_b = to_belief_frame(observed, shift)
     report("plan", fraction, f"planning poke {n}")
@@ -273,7 +274,7 @@ def run_episode(
     loss = contact_loss(estimates, config.estimates, obj)
     gain_used = slide_gain(estimates)
     gain = 1.0 / math.sqrt(gain_used)
-    size_sd = belief_size_sd()
+    size_sd = replanner.size_sd
     aimed = replanner.aim(p, j, len(records), size_sd)
     motion, scale, reasons = motion_for(p, j, pose_ref, (aimed,), loss, gain)
     candidates, first_j, first_aimed = [p], j, aimed

@@ -107,16 +107,19 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
     budget=budget,
     restarts=int(planner.restarts),
     weights=tuple(float(w) for w in weights),
+    # An approach replan prices the belief's spread on its last poke.
     execution_spread=(
       tuple(float(v) for v in planner.execution_spread)
       if config.closed_loop and planner.execution_spread is not None
-      else None
+      else (0.0, 0.0) if config.closed_loop and planner.approach is not None else None
     ),
     last_poke_margin=(
       last.margin if config.closed_loop and last.margin is not None else None
     ),
+    # An approach replan sets the least travel: 0 otherwise, one compiled planner.
     last_poke_travel=(
-      float(last.travel) if config.closed_loop and last.travel is not None else None
+      float(last.travel) if config.closed_loop and last.travel is not None
+      else 0.0 if config.closed_loop and planner.approach is not None else None
     ),
   )
 
@@ -151,6 +154,9 @@ class Replanner:
     self.options.pop("workspace")  # per call: replans may narrow the region
     self.full_space = self.options.get("impulse_space")
     self.excluded_at = 0  # pokes executed when the exclusions began
+    # sd (log units) of a slide's size that the belief leaves, NaN where it
+    # has none (perfect knowledge, a fixed belief): the episode sets it.
+    self.size_sd = math.nan
     self.traces_before = None  # planner traces before the first replan
     self.restart_traces = 0  # traces of the restarts' program (compiled at its first use)
     workspace = config.planner.workspace
@@ -204,6 +210,25 @@ class Replanner:
       return math.sqrt(share)
     return 1.0
 
+  def spread_in_tolerances(self, p) -> float:
+    """How far (in tolerances) the belief's uncertainty spreads the rest pose
+    of plan p's last poke: the size's sd (self.size_sd with EXECUTION_SIZE_SD)
+    times its travel, and times its turn."""
+    k = int(p.k)
+    step = np.asarray(p.poses[k], float) - np.asarray(p.poses[k - 1], float)
+    sd = math.hypot(float(self.size_sd), EXECUTION_SIZE_SD)
+    tol_t, tol_r = self.config.tolerance
+    return sd * max(float(np.linalg.norm(step[:2])) / tol_t,
+                    abs(math.remainder(float(step[2]), 2 * math.pi)) / tol_r)
+
+  def needs_approach(self, p, left: int) -> bool:
+    """Whether plan p completes with a poke the belief cannot place within
+    the tolerance while a poke is left after it (PlannerConfig.approach)."""
+    config = self.config
+    return (config.planner.approach is not None and config.closed_loop
+            and math.isfinite(self.size_sd) and int(p.k) < left and int(p.k) >= 1
+            and self.miss(p) <= 0.5 and self.spread_in_tolerances(p) > 1.0)
+
   def restore_space(self, pokes_done: int) -> None:
     """Brings excluded pokes back once a poke has been executed."""
     if pokes_done != self.excluded_at:
@@ -250,7 +275,9 @@ class Replanner:
     }
     staging = dict(no_margin) if left <= 1 else {}
 
-    def call(pokes, impulse_bound=bound):
+    def call(pokes, impulse_bound=bound, exactly=False):
+      pokes = int(np.clip(pokes, 1, config.max_pokes))
+
       def search(restarts):
         return jax.tree.map(
           np.asarray,
@@ -261,7 +288,8 @@ class Replanner:
             key=plan_key,
             max_impulse=impulse_bound,
             workspace=workspace,
-            pokes_left=int(np.clip(pokes, 1, config.max_pokes)),
+            pokes_left=pokes,
+            min_pokes=pokes if exactly else None,
             **{**options, "execution_spread": spread, **staging, "restarts": restarts},
           ),
         )
@@ -291,6 +319,22 @@ class Replanner:
       # Feasible first, then nearer.
       if (float(p_free.violation) > 0, self.miss(p_free)) < (float(p.violation) > 0, self.miss(p)):
         p = p_free
+    if self.needs_approach(p, left):
+      # One more poke, the approach's last, corrects what the belief cannot place.
+      saved = dict(staging)
+      sd = math.hypot(float(self.size_sd), EXECUTION_SIZE_SD)
+      # At least `approach` long, and no longer than it needs: its miss grows with it.
+      staging.update(last_poke_travel=float(config.planner.approach), execution_spread=(sd, sd))
+      p_approach = call(int(p.k) + 1, exactly=True)
+      staging.clear()
+      staging.update(saved)
+      if self.miss(p_approach) <= 0.5 and float(p_approach.violation) <= 0:
+        self.notes.append(
+          f"poke {pokes_done + 1}: planned with an approach ({int(p_approach.k)} pokes, the last "
+          f"at least {1e3 * float(config.planner.approach):.0f} mm): the belief places the "
+          f"{int(p.k)}-poke plan's last poke to {self.spread_in_tolerances(p):.2g} tolerances"
+        )
+        p = p_approach
     fallback = config.last_poke.fallback
     budget_left = config.poke_budget - pokes_done
     if fallback is not None and config.closed_loop and budget_left == 1 and self.miss(p) > 0.5:
