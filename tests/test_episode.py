@@ -206,6 +206,33 @@ def test_a_completing_poke_is_aimed_short_by_the_beliefs_uncertainty():
   assert replanner().aim(completes, 0, 0, 0.1) == 1.0
 
 
+def test_an_approach_is_asked_for_where_the_belief_cannot_place_the_last_poke():
+  from types import SimpleNamespace
+
+  from jaxpoke.sim.replanner import EXECUTION_SIZE_SD, Replanner
+
+  box = TABLE_I["box1"]
+  config = EpisodeConfig(planner=PlannerConfig(impulse_space=False, approach=0.02))
+  r = Replanner(box, np.zeros(3), config, planner_options(box, config), [])
+  # One poke of 100 mm, turning 0.1 rad, that reaches the goal.
+  long = SimpleNamespace(k=1, poses=np.array([[0.5, 0.0, 0.0], [0.6, 0.0, 0.1]]),
+                         translation_error=0.0, rotation_error=0.0, violation=0.0)
+  assert not r.needs_approach(long, 2)  # no belief's uncertainty: perfect knowledge
+  r.size_sd = 0.05
+  sd = math.hypot(0.05, EXECUTION_SIZE_SD)
+  assert r.spread_in_tolerances(long) == pytest.approx(sd * max(0.1 / 0.005, 0.1 / 0.02))
+  assert r.needs_approach(long, 2)
+  assert not r.needs_approach(long, 1)  # no poke left after it
+  short = SimpleNamespace(**{**vars(long), "poses": np.array([[0.5, 0, 0], [0.53, 0, 0.01]])})
+  assert not r.needs_approach(short, 2)  # 30 mm: placed within 2.0 mm
+  missed = SimpleNamespace(**{**vars(long), "translation_error": 0.004})
+  assert not r.needs_approach(missed, 2)  # a plan that misses keeps the usual recourse
+  # The approach's planner is the one compiled for every call: zero spread and least travel.
+  options = planner_options(box, config)
+  assert options["execution_spread"] == (0.0, 0.0) and options["last_poke_travel"] == 0.0
+  assert planner_options(box, EpisodeConfig())["last_poke_travel"] is None
+
+
 def test_first_poke_after_skips_zero_impulses():
   from types import SimpleNamespace
 

@@ -33,6 +33,8 @@ def test_unknown_fields_and_groups_are_named(fields, match):
   (EpisodeConfig(planner=PlannerConfig(uncertainty_aim=float("nan"))),
    "planner.uncertainty_aim must"),
   (EpisodeConfig(planner=PlannerConfig(uncertainty_aim=True)), "planner.uncertainty_aim must"),
+  (EpisodeConfig(planner=PlannerConfig(approach=0.0)), "planner.approach must"),
+  (EpisodeConfig(planner=PlannerConfig(approach=float("inf"))), "planner.approach must"),
   (EpisodeConfig(tolerance=(0.005, 0.0)), "tolerance must be two numbers > 0"),
   (EpisodeConfig(estimates=EstimateConfig(identify="yes")),
    "estimates.identify must be None, True or False"),
