@@ -124,11 +124,17 @@ def run_episode(
   displacement_noise = float(camera.noise[0]) * math.sqrt(2.0 / camera.rest_frames)
   turn_noise = float(camera.noise[1]) * math.sqrt(2.0 / camera.rest_frames)
   report("setup", 0.0, "the robot's impulse space and the planner's options")
-  replanner = Replanner(obj, goal, config, planner_options(obj, config), notes)
-  max_impulse = replanner.max_impulse
   identify = (not perfect) if config.estimates.identify is None else config.estimates.identify
   update_belief = identify if config.estimates.update_belief is None else (
     identify and config.estimates.update_belief)
+  planning = config
+  if not update_belief:
+    # The belief's uncertainty is what these plan against: without one, the
+    # planner and its compiled program are the plain ones.
+    planning = dataclasses.replace(config, planner=dataclasses.replace(
+      config.planner, approach=None, uncertainty_aim=None))
+  replanner = Replanner(obj, goal, planning, planner_options(obj, planning), notes)
+  max_impulse = replanner.max_impulse
   estimate = None  # the latest calibration, as a dict
   online = None
   if identify:
