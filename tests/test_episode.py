@@ -230,7 +230,8 @@ def test_an_approach_is_asked_for_where_the_belief_cannot_place_the_last_poke():
   # The approach's planner is the one compiled for every call: zero spread and least travel.
   options = planner_options(box, config)
   assert options["execution_spread"] == (0.0, 0.0) and options["last_poke_travel"] == 0.0
-  assert planner_options(box, EpisodeConfig())["last_poke_travel"] is None
+  assert planner_options(box, EpisodeConfig(planner=PlannerConfig(approach=None)))[
+    "last_poke_travel"] is None
 
 
 def test_first_poke_after_skips_zero_impulses():

@@ -24,6 +24,7 @@ IMPULSE_SPACE_MARGIN = 0.85  # share of the impulse space's tool speeds the plan
 LAST_POKE_MARGIN = (0.75, 0.85)  # (cone share, speed share) kept for the budget's last poke
 LAST_POKE_ROOM = (1.5, 0.8, 1.0)  # (tool speed [m/s], cone fraction, space margin) of its replan
 PLAN_RESTARTS = 8  # independent searches of a plan that missed, the best kept
+APPROACH_TRAVEL = 0.02  # [m] least travel of the last poke after an approach
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,7 +67,7 @@ class PlannerConfig:
   # [m] With two or more pokes left and a belief identified online, a plan
   # that completes with a poke the belief cannot place within the tolerance
   # is planned again with one more poke, of at least this travel (None: off).
-  approach: float | None = None
+  approach: float | None = APPROACH_TRAVEL
 
 
 @dataclasses.dataclass(frozen=True)
