@@ -384,8 +384,9 @@ SECTIONS = [
    "its support. The controller's belief is the world's object and scene (perfect), the "
    "Table I object with a 0.02 s tool contact held fixed, its slide gain adapting (prior), or "
    "that belief with mu_d, mass, the tool contact, the support's spread (boxes) and the CoM "
-   "identified through the twin from each poke and used from the next (online). Errors of the "
-   "identified values are against the world's.", mismatch),
+   "identified through the twin from each poke and used from the next, with an approach "
+   "planned where the belief cannot place a completing poke within the tolerance (online). "
+   "Errors of the identified values are against the world's.", mismatch),
   ("accuracy_table_closed_mismatch_seed1.json",
    "Closed loop in worlds the controller does not know, a second seed",
    "As above, with seed 1: 5 problems per object and their own worlds.", mismatch),
