@@ -46,7 +46,11 @@ def execute(args) -> int:
   # user pointed JAX's cache elsewhere.
   log.debug(f"JAX compilation cache: {enable_compilation_cache()}")
   try:
-    return args.run(args)
+    status = args.run(args)
+    # A buffered stdout (no PYTHONUNBUFFERED) meets a reader that has gone
+    # only when it is flushed: here, not in Python's flush at exit.
+    sys.stdout.flush()
+    return status
   except CliError as e:
     return refuse(args, e.status, e.message)
   except KeyboardInterrupt:

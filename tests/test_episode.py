@@ -227,11 +227,11 @@ def test_an_approach_is_asked_for_where_the_belief_cannot_place_the_last_poke():
   assert not r.needs_approach(short, 2)  # 30 mm: placed within 2.0 mm
   missed = SimpleNamespace(**{**vars(long), "translation_error": 0.004})
   assert not r.needs_approach(missed, 2)  # a plan that misses keeps the usual recourse
-  # The approach's planner is the one compiled for every call: zero spread and least travel.
+  # The approach's planner is the one compiled for every call: zero spread and least travel;
+  # planner_options itself (the CLI's, the benchmarks') plans without them.
+  assert r.options["execution_spread"] == (0.0, 0.0) and r.options["last_poke_travel"] == 0.0
   options = planner_options(box, config)
-  assert options["execution_spread"] == (0.0, 0.0) and options["last_poke_travel"] == 0.0
-  assert planner_options(box, EpisodeConfig(planner=PlannerConfig(approach=None)))[
-    "last_poke_travel"] is None
+  assert options["execution_spread"] is None and options["last_poke_travel"] is None
 
 
 def test_first_poke_after_skips_zero_impulses():

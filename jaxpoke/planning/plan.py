@@ -224,13 +224,16 @@ def _restarts(restarts) -> int:
 def _pokes(pokes_left, min_pokes, max_pokes) -> np.ndarray:
   """(2,) int32 (most, least) pokes a plan may take."""
   most = max_pokes if pokes_left is None else pokes_left
-  if isinstance(most, bool) or not isinstance(most, (int, np.integer)) or not (
-      1 <= int(most) <= int(max_pokes)):
+  # max_pokes itself is make_problem's to check.
+  if pokes_left is not None and (
+      isinstance(most, bool) or not isinstance(most, (int, np.integer))
+      or not 1 <= int(most) <= int(max_pokes)):
     raise ValueError(f"pokes_left must be an integer in 1..max_pokes = {max_pokes}, "
                      f"got {pokes_left!r}")
   least = 1 if min_pokes is None else min_pokes
-  if isinstance(least, bool) or not isinstance(least, (int, np.integer)) or not (
-      1 <= int(least) <= int(most)):
+  if min_pokes is not None and (
+      isinstance(least, bool) or not isinstance(least, (int, np.integer))
+      or not 1 <= int(least) <= int(most)):
     raise ValueError(f"min_pokes must be an integer in 1..pokes_left = {int(most)}, "
                      f"got {min_pokes!r}")
   return np.array([most, least], np.int32)
@@ -309,10 +312,10 @@ def plan(obj: PlanarObject, start, goal, max_pokes: int = 4, method: str = "hybr
     # round instead of several narrow ones (GPU_BUDGET).
     budget = GPU_BUDGET
   budget, key, tol = _check(method, budget, key, tolerance)
-  pokes = _pokes(pokes_left, min_pokes, max_pokes)
   restarts = _restarts(restarts)
   problem = make_problem(obj, start, goal, max_pokes, model, weights, workspace, table_bounds,
                          symmetry, max_impulse, **problem_options)
+  pokes = _pokes(pokes_left, min_pokes, max_pokes)
   return _compiled(method, budget, False, None, restarts)(problem, key, tol, pokes)
 
 

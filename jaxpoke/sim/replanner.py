@@ -107,19 +107,16 @@ def planner_options(obj, config: EpisodeConfig) -> dict:
     budget=budget,
     restarts=int(planner.restarts),
     weights=tuple(float(w) for w in weights),
-    # An approach replan prices the belief's spread on its last poke.
     execution_spread=(
       tuple(float(v) for v in planner.execution_spread)
       if config.closed_loop and planner.execution_spread is not None
-      else (0.0, 0.0) if config.closed_loop and planner.approach is not None else None
+      else None
     ),
     last_poke_margin=(
       last.margin if config.closed_loop and last.margin is not None else None
     ),
-    # An approach replan sets the least travel: 0 otherwise, one compiled planner.
     last_poke_travel=(
-      float(last.travel) if config.closed_loop and last.travel is not None
-      else 0.0 if config.closed_loop and planner.approach is not None else None
+      float(last.travel) if config.closed_loop and last.travel is not None else None
     ),
   )
 
@@ -153,6 +150,13 @@ class Replanner:
     self.max_impulse = self.options.pop("max_impulse")
     self.options.pop("workspace")  # per call: replans may narrow the region
     self.full_space = self.options.get("impulse_space")
+    if config.closed_loop and config.planner.approach is not None:
+      # An approach replan prices the belief's spread on its last poke and
+      # sets its least travel: zeros otherwise keep one compiled planner.
+      if self.options.get("execution_spread") is None:
+        self.options["execution_spread"] = (0.0, 0.0)
+      if self.options.get("last_poke_travel") is None:
+        self.options["last_poke_travel"] = 0.0
     self.excluded_at = 0  # pokes executed when the exclusions began
     # sd (log units) of a slide's size that the belief leaves, NaN where it
     # has none (perfect knowledge, a fixed belief): the episode sets it.
