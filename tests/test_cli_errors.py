@@ -276,7 +276,9 @@ def test_cache_reports_and_clears_only_its_own_folders(env, tmp_path):
 
 
 def test_a_reader_that_closes_stdout_early_gets_no_traceback(env):
-  # `jaxpoke ... | true`: the reader is gone before the JSON is written.
+  # `jaxpoke ... | true`: the reader is gone before the JSON is written; with
+  # stdout buffered (no PYTHONUNBUFFERED) the write fails only when flushed.
+  env = {k: v for k, v in env.items() if k != "PYTHONUNBUFFERED"}
   proc = subprocess.Popen([sys.executable, "-m", "jaxpoke.cli", "cache", "--json"], env=env,
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE)
   proc.stdout.close()
