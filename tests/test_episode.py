@@ -194,16 +194,21 @@ def test_a_completing_poke_is_aimed_short_by_the_beliefs_uncertainty():
     return Replanner(box, np.zeros(3), config, planner_options(box, config), [])
 
   aiming = replanner(uncertainty_aim=1.5)
+  aiming.size_sd = 0.1
   sd = math.hypot(0.1, EXECUTION_SIZE_SD)
   # Travel goes as J^2: the impulse is the square root of the travel's share.
-  assert aiming.aim(completes, 0, 0, 0.1) == pytest.approx(math.exp(-1.5 * sd / 2))
-  assert aiming.aim(continues, 0, 0, 0.1) == 1.0  # the plan's next poke follows
-  assert aiming.aim(completes, 0, 3, 0.1) == 1.0  # the budget's last poke: nothing finishes
-  assert aiming.aim(completes, 0, 0, math.nan) == 1.0  # no belief's uncertainty (perfect)
+  assert aiming.aim(completes, 0, 0) == pytest.approx(math.exp(-1.5 * sd / 2))
+  assert aiming.aim(continues, 0, 0) == 1.0  # the plan's next poke follows
+  assert aiming.aim(completes, 0, 3) == 1.0  # the budget's last poke: nothing finishes
+  aiming.size_sd = math.nan
+  assert aiming.aim(completes, 0, 0) == 1.0  # no belief's uncertainty (perfect)
   # A fixed undershoot that is shorter wins; off, nothing is aimed short.
   both = replanner(uncertainty_aim=1.0, undershoot=0.5)
-  assert both.aim(completes, 0, 0, 0.01) == pytest.approx(math.sqrt(0.5))
-  assert replanner().aim(completes, 0, 0, 0.1) == 1.0
+  both.size_sd = 0.01
+  assert both.aim(completes, 0, 0) == pytest.approx(math.sqrt(0.5))
+  off = replanner()
+  off.size_sd = 0.1
+  assert off.aim(completes, 0, 0) == 1.0
 
 
 def test_an_approach_is_asked_for_where_the_belief_cannot_place_the_last_poke():

@@ -180,6 +180,19 @@ def check_positive_int(value, name: str, what: str) -> None:
     raise ValueError(f"{name} must be an integer >= 1 ({what}), got {value!r}")
 
 
+def check_optional_number(value, name: str, what: str, low: float, high: float,
+                          low_open: bool = True, unit: str = "") -> None:
+  """None, or a finite number in (low, high] ([low, high] unless low_open)."""
+  if value is None:
+    return
+  number = isinstance(value, (int, float)) and not isinstance(value, bool)
+  above = number and (value > low if low_open else value >= low)
+  if not (number and math.isfinite(value) and above and value <= high):
+    bracket = "(" if low_open else "["
+    raise ValueError(f"{name} must be None or {what} in {bracket}{low:g}, {high:g}]{unit}, "
+                     f"got {value!r}")
+
+
 def check_frames(frames, name: str) -> None:
   """Raises ValueError unless frames is a count of camera frames >= 1."""
   check_positive_int(frames, name, "camera frames")
@@ -200,18 +213,10 @@ def check_config(config: EpisodeConfig) -> None:
       f"planner.undershoot must be a fraction of the planned travel in (0, 1], got "
       f"{planner.undershoot!r}"
     )
-  z = planner.uncertainty_aim
-  if z is not None and not (isinstance(z, (int, float)) and not isinstance(z, bool)
-                            and math.isfinite(z) and 0 <= z <= 3):
-    raise ValueError(
-      f"planner.uncertainty_aim must be None or a number of sds in [0, 3], got {z!r}"
-    )
-  a = planner.approach
-  if a is not None and not (isinstance(a, (int, float)) and not isinstance(a, bool)
-                            and math.isfinite(a) and 0 < a <= 0.2):
-    raise ValueError(
-      f"planner.approach must be None or the last poke's least travel in (0, 0.2] m, got {a!r}"
-    )
+  check_optional_number(planner.uncertainty_aim, "planner.uncertainty_aim", "a number of sds",
+                        0.0, 3.0, low_open=False)
+  check_optional_number(planner.approach, "planner.approach", "the last poke's least travel",
+                        0.0, 0.2, unit=" m")
   count = rehearsal.count
   if isinstance(count, bool) or not isinstance(count, int) or not 0 <= count <= MAX_REHEARSALS:
     raise ValueError(

@@ -280,8 +280,7 @@ def run_episode(
     loss = contact_loss(estimates, config.estimates, obj)
     gain_used = slide_gain(estimates)
     gain = 1.0 / math.sqrt(gain_used)
-    size_sd = replanner.size_sd
-    aimed = replanner.aim(p, j, len(records), size_sd)
+    aimed = replanner.aim(p, j, len(records))
     motion, scale, reasons = motion_for(p, j, pose_ref, (aimed,), loss, gain)
     candidates, first_j, first_aimed = [p], j, aimed
     failed = (p, j)
@@ -301,7 +300,7 @@ def run_episode(
       if jp is None:
         continue
       failed = (p, jp)
-      aimed = replanner.aim(p, jp, len(records), size_sd)
+      aimed = replanner.aim(p, jp, len(records))
       motion, scale, more = motion_for(p, jp, pose_ref, (aimed,), loss, gain)
       reasons += more
       if motion is not None:

@@ -194,19 +194,23 @@ class Replanner:
     tol_t, tol_r = self.config.tolerance
     return max(float(p.translation_error) / tol_t, float(p.rotation_error) / tol_r)
 
-  def aim(self, p, j, pokes_done: int, size_sd: float = math.nan) -> float:
+  @property
+  def spread_sd(self) -> float:
+    """sd (log units) of a poke's travel about the plan's: the belief's
+    (size_sd) and the execution's (EXECUTION_SIZE_SD); NaN without a belief's."""
+    return math.hypot(float(self.size_sd), EXECUTION_SIZE_SD)
+
+  def aim(self, p, j, pokes_done: int) -> float:
     """The impulse scale of poke j when it completes its plan and the budget
     still holds a poke to finish the approach: the square root (a slide's
     size goes as J^2) of the travel share PlannerConfig.undershoot, or of
-    exp(-uncertainty_aim * size_sd) where that is shorter; size_sd: the sd
-    (log units) of the slide's size that the belief leaves (NaN: none), to
-    which the execution's own (EXECUTION_SIZE_SD) adds. 1 otherwise. Short of the goal, a poke in the same direction can finish;
-    beyond it, the arm would have to poke from the other side."""
+    exp(-uncertainty_aim * spread_sd) where that is shorter. 1 otherwise.
+    Short of the goal, a poke in the same direction can finish; beyond it,
+    the arm would have to poke from the other side."""
     config, planner = self.config, self.config.planner
     share = float(planner.undershoot)
-    if planner.uncertainty_aim is not None and math.isfinite(size_sd):
-      sd = math.hypot(float(size_sd), EXECUTION_SIZE_SD)
-      share = min(share, math.exp(-float(planner.uncertainty_aim) * sd))
+    if planner.uncertainty_aim is not None and math.isfinite(self.size_sd):
+      share = min(share, math.exp(-float(planner.uncertainty_aim) * self.spread_sd))
     if not (config.closed_loop and share < 1):
       return 1.0
     completes = first_poke_after(p, j) is None
@@ -216,13 +220,11 @@ class Replanner:
 
   def spread_in_tolerances(self, p) -> float:
     """How far (in tolerances) the belief's uncertainty spreads the rest pose
-    of plan p's last poke: the size's sd (self.size_sd with EXECUTION_SIZE_SD)
-    times its travel, and times its turn."""
+    of plan p's last poke: spread_sd times its travel, and times its turn."""
     k = int(p.k)
     step = np.asarray(p.poses[k], float) - np.asarray(p.poses[k - 1], float)
-    sd = math.hypot(float(self.size_sd), EXECUTION_SIZE_SD)
     tol_t, tol_r = self.config.tolerance
-    return sd * max(float(np.linalg.norm(step[:2])) / tol_t,
+    return self.spread_sd * max(float(np.linalg.norm(step[:2])) / tol_t,
                     abs(math.remainder(float(step[2]), 2 * math.pi)) / tol_r)
 
   def needs_approach(self, p, left: int) -> bool:
@@ -279,7 +281,7 @@ class Replanner:
     }
     staging = dict(no_margin) if left <= 1 else {}
 
-    def call(pokes, impulse_bound=bound, exactly=False):
+    def call(pokes, impulse_bound=bound, exactly=False, overrides=None):
       pokes = int(np.clip(pokes, 1, config.max_pokes))
 
       def search(restarts):
@@ -294,7 +296,8 @@ class Replanner:
             workspace=workspace,
             pokes_left=pokes,
             min_pokes=pokes if exactly else None,
-            **{**options, "execution_spread": spread, **staging, "restarts": restarts},
+            **{**options, "execution_spread": spread, **staging, **(overrides or {}),
+               "restarts": restarts},
           ),
         )
 
@@ -324,14 +327,11 @@ class Replanner:
       if (float(p_free.violation) > 0, self.miss(p_free)) < (float(p.violation) > 0, self.miss(p)):
         p = p_free
     if self.needs_approach(p, left):
-      # One more poke, the approach's last, corrects what the belief cannot place.
-      saved = dict(staging)
-      sd = math.hypot(float(self.size_sd), EXECUTION_SIZE_SD)
-      # At least `approach` long, and no longer than it needs: its miss grows with it.
-      staging.update(last_poke_travel=float(config.planner.approach), execution_spread=(sd, sd))
-      p_approach = call(int(p.k) + 1, exactly=True)
-      staging.clear()
-      staging.update(saved)
+      # One more poke, the approach's last, corrects what the belief cannot place:
+      # at least `approach` long, and no longer than it needs (its miss grows with it).
+      sd = self.spread_sd
+      p_approach = call(int(p.k) + 1, exactly=True, overrides=dict(
+        last_poke_travel=float(config.planner.approach), execution_spread=(sd, sd)))
       if self.miss(p_approach) <= 0.5 and float(p_approach.violation) <= 0:
         self.notes.append(
           f"poke {pokes_done + 1}: planned with an approach ({int(p_approach.k)} pokes, the last "
