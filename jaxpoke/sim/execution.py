@@ -24,7 +24,10 @@ from jaxpoke.sim.scene import DT
 # [m] a poke whose tool is this far behind its reference when the poke
 # segment begins is aborted (the QP's collision avoidance held it back above
 # the object, and it would then strike the object from above and pin it);
-# the robot holds ABORT_HOLD [s] and the loop replans.
+# the robot holds ABORT_HOLD [s] and the loop replans. So is one whose tool
+# falls this far behind later, before the planned impact: it would catch up
+# at several times the planned speed (a 40 mm lag in a poke segment struck
+# at 0.46 m/s instead of 0.13 and slid the object 56 mm instead of 3).
 TRACKING_ABORT = 0.01
 # [rad] outside the poke window a motion is stopped the same way when a joint
 # is this far from its reference (the tracker stays within ~0.01 rad; a
@@ -85,14 +88,15 @@ def execute_motion(sim: EpisodeSim, motion) -> Execution:
   abort = ""
   for k in range(len(traj.t)):
     ref = Reference(traj.q[k], traj.dq[k], traj.ddq[k])
-    if exempt_mask[k] and (k == 0 or not exempt_mask[k - 1]):
-      # Entering the poke: a tool far behind its reference (collision
-      # avoidance held it back) would catch up at any speed and hit the
-      # object from above; stop and plan again instead.
+    if exempt_mask[k] and k < k_impact and not sim.contact_times:
+      # In the poke, before the impact: a tool far behind its reference
+      # (collision avoidance held it back, or the tracker lost it) would
+      # catch up at any speed; stop and plan again instead.
       tip = tool_pose(traj.q[k]).position
       lag = float(np.linalg.norm(sim.data.site("tool_tip").xpos - tip))
       if lag > TRACKING_ABORT:
-        abort = f"the tool was {lag * 1e3:.0f} mm behind its reference when the poke began"
+        when = "when the poke began" if k == 0 or not exempt_mask[k - 1] else "before the impact"
+        abort = f"the tool was {lag * 1e3:.0f} mm behind its reference {when}"
         break
     elif not exempt_mask[k]:
       joint_lag = float(np.max(np.abs(sim.data.qpos[:7] - traj.q[k])))
