@@ -390,6 +390,11 @@ SECTIONS = [
   ("accuracy_table_closed_mismatch_seed1.json",
    "Closed loop in worlds the controller does not know, a second seed",
    "As above, with seed 1: 5 problems per object and their own worlds.", mismatch),
+  ("accuracy_table_closed_mismatch_online.json",
+   "Closed loop in worlds the controller does not know, the online row again",
+   "The first seed's online row alone, run again at the commit it names: the same problems "
+   "and worlds; of its 120 episodes, those in which no poke was stopped for a lagging tool "
+   "end as in the whole table.", mismatch),
   ("support_spread_fit.json", "One support spread for another support layout",
    "The coupled model's slides of random twists on each box's 6-foot and 25-point supports "
    "against the same slides on its corners drawn in about the geometric centre (the twin "
