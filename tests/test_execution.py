@@ -67,12 +67,11 @@ def test_a_tool_that_follows_its_reference_is_not_stopped():
 
 
 def test_a_tool_that_falls_behind_in_the_poke_is_stopped_before_the_impact():
-  arm = _Arm(freeze=150)  # in the poke segment, before the strike
-  execution = execute_motion(arm, _motion())
+  arm, motion = _Arm(freeze=150), _motion()  # frozen in the poke segment, before the strike
+  execution = execute_motion(arm, motion)
   assert "before the impact" in execution.abort
   assert np.isnan(execution.impact_error)  # stopped before the planned impact
   stopped = arm.k  # ticks run: the first whose lag exceeded TRACKING_ABORT
-  motion = _motion()
   lags = [np.linalg.norm(tool_pose(motion.trajectory.q[k]).position
                          - tool_pose(motion.trajectory.q[149]).position) for k in range(150, 400)]
   first_over = 150 + int(np.argmax(np.array(lags) > TRACKING_ABORT))
