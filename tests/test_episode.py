@@ -8,6 +8,7 @@ import numpy as np
 
 from jaxpoke import TABLE_I
 from jaxpoke.logs import load_log, save_log
+from jaxpoke.sim import replanner
 from jaxpoke.sim.config import (SLIDE_GAIN_PRIOR, CameraConfig, EpisodeConfig, EstimateConfig,
                                 LastPokeConfig, PlannerConfig, RehearsalConfig)
 from jaxpoke.sim.episode import run_episode
@@ -72,7 +73,7 @@ def test_short_closed_loop_episode(tmp_path):
 
 
 @pytest.mark.parametrize("frames", [24, 96], ids=["24_frames", "96_frames_within_slack"])
-def test_last_poke_gets_room_where_its_plan_misses(frames):
+def test_last_poke_gets_room_where_its_plan_misses(frames, monkeypatch):
   # One poke 0.2 m to the left and ahead: Box 1's plan at the 1 m/s bound
   # ends 129 mm short; with the room (1.5 m/s, 0.8 of the cone, all of the
   # impulse space) 91 mm, so the arm pokes faster than the other plans may.
@@ -83,8 +84,16 @@ def test_last_poke_gets_room_where_its_plan_misses(frames):
   goal = start + np.array([0.2 * np.cos(1.0), 0.2 * np.sin(1.0), 0.0])
   config = EpisodeConfig(poke_budget=1, rehearsal=RehearsalConfig(count=0),
                          camera=CameraConfig(rest_frames=frames))
+  masses = []  # the directional mass [kg] of each planning call's impulse space
+  plain = replanner.plan_pokes
+  monkeypatch.setattr(replanner, "plan_pokes", lambda *a, **k: masses.append(
+    float(k["impulse_space"].directional_mass)) or plain(*a, **k))
   result = run_episode(obj, start, goal, config, seed=0)
   assert any("planned with the last poke's room" in n for n in result.notes), result.notes
+  # The room plan converts impulses to tool speeds with the arm's least
+  # directional mass; the others with planner.planning_mass.
+  assert config.last_poke.directional_mass in masses
+  assert masses[0] == config.planner.planning_mass
   assert len(result.pokes) == 1
   rec = result.pokes[0]
   if frames == 24:
@@ -313,6 +322,11 @@ def test_last_poke_room_and_margin_are_checked():
   with pytest.raises(ValueError, match="last_poke.fallback must be None or"):
     planner_options(box, EpisodeConfig(last_poke=LastPokeConfig(fallback=(float("inf"), 0.8, 1.0)),
                                        planner=_NO_SPACE))
+  # The room plan's directional mass: no lighter than the other plans'.
+  for bad in (1.0, float("nan"), -4.0, 100.0, "4"):
+    with pytest.raises(ValueError, match=r"last_poke.directional_mass must be None or .* \[2, 50\] kg"):
+      planner_options(box, EpisodeConfig(last_poke=LastPokeConfig(directional_mass=bad),
+                                         planner=_NO_SPACE))
 
 
 def test_camera_frames_are_checked():

@@ -23,6 +23,11 @@ MAX_REHEARSALS = 10  # each rehearsal plays the poke in the twin (~1 s of wall t
 IMPULSE_SPACE_MARGIN = 0.85  # share of the impulse space's tool speeds the planner may use
 LAST_POKE_MARGIN = (0.75, 0.85)  # (cone share, speed share) kept for the budget's last poke
 LAST_POKE_ROOM = (1.5, 0.8, 1.0)  # (tool speed [m/s], cone fraction, space margin) of its replan
+# [kg] the arm's directional mass that replan converts impulses to tool
+# speeds with: the Panda's least at its poking configurations (4.3-12.9 kg
+# over the mismatch table's 470 pokes), where planner.planning_mass (2 kg)
+# asks a heavy box's last poke for ~20% more tool speed than the arm needs.
+LAST_POKE_DIRECTIONAL_MASS = 4.0
 PLAN_RESTARTS = 8  # independent searches of a plan that missed, the best kept
 APPROACH_TRAVEL = 0.02  # [m] least travel of the last poke after an approach
 
@@ -77,6 +82,8 @@ class LastPokeConfig:
   fallback: tuple | None = LAST_POKE_ROOM  # (speed, cone, margin) of its replan when it misses
   margin: tuple | None = LAST_POKE_MARGIN  # (cone, speed) shares kept for it while pokes remain
   travel: float | None = None  # [m] its least travel in plans with pokes before it
+  # [kg] lambda of the fallback's impulse space (None: planner.planning_mass)
+  directional_mass: float | None = LAST_POKE_DIRECTIONAL_MASS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -237,6 +244,9 @@ def check_config(config: EpisodeConfig) -> None:
         "fraction in [planner.cone_fraction, 1], impulse-space margin in "
         f"[planner.impulse_space_margin, 1]), got {room!r}"
       )
+  check_optional_number(last.directional_mass, "last_poke.directional_mass",
+                        "the arm's directional mass of the last poke's room plan",
+                        float(planner.planning_mass), 50.0, low_open=False, unit=" kg")
   check_last_poke_margin(last.margin)
   check_last_poke_travel(last.travel)
   for name in ("margin", "travel"):

@@ -349,9 +349,11 @@ class Replanner:
       room = {"cone_fraction": cone_fraction}
       space = options.get("impulse_space")
       if space is not None:
+        lam = config.last_poke.directional_mass
         room["impulse_space"] = dataclasses.replace(
           space,
           values=np.asarray(space.values) * margin / float(config.planner.impulse_space_margin),
+          directional_mass=space.directional_mass if lam is None else float(lam),
         )
       staging.update(room)
       p_room = call(left, bound * speed / float(config.planner.tool_speed))
