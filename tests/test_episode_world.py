@@ -358,3 +358,30 @@ def test_online_identification_finds_a_support_nearer_the_middle_and_plans_its_c
   np.testing.assert_allclose(aimed_at, to_belief_frame(goal, estimated), atol=1e-9)
   np.testing.assert_allclose(start, to_belief_frame(first["observed_pose"], estimated),
                              atol=1e-9)
+
+
+def test_the_cameras_spin_is_the_twins_where_the_twin_is_the_world(monkeypatch):
+  """Perfect knowledge, identifying: the first poke's early spin per unit
+  impulse from the world's noisy 30 Hz frames (C MuJoCo) and from the twin's
+  turn read at the same frame times agree within their sd, and a CoM shift
+  moves the twin's spin less than a free body's 1 / I (the tool's push sticks)."""
+  evidence = []
+  plain = twin_calibration.OnlineCalibration.settle
+
+  def settle(self, *args, **kwargs):
+    out = plain(self, *args, **kwargs)
+    evidence.extend(self.evidence[len(evidence):])
+    return out
+
+  monkeypatch.setattr(twin_calibration.OnlineCalibration, "settle", settle)
+  progress, _ = _stop_before_second_poke(_spy_plans(monkeypatch))
+  config = EpisodeConfig(poke_budget=2,
+                         estimates=EstimateConfig(identify=True, update_belief=False))
+  with pytest.raises(_Stop):
+    run_episode(TABLE_I["box3"], (0.5, -0.05, 0.0), (0.62, 0.03, 0.5), config, progress=progress)
+  (first,) = evidence
+  spin, sd = first.world[5], first.sd[5]
+  assert math.isfinite(sd) and abs(spin) > 3 * sd, (spin, sd)
+  assert abs(spin - first.twin[5]) < 2 * sd, (spin, first.twin[5], sd)
+  lever = float(np.linalg.norm(first.jacobian[5, 4:6]))  # [rad/s/(N s) per m]
+  assert 0.1 / float(TABLE_I["box3"].inertia) < lever < 1.0 / float(TABLE_I["box3"].inertia)

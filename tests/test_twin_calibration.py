@@ -282,3 +282,90 @@ def test_the_belief_draws_its_support_in_and_moves_its_com():
 def test_a_bad_prior_spread_is_refused():
   with pytest.raises(ValueError, match="prior_sd must be 6 finite numbers > 0"):
     tc.calibrate(tc.Belief(TABLE_I["box1"]), [], prior_sd=(0.3, -1.0, 0.4, 0.3, 0.006, 0.006))
+
+
+def test_the_spin_is_the_slope_of_the_early_frames_through_the_start():
+  # Frames of a steady 1.5 rad/s turn from a start at 3.0 rad, taken at 30 Hz
+  # from 0.1 s before contact: the turn crosses +-pi and is unwrapped; the
+  # frames before contact and after SPIN_WINDOW do not count.
+  t_contact, rate = 2.0, 1.5
+  times = t_contact - 0.1 + np.arange(20) / 30.0
+  angle = 3.0 + rate * np.clip(times - t_contact, 0.0, None)
+  track = np.column_stack([times, np.zeros((20, 2)), (angle + math.pi) % (2 * math.pi) - math.pi])
+  tau, turns = tc.spin_frames(track, t_contact, 3.0)
+  assert np.all((tau > 0) & (tau <= tc.SPIN_WINDOW + 1e-9)) and len(tau) == 6
+  np.testing.assert_allclose(turns, rate * tau, atol=1e-12)
+  assert tc.spin_rate(tau, turns) == pytest.approx(rate)
+  # The slope through the start: sum(t * turn) / sum(t^2), not a free line.
+  assert tc.spin_rate([1.0, 2.0], [1.0, 1.0]) == pytest.approx(3.0 / 5.0)
+  assert math.isnan(tc.spin_rate([], []))
+
+
+def test_the_spin_row_reads_the_twin_at_the_worlds_frame_times(monkeypatch):
+  # A stand-in twin whose turn after contact is rate * t with rate linear in
+  # the CoM's y shift: the world's frames (noise-free) give its rate, the
+  # evidence's spin row is rate / |J| and its jacobian the rate's slope / |J|.
+  prior = tc.Belief(TABLE_I["box1"])
+  obj = prior.obj
+  gyration = math.sqrt(float(obj.inertia) / float(obj.mass))
+  x0 = prior.log_parameters()
+  start = np.array([0.5, 0.0, 0.4])
+  j, slope = 0.2, 200.0  # [N s]; [rad/s per m of CoM shift]
+  rate_at = lambda x: 2.0 + slope * (x[5] - x0[5])
+
+  def replay(twin, motion, start_b, robot_start=None):
+    x = twin.log_parameters()
+    y = SENSITIVITIES @ (x - x0) + np.array([-1.7, -2.0, -3.5, 0.3, 0.2])
+    rest = tc.to_belief_frame(_rest_for(y, start, gyration), twin.com_shift)
+    t = np.arange(-0.05, 0.5, 1e-3)
+    turn = np.stack([t, rate_at(x) * np.clip(t, 0.0, None)])
+    return tc.Replay(rest, np.array([j, 0.0]), 1.0, 0.03, True, turn)
+
+  monkeypatch.setattr(tc, "replay", replay)
+  x_world = x0 + np.array([0, 0, 0, 0, 0, 0.004])
+  world = replay(tc.moved(prior, x_world), None, start)
+  t_contact = 1.234  # the world's clock differs from the twin's
+  frames = t_contact - 0.1 + np.arange(12) / 30.0
+  track = np.column_stack([frames, np.zeros((12, 2)),
+                           start[2] + rate_at(x_world) * np.clip(frames - t_contact, 0, None)])
+  rest = tc.to_seen_frame(world.rest, (0.0, 0.004))
+  evidence = tc.poke_evidence(lambda b: b, prior, None, start, rest, world.impulse, 1.0, 0.03,
+                              1e-4, 1e-4, None, track, t_contact, 0.01)
+  assert evidence.world[5] == pytest.approx(rate_at(x_world) / j)
+  assert evidence.twin[5] == pytest.approx(2.0 / j)
+  np.testing.assert_allclose(evidence.jacobian[5], [0, 0, 0, 0, 0, slope / j], atol=1e-6)
+  tau = (frames - t_contact)[(frames > t_contact) & (frames <= t_contact + tc.SPIN_WINDOW)]
+  frame_sd = 0.01 / math.sqrt(tau @ tau) / j
+  assert evidence.sd[5] == pytest.approx(math.hypot(
+    frame_sd, tc.REPEAT_LEVER * slope / j, tc.REPEAT_SCATTER * evidence.world[5]))
+  # Without the camera's frames the spin measures nothing.
+  blind = tc.poke_evidence(lambda b: b, prior, None, start, rest, world.impulse, 1.0, 0.03,
+                           1e-4, 1e-4)
+  assert blind.sd[5] == math.inf and blind.jacobian[5].tolist() == [0.0] * tc.NUM_PARAMETERS
+
+
+def test_a_poke_the_twin_cannot_play_is_left_out(monkeypatch):
+  # Two pokes the twin explains and, between them, one whose angles are 25
+  # sd from anything the parameters give: it is left out (with its residual),
+  # and the estimate is the two good pokes' alone.
+  prior = tc.Belief(TABLE_I["box1"])
+  x0, free = prior.log_parameters(), prior.free()
+  x_world = x0 + np.array([0.2, -0.1, 0.1, -0.2, 0.003, 0.002])
+  f = lambda x: SENSITIVITIES @ x
+  g = lambda x: SENSITIVITIES[:, [0, 1, 2, 3, 5, 4]] @ x
+  pokes = {"first": _evidence(f, x_world, x0, free)._replace(poke=("first",)),
+           "last": _evidence(g, x_world, x0, free)._replace(poke=("last",))}
+  pokes["odd"] = pokes["first"]._replace(world=pokes["first"].world + [0, 0, 0, 0.5, -0.5],
+                                         poke=("odd",))
+  monkeypatch.setattr(tc, "poke_evidence", lambda make_twin, belief, name: pokes[name])
+  online = tc.OnlineCalibration(prior, lambda belief: belief)
+  for tag, name in enumerate(("first", "odd", "last")):
+    online.add(tag, name)
+    online.settle()
+  ((tag, rms),) = online.left_out
+  assert tag == 1 and rms > tc.OUTLIER_RMS
+  alone, _ = tc.relinearised(lambda belief: belief, prior, [pokes["first"], pokes["last"]])
+  np.testing.assert_allclose(online.calibration.parameters(), alone.parameters(), atol=1e-12)
+  assert online.calibration.pokes == 2
+  # The good pokes themselves sit well inside the gate at the estimate.
+  assert all(tc.residual_rms(e, online.calibration, free) < 1.0 for e in online.evidence)

@@ -182,6 +182,11 @@ def run_episode(
     if settled is None:
       return
     index, calibration = settled
+    if online.left_out and online.left_out[-1][0] == index:
+      notes.append(
+        f"poke {index + 1}: left out of the calibration: the twin leaves it "
+        f"{online.left_out[-1][1]:.1f} sd off (rms) at the best estimate"
+      )
     estimate = dict(calibration._asdict(), n_pokes=calibration.pokes)
     records[index] = dataclasses.replace(
       records[index], mu_d_estimate=calibration.mu_d, mu_d_se=calibration.mu_d_se,
@@ -420,7 +425,8 @@ def run_episode(
       # Calibrated before the next plan (settle_belief): none after the last.
       online.add(len(records), motion, pose_before_obs, observed.copy(), impact.impulse,
                  impact.tool_speed, impact.duration, displacement_noise, turn_noise,
-                 replay_start(motion, execution, impact.t_impact))
+                 replay_start(motion, execution, impact.t_impact), track, impact.t_impact,
+                 float(camera.noise[1]))
     records.append(
       PokeRecord(
         index=len(records),

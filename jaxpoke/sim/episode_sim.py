@@ -109,6 +109,9 @@ class EpisodeSim:
     self.reset_contacts()
     self._wrench = np.zeros(6)
     self.frame_hook: Callable | None = None
+    # (t [s], theta [rad]) of every step when a list: a twin's slide, read at
+    # the camera's frame times (twin_calibration.replay).
+    self.turn_log: list | None = None
 
   def reset_contacts(self) -> None:
     """Forgets the tool's contacts (before a poke): contact_times [s], every
@@ -198,6 +201,8 @@ class EpisodeSim:
       self.table_ticks.append((d.time, self._table_force() * m.opt.timestep))
     self.tactile.step(d, m.opt.timestep)
     true_pose = self.object_pose()
+    if self.turn_log is not None:
+      self.turn_log.append((d.time, float(true_pose[2])))
     n_frames = len(self.camera.frames)
     self.camera.step(d.time, true_pose)
     latest = self.camera.latest(d.time)
@@ -232,7 +237,9 @@ class EpisodeSim:
     while calm < REST_HOLD and d.time - t0 < max_wait:
       d.qpos[:7], d.qvel[:7] = q, 0.0
       mujoco.mj_step(m, d)
-      self.object_pose()  # follows theta through the turn
+      pose = self.object_pose()  # follows theta through the turn
+      if self.turn_log is not None:
+        self.turn_log.append((d.time, float(pose[2])))
       calm = calm + dt if self.object_resting() else 0.0
     d.qpos[:7], d.qvel[:7] = q, 0.0
     mujoco.mj_forward(m, d)

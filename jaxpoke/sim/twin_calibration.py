@@ -15,7 +15,11 @@ a lighter or slipperier object:
 - the slide's rotation share, atan2(gyration * turn, travel), which a CoM off
   the poke's line and a support nearer the middle (less turning friction) raise;
 - the travel's heading in the start's body frame, which a CoM off the line
-  deflects.
+  deflects;
+- the slide's early spin per unit impulse, from the camera's frames in the
+  first SPIN_WINDOW after contact: a free body spins at (r - c) x J / I, so
+  the spin reads the CoM's offset across the impulse directly, where the rest
+  pose confounds it with the support's turning friction.
 
 The belief's parameters are log mu_d, log mass, log tool time constant, log
 support spread (the support points drawn in about the geometric centre:
@@ -68,8 +72,12 @@ REPEAT_ANGLE_SCATTER = 0.02
 MIN_SIZE = 0.003  # [m] a slide smaller than this measures nothing
 # The replays' steps that measure the twin's sensitivities. The spread's
 # steps inward (a support nearer the middle than the corners is the usual
-# mismatch: 0.55-0.75 for feet and flat bottoms on Table I's boxes).
-FD_STEPS = np.array([0.1, 0.1, 0.1, -0.1, 0.003, 0.003])
+# mismatch: 0.55-0.75 for feet and flat bottoms on Table I's boxes). The
+# CoM's are 8 mm: a replay's outcomes scatter by about a repeated poke's
+# (the push's hops), which over a 3 mm step made the CoM's columns noise
+# (Box 3: a heading column of -0.04, 11.5 and -23.7 rad/m at +3, -3 and
+# +1.5 mm), and steps of 5-12 mm agree.
+FD_STEPS = np.array([0.1, 0.1, 0.1, -0.1, 0.008, 0.008])
 FD_STEP = 0.1  # [log units] the log parameters' step, as FD_STEPS
 # The estimate moves at most this far from the belief the latest poke was
 # replayed at, per calibration: the twin is far from linear over a factor 2
@@ -78,6 +86,11 @@ MAX_STEPS = np.array([0.25, 0.25, 0.25, 0.25, 0.005, 0.005])
 # A poke replayed farther than this from the estimate is replayed again.
 RELINEARISE = np.array([FD_STEP] * 4 + [0.003, 0.003])
 SPREAD_RANGE = (0.4, 1.5)  # the spreads a twin is built with
+# [sd] a poke whose outcomes the calibration leaves this far from the twin's
+# (root mean square over those that measure, at the estimate it settles
+# on) is one the twin cannot play (seed 1, Box 2: a spin of +6.1 where the
+# twin's was -5.7, 37 sd): it is left out, or it drags the estimate along.
+OUTLIER_RMS = 5.0
 # [share of the half footprint] the farthest a twin's CoM moves from the seen
 # point: inside the support at the smallest spread, so the twin stands.
 MAX_COM_SHIFT = 0.3
@@ -86,11 +99,18 @@ IMPULSE_WINDOW_PAD = 2  # ticks before the window the tactile sum starts, as mea
 # touched (execute_motion keeps the states of 60 ticks either side of the
 # planned impact).
 REPLAY_LEAD = 50
-NUM_OUTCOMES = 5  # log |J| / V, log size / V^2, log duration, rotation share, heading
+NUM_OUTCOMES = 6  # log |J| / V, log size / V^2, log duration, rotation share, heading, spin
+# [s] after first contact: the camera frames whose turn measures the early
+# spin (6 frames at 30 Hz; the twin's turn is read at the same times, so
+# the slope's bias from the spin's decay is the twin's too).
+SPIN_WINDOW = 0.2
+# [m] a repeated poke's contact point scatters by about this much across the
+# impulse (the arm's tracking).
+REPEAT_LEVER = 0.001
 # The parameters whose replays cannot move the contact's duration measurably:
 # a spread or CoM step shifts it by well under one 1 ms tick (a duration of
-# 30 ticks), so its difference is 0 or a whole tick (log 31/30 over 3 mm:
-# 11 /m, either sign), quantisation and not a sensitivity.
+# 30 ticks), so its difference is 0 or a whole tick (log 31/30 over 8 mm:
+# 4 /m, either sign), quantisation and not a sensitivity.
 DURATION_BLIND = np.array([False, False, False, True, True, True])
 
 
@@ -138,8 +158,9 @@ class Belief(NamedTuple):
 class PokeEvidence(NamedTuple):
   """One poke, seen by the world and by the belief's twin.
 
-  world, twin: (NUM_OUTCOMES,) outcomes (`outcome`), measured and replayed,
-  headings relative to the twin's; at: (NUM_PARAMETERS,) the twin's
+  world, twin: (NUM_OUTCOMES,) outcomes (`outcome`'s, then the spin per
+  unit impulse [rad/s/(N s)]), measured and replayed, headings relative to
+  the twin's; at: (NUM_PARAMETERS,) the twin's
   parameters; jacobian: (NUM_OUTCOMES, NUM_PARAMETERS) of the twin's
   outcomes in `at`, by replays at FD_STEPS (0 for a parameter not
   identified); sd: (NUM_OUTCOMES,) of the world's outcomes about the twin's
@@ -237,13 +258,35 @@ def tool_direction(motion) -> np.ndarray:
 class Replay(NamedTuple):
   """A poke's outcome in the twin: rest pose (3,); tactile impulse (2,) [N s]
   world; the tool's speed [m/s] along its run-up just before contact; the
-  contact window's duration [s]; whether the tool touched."""
+  contact window's duration [s]; whether the tool touched; turn: (2, T)
+  [s, rad] every step's time since first contact and turn since the start
+  (None: not logged)."""
 
   rest: np.ndarray
   impulse: np.ndarray
   tool_speed: float
   duration: float
   touched: bool
+  turn: np.ndarray | None = None
+
+
+def spin_frames(track, t_contact: float, start_angle: float) -> tuple[np.ndarray, np.ndarray]:
+  """(times [s] since t_contact, turns [rad] since start_angle) of the
+  camera frames (T, 4) [s, m, m, rad] taken in (t_contact, t_contact +
+  SPIN_WINDOW], the angle unwrapped along the slide."""
+  track = np.asarray(track, float).reshape(-1, 4)
+  times = track[:, 0] - float(t_contact)
+  keep = (times > 0) & (times <= SPIN_WINDOW + 1e-9)
+  turns = np.array([wrap(a - float(start_angle)) for a in track[keep, 3]])
+  return times[keep], np.unwrap(turns) if len(turns) else turns
+
+
+def spin_rate(times, turns) -> float:
+  """[rad/s] the least-squares slope through the start (t = 0, no turn)
+  of turns [rad] at times [s]; NaN without a frame."""
+  times, turns = np.asarray(times, float), np.asarray(turns, float)
+  norm = float(times @ times)
+  return float(times @ turns) / norm if norm > 0 else math.nan
 
 
 def replay(twin, motion, pose, robot_start: tuple | None = None) -> Replay:
@@ -251,6 +294,7 @@ def replay(twin, motion, pose, robot_start: tuple | None = None) -> Replay:
   (`rehearse`'s: a measured state of the arm on its run-up; None: at rest at
   the launch), the arm held still once the tool has left the object."""
   before: list = []
+  twin.turn_log = []
   rest, touched = rehearse(twin, motion, pose, before_contact=before, coast_after=COAST_AFTER,
                            robot_start=robot_start)
   if not touched:
@@ -261,7 +305,18 @@ def replay(twin, motion, pose, robot_start: tuple | None = None) -> Replay:
   speed = math.nan
   if before:
     speed = float((translational_jacobian(before[0]) @ before[1])[:2] @ tool_direction(motion))
-  return Replay(rest, impulse, speed, t1 - t0 + dt, True)
+  log = np.asarray(twin.turn_log, float).reshape(-1, 2).T
+  turn = np.stack([log[0] - t0, np.unwrap(log[1]) - float(pose[2])])
+  return Replay(rest, impulse, speed, t1 - t0 + dt, True, turn)
+
+
+def twin_spin(r: Replay, times) -> float:
+  """[rad/s] spin_rate of the twin's turn read at the world's frame times
+  [s] since contact (the same frames, so the same fit's bias); NaN where
+  the replay logged no turn."""
+  if r.turn is None or not len(times):
+    return math.nan
+  return spin_rate(times, np.interp(times, r.turn[0], r.turn[1]))
 
 
 def replay_start(motion, execution, t_contact: float) -> tuple | None:
@@ -283,7 +338,7 @@ def replay_start(motion, execution, t_contact: float) -> tuple | None:
 
 def outcome(obj: PlanarObject, start, rest, impulse, tool_speed: float,
             duration: float) -> np.ndarray | None:
-  """(NUM_OUTCOMES,) (log |J| / V, log size / V^2, log duration, rotation
+  """(NUM_OUTCOMES - 1,) (log |J| / V, log size / V^2, log duration, rotation
   share [rad], heading [rad]) of a poke from start (3,) to rest (3,), V the
   tool's measured speed (an arm that hits 1% faster delivers 1% more impulse
   and slides 2% further, whatever the object); the rotation share is
@@ -310,7 +365,9 @@ def outcome(obj: PlanarObject, start, rest, impulse, tool_speed: float,
 def poke_evidence(make_twin, belief: Belief, motion, start, world_rest, world_impulse,
                   world_tool_speed: float, world_duration: float,
                   pose_noise: float, turn_noise: float = 0.0,
-                  robot_start: tuple | None = None) -> PokeEvidence | None:
+                  robot_start: tuple | None = None, world_track=None,
+                  t_contact: float = math.nan, frame_turn_noise: float = 0.0
+                  ) -> PokeEvidence | None:
   """What one poke says of the world; None where it measures nothing.
 
   make_twin(belief): a twin EpisodeSim of the scene believed; belief: the
@@ -320,12 +377,20 @@ def poke_evidence(make_twin, belief: Belief, motion, start, world_rest, world_im
   camera's rest pose, the tactile impulse, the tool's speed before contact
   (joints) and the tactile contact's duration; pose_noise [m], turn_noise
   [rad]: std of an observed displacement and turn; robot_start: where each
-  replay starts the arm (`replay`). Costs one replay at the belief and one
-  per identified parameter, moved by its FD_STEPS."""
+  replay starts the arm (`replay`); world_track (T, 4) [s, m, m, rad]: the
+  camera's frames of the slide, t_contact [s] the tool's first contact and
+  frame_turn_noise [rad] one frame's angle noise (None, NaN: the spin
+  measures nothing). Costs one replay at the belief and one per identified
+  parameter, moved by its FD_STEPS."""
   reference = belief.prior_object  # one gyration for every replay's outcomes
   world = outcome(reference, start, world_rest, world_impulse, world_tool_speed, world_duration)
   if world is None:
     return None
+  times = turns = np.zeros(0)
+  if world_track is not None and math.isfinite(t_contact):
+    times, turns = spin_frames(world_track, t_contact, float(np.asarray(start)[2]))
+  j_world = float(np.linalg.norm(world_impulse))
+  world = np.append(world, spin_rate(times, turns) / j_world if len(times) else math.nan)
   free = belief.free()
   at = belief.log_parameters()
   outcomes, columns = [], []
@@ -340,6 +405,7 @@ def poke_evidence(make_twin, belief: Belief, motion, start, world_rest, world_im
                  r.duration) if r.touched else None)
     if y is None:
       return None
+    y = np.append(y, twin_spin(r, times) / float(np.linalg.norm(r.impulse)))
     if k is not None:
       columns.append((k, twin_belief.log_parameters()[k] - at[k]))
     outcomes.append(y)
@@ -363,6 +429,14 @@ def poke_evidence(make_twin, belief: Belief, motion, start, world_rest, world_im
     math.hypot(REPEAT_SCATTER, tick),
     math.hypot(REPEAT_ANGLE_SCATTER, math.hypot(pose_noise, gyration * turn_noise) / size),
     math.hypot(REPEAT_ANGLE_SCATTER, pose_noise / distance) if distance > MIN_SIZE else math.inf,
+    # The frames' noise through the slope; the contact point's scatter moves
+    # the spin as a CoM shift across the impulse would (a free body's 1 / I
+    # where the CoM is not identified; the tool's push sticks, which weakens it).
+    math.hypot(frame_turn_noise / math.sqrt(max(float(times @ times), 1e-30)) / j_world,
+               REPEAT_LEVER * (float(np.linalg.norm(jacobian[5, 4:6])) if free[4]
+                               else 1.0 / float(reference.inertia)),
+               REPEAT_SCATTER * world[5])
+    if len(times) else math.inf,
   ])
   # The twin's contact may be held too: then neither duration counts.
   usable = np.isfinite(world) & np.isfinite(outcomes[0]) & np.all(np.isfinite(jacobian), 1)
@@ -370,7 +444,8 @@ def poke_evidence(make_twin, belief: Belief, motion, start, world_rest, world_im
   clean = lambda a: np.where(np.isfinite(a), a, 0.0)
   return PokeEvidence(clean(world), clean(outcomes[0]), at, clean(jacobian), sd,
                       (motion, start, world_rest, world_impulse, world_tool_speed,
-                       world_duration, pose_noise, turn_noise, robot_start))
+                       world_duration, pose_noise, turn_noise, robot_start, world_track,
+                       t_contact, frame_turn_noise))
 
 
 def _bounded(base: PlanarObject, x) -> np.ndarray:
@@ -474,6 +549,19 @@ def relinearised(make_twin, prior: Belief, evidence: Sequence[PokeEvidence],
   return calibration, evidence
 
 
+def residual_rms(evidence: PokeEvidence, calibration: Calibration, free) -> float:
+  """[sd] root mean square of a poke's whitened residuals at the
+  calibration's parameters, linearised about its replay; NaN where no
+  outcome measures."""
+  dx = (calibration.parameters() - evidence.at)[free]
+  predicted = evidence.twin + evidence.jacobian[:, free] @ dx
+  usable = np.isfinite(evidence.sd)
+  if not usable.any():
+    return math.nan
+  r = (evidence.world - predicted)[usable] / evidence.sd[usable]
+  return float(math.sqrt(np.mean(r**2)))
+
+
 def _standard_errors(calibration: Calibration) -> np.ndarray:
   """(NUM_PARAMETERS,) the calibration's standard errors in PARAMETERS' units."""
   c = calibration
@@ -502,6 +590,7 @@ class OnlineCalibration:
     self.evidence: list = []
     self.pending: tuple | None = None  # (tag, poke_evidence's arguments after the belief)
     self.calibration: Calibration | None = None
+    self.left_out: list = []  # (tag, residual rms [sd]) of the pokes no estimate explains
 
   def add(self, tag, *poke) -> None:
     """Keeps one poke (poke_evidence's arguments after make_twin and the
@@ -518,10 +607,17 @@ class OnlineCalibration:
     tag, poke = self.pending
     self.pending = None
     found = poke_evidence(self.make_twin, self.belief, *poke)
+    before = list(self.evidence)
     if found is not None:
       self.evidence.append(found)
     self.calibration, self.evidence = relinearised(self.make_twin, self.prior, self.evidence,
                                                    rounds=rounds)
+    if found is not None:
+      rms = residual_rms(self.evidence[-1], self.calibration, self.prior.free())
+      if rms > OUTLIER_RMS:
+        self.left_out.append((tag, rms))
+        self.calibration, self.evidence = relinearised(self.make_twin, self.prior, before,
+                                                       rounds=rounds)
     if update:
       self.belief = calibrated_belief(self.prior, self.calibration)
     return tag, self.calibration
