@@ -385,16 +385,17 @@ SECTIONS = [
    "Table I object with a 0.02 s tool contact held fixed, its slide gain adapting (prior), or "
    "that belief with mu_d, mass, the tool contact, the support's spread (boxes) and the CoM "
    "identified through the twin from each poke and used from the next, with an approach "
-   "planned where the belief cannot place a completing poke within the tolerance (online). "
-   "Errors of the identified values are against the world's.", mismatch),
+   "planned where the belief cannot place a completing poke within the tolerance (online; "
+   "its row is accuracy_table_closed_mismatch_online.json, below). Errors of the identified "
+   "values are against the world's.", mismatch),
   ("accuracy_table_closed_mismatch_seed1.json",
    "Closed loop in worlds the controller does not know, a second seed",
-   "As above, with seed 1: 5 problems per object and their own worlds.", mismatch),
+   "As above, with seed 1: 5 problems per object and their own worlds; three runs, a row "
+   "each, in one file (its rows_provenance names each run's command).", mismatch),
   ("accuracy_table_closed_mismatch_online.json",
-   "Closed loop in worlds the controller does not know, the online row again",
-   "The first seed's online row alone, run again at the commit it names: the same problems "
-   "and worlds; of its 120 episodes, those in which no poke was stopped for a lagging tool "
-   "end as in the whole table.", mismatch),
+   "Closed loop in worlds the controller does not know, the online row",
+   "The first seed's online row: the same problems and worlds as the perfect and prior "
+   "rows above, the belief identified online.", mismatch),
   ("support_spread_fit.json", "One support spread for another support layout",
    "The coupled model's slides of random twists on each box's 6-foot and 25-point supports "
    "against the same slides on its corners drawn in about the geometric centre (the twin "
