@@ -159,14 +159,21 @@ def _rest_for(y, start, gyration):
   return np.array([start[0] + travel[0], start[1] + travel[1], start[2] + turn])
 
 
+def _box1_stand_in():
+  """(prior Belief, gyration radius [m], prior parameters, start pose) of the
+  stand-in twins below: Box 1 at its prior, poked from (0.5, 0, 0.4)."""
+  prior = tc.Belief(TABLE_I["box1"])
+  obj = prior.obj
+  gyration = math.sqrt(float(obj.inertia) / float(obj.mass))
+  return prior, gyration, prior.log_parameters(), np.array([0.5, 0.0, 0.4])
+
+
 def test_relinearising_removes_the_bias_of_a_far_linearisation(monkeypatch):
   # A twin whose outcomes are curved in its parameters: replayed only at the
   # prior, the estimate is biased; replayed again at the estimate, it is not.
   # The stand-in plays in the belief's CoM frame, as the twin does.
-  prior = tc.Belief(TABLE_I["box1"])
-  obj = prior.obj
-  gyration = math.sqrt(float(obj.inertia) / float(obj.mass))
-  x_world = prior.log_parameters() + np.array([*np.log([1.3, 0.87, 1.4, 0.7]), 0.004, -0.003])
+  prior, gyration, x0, start = _box1_stand_in()
+  x_world = x0 + np.array([*np.log([1.3, 0.87, 1.4, 0.7]), 0.004, -0.003])
   offset = np.array([-1.7, -2.0, -3.5, 0.3, 0.2])
   # Two pokes ("motions" 0 and 1) that see the CoM's shift along other axes.
   sensitivities = (SENSITIVITIES, SENSITIVITIES[:, [0, 1, 2, 3, 5, 4]])
@@ -185,7 +192,6 @@ def test_relinearising_removes_the_bias_of_a_far_linearisation(monkeypatch):
 
   monkeypatch.setattr(tc, "replay", replay)
   make_twin = lambda belief: belief
-  start = np.array([0.5, 0.0, 0.4])
   pokes = []
   for motion in (0, 1):
     y = outcomes_at(x_world, motion)
@@ -208,11 +214,7 @@ def test_the_duration_row_ignores_the_ticks_a_spread_or_com_step_moves(monkeypat
   # duration jumps a whole tick at the spread's and the CoM's steps (and
   # moves smoothly with the mass and the tool contact) gives a duration row
   # with the mass and tool columns only.
-  prior = tc.Belief(TABLE_I["box1"])
-  obj = prior.obj
-  gyration = math.sqrt(float(obj.inertia) / float(obj.mass))
-  x0 = prior.log_parameters()
-  start = np.array([0.5, 0.0, 0.4])
+  prior, gyration, x0, start = _box1_stand_in()
 
   def replay(twin, motion, start_b, robot_start=None):
     d = twin.log_parameters() - x0
@@ -305,11 +307,7 @@ def test_the_spin_row_reads_the_twin_at_the_worlds_frame_times(monkeypatch):
   # A stand-in twin whose turn after contact is rate * t with rate linear in
   # the CoM's y shift: the world's frames (noise-free) give its rate, the
   # evidence's spin row is rate / |J| and its jacobian the rate's slope / |J|.
-  prior = tc.Belief(TABLE_I["box1"])
-  obj = prior.obj
-  gyration = math.sqrt(float(obj.inertia) / float(obj.mass))
-  x0 = prior.log_parameters()
-  start = np.array([0.5, 0.0, 0.4])
+  prior, gyration, x0, start = _box1_stand_in()
   j, slope = 0.2, 200.0  # [N s]; [rad/s per m of CoM shift]
   rate_at = lambda x: 2.0 + slope * (x[5] - x0[5])
 

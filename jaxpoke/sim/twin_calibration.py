@@ -390,7 +390,7 @@ def poke_evidence(make_twin, belief: Belief, motion, start, world_rest, world_im
   if world_track is not None and math.isfinite(t_contact):
     times, turns = spin_frames(world_track, t_contact, float(np.asarray(start)[2]))
   j_world = float(np.linalg.norm(world_impulse))
-  world = np.append(world, spin_rate(times, turns) / j_world if len(times) else math.nan)
+  world = np.append(world, spin_rate(times, turns) / j_world)  # NaN without a frame
   free = belief.free()
   at = belief.log_parameters()
   outcomes, columns = [], []
